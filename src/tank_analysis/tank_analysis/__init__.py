@@ -1,0 +1,1 @@
+"""Time series, metrics and report-style plots of tank-line runs (pure)."""

@@ -1,0 +1,22 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>tank_mpc</name>
+  <version>0.1.0</version>
+  <description>MPC of the tank line (pure CasADi: Radau collocation NLP and structured QP) and the MPC node.</description>
+  <maintainer email="tank-line@example.com">Tank line team</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>tank_msgs_py</exec_depend>
+  <exec_depend>tank_plant</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <!-- casadi comes from PyPI (scripts/bootstrap.sh); rosdep has no key for it. -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

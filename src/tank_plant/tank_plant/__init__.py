@@ -1,0 +1,1 @@
+"""Tanks-in-series plant model (pure) and the plant node."""

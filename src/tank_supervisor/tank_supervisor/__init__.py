@@ -1,0 +1,1 @@
+"""Scenario files, scenario player and the supervisor node (active structure, TPM, disturbances)."""
