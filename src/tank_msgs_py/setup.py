@@ -2,7 +2,6 @@
 from setuptools import find_packages, setup
 
 PACKAGE = 'tank_msgs_py'
-EXECUTABLES = []
 
 setup(
     name=PACKAGE,

@@ -1,4 +1,6 @@
 """ament_python packaging of tank_plant: works with pip (venv) and with colcon build."""
+from glob import glob
+
 from setuptools import find_packages, setup
 
 PACKAGE = 'tank_plant'
@@ -12,6 +14,8 @@ setup(
         # The ament index marker and package.xml make `ros2 run` and ament_index find us.
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
+        # Scenarios are data: one YAML file each, found by name (tank_plant.scenario).
+        ('share/' + PACKAGE + '/scenarios', sorted(glob('scenarios/*.yaml'))),
         # pip ignores setup.cfg's install_scripts, so the `ros2 run` executables
         # (lib/<pkg>/<exe>) are shipped as data files; colcon puts the console
         # scripts at the same place, and both start the same main().

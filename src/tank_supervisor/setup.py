@@ -1,6 +1,4 @@
 """ament_python packaging of tank_supervisor: works with pip (venv) and with colcon build."""
-from glob import glob
-
 from setuptools import find_packages, setup
 
 PACKAGE = 'tank_supervisor'
@@ -14,7 +12,6 @@ setup(
         # The ament index marker and package.xml make `ros2 run` and ament_index find us.
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/scenarios', sorted(glob('scenarios/*.yaml'))),
         # pip ignores setup.cfg's install_scripts, so the `ros2 run` executables
         # (lib/<pkg>/<exe>) are shipped as data files; colcon puts the console
         # scripts at the same place, and both start the same main().

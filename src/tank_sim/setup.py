@@ -1,8 +1,7 @@
-"""ament_python packaging of tank_analysis: works with pip (venv) and with colcon build."""
+"""ament_python packaging of tank_sim: works with pip (venv) and with colcon build."""
 from setuptools import find_packages, setup
 
-PACKAGE = 'tank_analysis'
-EXECUTABLES = []
+PACKAGE = 'tank_sim'
 
 setup(
     name=PACKAGE,
@@ -17,7 +16,7 @@ setup(
     zip_safe=True,
     maintainer='Tank line team',
     maintainer_email='tank-line@example.com',
-    description='Time series, metrics and report-style plots of tank-line runs (pure).',
+    description='In-process closed loop, run records (CSV), metrics and report-style plots of tank-line runs (pure).',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -1,1 +1,0 @@
-"""Time series, metrics and report-style plots of tank-line runs (pure)."""

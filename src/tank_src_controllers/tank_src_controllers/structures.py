@@ -1,0 +1,371 @@
+r"""The report's decentralised control structures, one :class:`TankStation` per tank.
+
+Tank ``i`` owns its outlet valve ``q_i`` (tank 1 also the inlet ``q_0``, the TPM). Each
+station runs a level controller whose demands on its outlet (MV1) and inlet (MV2) are
+combined by min selectors with the neighbours' demands and the limits (figure 9):
+
+.. math::
+
+    q_i = \min(q_i^{max},\ MV1_i,\ MV2_{i+1}), \qquad q_0 = \min(q_0^{max},\ q_{TPM}^{sp},\ MV2_1)
+
+where a missing neighbour (no tank N+1), and an inlet demand at rest (v below the inlet's
+segment), impose nothing. What a station may use, and when:
+
+* ``MV2_{i+1}`` of the **same** sample: stations compute downstream first (N, N-1, ..., 1),
+  so the selector on ``q_i`` always sees its downstream neighbour's current inlet demand;
+* the upstream neighbour's outlet *offer* of the **previous** sample (it computes after us),
+  used only by the bias update: its outlet demand ``MV1_{i-1}``, except for ``src_tracking``
+  as explained below;
+* the flows the plant actually delivered in the previous sample (tracking).
+
+The *available* maxima of a station's MVs follow from the selectors:
+``U1 = min(q_i^max, MV2_{i+1})`` (outlet) and ``U2 = min(q_{i-1}^max, offer_{i-1})`` for
+``i >= 2`` or ``U2 = min(q_0^max, q_TPM^sp)`` for tank 1 (inlet).
+
+Structures (names as in DESIGN.md):
+
+``pi_outlet``
+    figure 7: PI on the outlet only, the TPM stays at the inlet. Under a downstream plug the
+    level has no handle left and the tank overflows.
+``src``
+    figure 9: PI -> split-range block (figure 10) -> MV1, MV2. Anti-windup stops integration
+    when v saturates in [v_min, v_max]. Windup: v must travel through MV1's unused range
+    (MV1 asks for more outlet than the plug lets through) before MV2 moves, the delay the
+    report criticises.
+``src_bias``
+    section 3.4: as ``src``, with MV2's maximum moved to ``U2`` (figure 11), so MV2 starts to
+    fall as soon as v passes the split. MV1's windup remains.
+``src_tracking``
+    the report's future work (chapter 6): the split-range block uses the available ranges
+    ``(U1, U2)`` for both its maxima and its split values (generalised split range), and the
+    controller's v is reset every sample to the v that reproduces the flows actually applied
+    (external reset feedback, as DCS PID blocks do with BKCAL_IN):
+
+    .. math::
+
+        v_{k-1} \leftarrow SR^{-1}_{k-1}(q_i^{applied},\ q_{i-1}^{applied}), \qquad
+        v_k = v_{k-1} + K_c (e_k - e_{k-1}) + K_c \frac{\Delta t}{\tau_I} e_k
+
+    clipped to ``[v_min, v_min + U1/|alpha_1| + U2/|alpha_2|]``. When the outlet is held
+    below its demand (a plug, or the downstream tank took the TPM), v is at the split and the
+    next error moves the inlet at once: the TPM moves upstream tank by tank within samples.
+
+    Because ``U1`` contains the downstream inlet demand, the outlet demand of a station on
+    its inlet segment is the downstream's own demand; offering *that* to the downstream bias
+    would close a loop in which two stations hold each other below capacity with both levels
+    at setpoint. A ``src_tracking`` station therefore offers its outlet demand while its
+    outlet acts (v below the split) and ``min(q_i^max, U2)``, what it can pass on, while its
+    inlet acts.
+
+Every station keeps all four laws; the active one drives, the others are seeded from the
+applied flows when they become active (bumpless switching; tracking is memoryless, so
+seeding at the switch equals tracking all along).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Dict, List, Optional, Sequence, Tuple
+
+from tank_plant.model import LineParams
+
+from tank_src_controllers.pi import level_pi_tuning, PIController
+from tank_src_controllers.split_range import design_split_range, SplitRangeBlock
+
+PI_OUTLET = 'pi_outlet'
+SRC = 'src'
+SRC_BIAS = 'src_bias'
+SRC_TRACKING = 'src_tracking'
+SRC_STRUCTURES = (PI_OUTLET, SRC, SRC_BIAS, SRC_TRACKING)
+
+#: Report section 3.3, step 1: range of the internal signal v [kg/min].
+V_RANGE = (-4500.0, 13500.0)
+#: SIMC closed-loop time constant [min] and delay (appendix B).
+TAU_C_MIN = 3.0
+THETA_MIN = 0.0
+
+INF = math.inf
+#: Flows closer than this are taken as equal when deciding which MV acts [kg/min].
+FLOW_TOLERANCE_KG_MIN = 1e-6
+
+
+@dataclass(frozen=True)
+class StationInputs:
+    """What tank ``i``'s station knows at a sample (flows in kg/min, levels in m)."""
+
+    level_m: float
+    level_setpoint_m: float
+    #: Maximum of the outlet q_i (a plug lowers it).
+    outlet_max: float
+    #: Maximum of the inlet q_{i-1}; for tank 1 min(q_0 maximum, TPM setpoint).
+    inlet_max: float
+    #: Downstream station's inlet demand MV2_{i+1} this sample (inf for tank N).
+    downstream_inlet_demand: float
+    #: Upstream station's outlet offer last sample (inf for tank 1).
+    upstream_outlet_offer: float
+    #: Flows q_i and q_{i-1} delivered by the plant in the previous sample.
+    applied_outlet: float
+    applied_inlet: float
+
+    @property
+    def available_outlet(self) -> float:
+        """U1: the most the outlet can get through the selectors."""
+        return min(self.outlet_max, self.downstream_inlet_demand)
+
+    @property
+    def available_inlet(self) -> float:
+        """U2: the most the inlet can get through the selectors (bias of section 3.4)."""
+        return min(self.inlet_max, self.upstream_outlet_offer)
+
+
+@dataclass(frozen=True)
+class StationOutput:
+    """Demands and selected setpoints of one station at one sample."""
+
+    outlet_demand: float      # MV1_i [kg/min]
+    inlet_demand: float       # MV2_i [kg/min] (inf: no claim on the inlet)
+    outlet_setpoint: float    # q_i after the min selector [kg/min]
+    inlet_setpoint: float     # q_{i-1} after the min selector (the TPM q_0 for tank 1)
+    outlet_offer: float       # what the downstream bias may count on [kg/min]
+    v: float                  # controller output (internal signal) [kg/min]
+    p_term: float
+    i_term: float
+
+
+def select_outlet(inputs: StationInputs, outlet_demand: float) -> float:
+    """Min selector on q_i (figure 9)."""
+    return min(inputs.outlet_max, outlet_demand, inputs.downstream_inlet_demand)
+
+
+def select_inlet(inputs: StationInputs, inlet_demand: float) -> float:
+    """Min selector on q_{i-1} as seen from tank i (the TPM selector for tank 1)."""
+    return min(inputs.available_inlet, inlet_demand)
+
+
+class _Law:
+    """One structure's level control law for one tank (state: a PI controller)."""
+
+    name = ''
+
+    def __init__(self, pi: PIController):
+        self.pi = pi
+
+    def seed(self, inputs: StationInputs, last_error: float) -> None:
+        """Bumpless start: output consistent with the flows actually applied."""
+        self.pi.last_error = last_error
+        self.pi.track(self._v_for_applied(inputs))
+
+    def _v_for_applied(self, inputs: StationInputs) -> float:
+        raise NotImplementedError
+
+    def compute(self, inputs: StationInputs, dt_min: float) -> Tuple[float, float, float]:
+        """(MV1, MV2, v) for this sample."""
+        raise NotImplementedError
+
+    def offer(self, inputs: StationInputs, mv1: float, v: float) -> float:
+        """Outlet flow offered to the downstream bias update: the outlet demand."""
+        return mv1
+
+
+class _PiOutletLaw(_Law):
+    name = PI_OUTLET
+
+    def _v_for_applied(self, inputs):
+        return inputs.applied_outlet
+
+    def compute(self, inputs, dt_min):
+        v = self.pi.update(inputs.level_m, dt_min)
+        return v, INF, v
+
+
+class _SplitRangeLaw(_Law):
+    """``src`` (moves nothing), ``src_bias`` (MV2 maximum) or ``src_tracking`` (all)."""
+
+    def __init__(self, name: str, pi: PIController, block: SplitRangeBlock):
+        super().__init__(pi)
+        self.name = name
+        self.block = block
+        self._applied_limits = (None, None)
+        self._inlet_claimed = True
+
+    def _limits(self, inputs: StationInputs):
+        d = self.block.design
+        if self.name == SRC:
+            return None, None
+        if self.name == SRC_BIAS:
+            return (d.mv_max[0], inputs.available_inlet), None
+        available = (inputs.available_outlet, inputs.available_inlet)
+        return available, available
+
+    def _v_for_applied(self, inputs):
+        mv_max, split_max = self._limits(inputs)
+        # An inlet at (or above) what is available was set by the TPM setpoint or the
+        # upstream tank, not by this controller: it is MV2 at rest.
+        inlet = inputs.applied_inlet
+        if inlet >= inputs.available_inlet - FLOW_TOLERANCE_KG_MIN:
+            inlet = INF
+        return self.block.inverse((inputs.applied_outlet, inlet), mv_max, split_max)
+
+    def seed(self, inputs, last_error):
+        super().seed(inputs, last_error)
+        self._applied_limits = self._limits(inputs)
+        self._inlet_claimed = True
+
+    def compute(self, inputs, dt_min):
+        mv_max, split_max = self._limits(inputs)
+        if self.name == SRC_TRACKING:
+            # Back-calculate with the limits the applied flows were produced under: a change
+            # of limits then moves the MVs through the new split, not the controller's v.
+            # An inlet we did not claim was set by the upstream tank, not by us: it says
+            # nothing about our v (read it as MV2 at rest).
+            applied_max, applied_split = self._applied_limits
+            applied_inlet = inputs.applied_inlet if self._inlet_claimed else INF
+            self.pi.track(self.block.inverse((inputs.applied_outlet, applied_inlet),
+                                             applied_max, applied_split))
+            starts = self.block.segment_starts(split_max)
+            self.pi.output_limits = (starts[0], starts[-1])
+            self._applied_limits = (mv_max, split_max)
+        v = self.pi.update(inputs.level_m, dt_min)
+        mv1, mv2 = self.block.outputs(v, mv_max, split_max)
+        self._inlet_claimed = v > self.block.segment_starts(split_max)[1]
+        if not self._inlet_claimed:
+            # MV2 at rest claims nothing: a resting MV2 equals the bias, one sample old, and
+            # as a selector input it would cap the upstream outlet at last sample's flow.
+            mv2 = INF
+        return mv1, mv2, v
+
+    def offer(self, inputs, mv1, v):
+        if self.name == SRC_TRACKING:
+            _, split_max = self._limits(inputs)
+            if v >= self.block.segment_starts(split_max)[1]:
+                return min(inputs.outlet_max, inputs.available_inlet)
+        return mv1
+
+
+class TankStation:
+    """The level control of one tank: all structures' laws, one of them active."""
+
+    def __init__(self, tank: int, params: LineParams, structure: str = SRC_BIAS,
+                 level_setpoint_m: Optional[float] = None, tau_c_min: float = TAU_C_MIN,
+                 area_for_tuning_m2: Optional[float] = None):
+        if not 1 <= tank <= params.n_tanks:
+            raise ValueError(f'tank {tank} outside 1..{params.n_tanks}')
+        check_structure(structure)
+        self.tank = tank
+        area = params.areas_m2[tank - 1] if area_for_tuning_m2 is None else area_for_tuning_m2
+        self.kc, self.tau_i_min = level_pi_tuning(area, params.rho_kg_m3, tau_c_min, THETA_MIN)
+        q_bounds = (params.q_min_kg_min, params.q_max_kg_min)
+        # Outlet first, inlet second (step 5: maximise throughput); the inlet's own controller
+        # has the same gain with the opposite sign (appendix B, eqs. 46-48).
+        self.design = design_split_range(V_RANGE, [q_bounds, q_bounds], [self.kc, -self.kc])
+        setpoint = params.h_nominal_m if level_setpoint_m is None else level_setpoint_m
+        block = SplitRangeBlock(self.design)
+        v_limits = (self.design.v_min, self.design.v_max)
+        self.laws: Dict[str, _Law] = {
+            PI_OUTLET: _PiOutletLaw(PIController(self.kc, self.tau_i_min, setpoint, q_bounds)),
+        }
+        for name in (SRC, SRC_BIAS, SRC_TRACKING):
+            pi = PIController(self.design.kc, self.tau_i_min, setpoint, v_limits)
+            self.laws[name] = _SplitRangeLaw(name, pi, block)
+        self.active = structure
+        self._seeded = False
+
+    @property
+    def law(self) -> _Law:
+        return self.laws[self.active]
+
+    def switch(self, structure: str) -> None:
+        """Make ``structure`` active; it is seeded from the applied flows at its next step."""
+        check_structure(structure)
+        if structure != self.active:
+            self.active = structure
+            self._seeded = False
+
+    def reseed(self) -> None:
+        """Seed the active law from the applied flows at the next step (after the MPC)."""
+        self._seeded = False
+
+    def step(self, inputs: StationInputs, dt_min: float) -> StationOutput:
+        """One sample of the active law: demands, selected setpoints, telemetry."""
+        law = self.law
+        law.pi.setpoint = inputs.level_setpoint_m
+        if not self._seeded:
+            # Seeding with the current error as the last one: the first move of the new law
+            # is its integral increment only, no proportional kick.
+            law.seed(inputs, inputs.level_setpoint_m - inputs.level_m)
+            self._seeded = True
+        mv1, mv2, v = law.compute(inputs, dt_min)
+        p_term, i_term = law.pi.components
+        return StationOutput(mv1, mv2, select_outlet(inputs, mv1), select_inlet(inputs, mv2),
+                             law.offer(inputs, mv1, v), v, p_term, i_term)
+
+
+def check_structure(name: str) -> str:
+    """Return ``name`` if it is a known SRC structure, else raise ValueError."""
+    if name not in SRC_STRUCTURES:
+        raise ValueError(f"unknown structure '{name}', expected one of {', '.join(SRC_STRUCTURES)}")
+    return name
+
+
+def station_inputs(tank: int, levels_m: Sequence[float], level_setpoints_m: Sequence[float],
+                   flow_maxima: Sequence[float], tpm_setpoint: float,
+                   applied_flows: Sequence[float], downstream_inlet_demand: float,
+                   upstream_outlet_offer: float) -> StationInputs:
+    """Assemble tank ``tank``'s inputs from line-wide values (q_0..q_N indexed 0..N)."""
+    i = tank
+    inlet_max = flow_maxima[i - 1] if i > 1 else min(flow_maxima[0], tpm_setpoint)
+    return StationInputs(
+        level_m=levels_m[i - 1], level_setpoint_m=level_setpoints_m[i - 1],
+        outlet_max=flow_maxima[i], inlet_max=inlet_max,
+        downstream_inlet_demand=downstream_inlet_demand,
+        upstream_outlet_offer=upstream_outlet_offer,
+        applied_outlet=applied_flows[i], applied_inlet=applied_flows[i - 1])
+
+
+class SrcLine:
+    """All stations of the line computed in-process, in the order the nodes use.
+
+    ``step`` is what the distributed system does over topics: stations N..1 in turn, each
+    with its downstream neighbour's inlet demand of this sample and its upstream
+    neighbour's outlet offer of the previous sample.
+    """
+
+    def __init__(self, params: LineParams, structure: str = SRC_BIAS,
+                 initial_flows: Optional[Sequence[float]] = None, **station_kwargs):
+        self.params = params
+        self.stations = [TankStation(i, params, structure, **station_kwargs)
+                         for i in range(1, params.n_tanks + 1)]
+        flows = params.nominal_flows() if initial_flows is None else list(initial_flows)
+        # Before the first sample the upstream offer is the flow being applied.
+        self.outlet_offers: List[float] = [flows[i] for i in range(1, params.n_flows)]
+        self.last_outputs: List[Optional[StationOutput]] = [None] * params.n_tanks
+
+    def switch(self, structure: str) -> None:
+        for station in self.stations:
+            station.switch(structure)
+
+    def reseed(self, applied_flows: Sequence[float]) -> None:
+        """Start the active law again from the applied flows (after another controller)."""
+        self.outlet_offers = [applied_flows[i] for i in range(1, self.params.n_flows)]
+        for station in self.stations:
+            station.reseed()
+
+    def step(self, levels_m, level_setpoints_m, flow_maxima, tpm_setpoint, applied_flows,
+             dt_min) -> List[float]:
+        """Flow setpoints q_0..q_N for this sample."""
+        n = self.params.n_tanks
+        setpoints = [0.0] * (n + 1)
+        downstream = INF
+        previous_offers = list(self.outlet_offers)
+        for i in range(n, 0, -1):
+            upstream = previous_offers[i - 2] if i > 1 else INF
+            inputs = station_inputs(i, levels_m, level_setpoints_m, flow_maxima, tpm_setpoint,
+                                    applied_flows, downstream, upstream)
+            out = self.stations[i - 1].step(inputs, dt_min)
+            self.last_outputs[i - 1] = out
+            self.outlet_offers[i - 1] = out.outlet_offer
+            setpoints[i] = out.outlet_setpoint
+            downstream = out.inlet_demand
+            if i == 1:
+                setpoints[0] = out.inlet_setpoint
+        return setpoints
