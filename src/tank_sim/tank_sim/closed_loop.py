@@ -45,15 +45,15 @@ class LineControl:
         self.src = SrcLine(params, structure if structure != MPC else SRC_STRUCTURES[-1],
                            initial_flows)
         self._mpc_settings = mpc_settings
-        self._applied = list(initial_flows)
+        self._reseed_src = False
         self.mpc = None
         self.last_mpc_result = None
 
     def switch(self, structure: str) -> None:
         check_structure(structure)
         if structure != MPC:
-            if self.active == MPC:
-                self.src.reseed(self._applied)
+            # Back from the MPC: the stations start from the flows of this sample's step.
+            self._reseed_src = self._reseed_src or self.active == MPC
             self.src.switch(structure)
         self.active = structure
 
@@ -66,12 +66,14 @@ class LineControl:
 
     def step(self, levels: Sequence[float], conditions: Conditions,
              applied_flows: Sequence[float]) -> List[float]:
-        self._applied = list(applied_flows)
         if self.active == MPC:
             result = self._mpc().step(levels, applied_flows, conditions.flow_maxima,
                                       conditions.tpm_setpoint, conditions.level_setpoints)
             self.last_mpc_result = result
             return list(result.flows_kg_min)
+        if self._reseed_src:
+            self.src.reseed(applied_flows)
+            self._reseed_src = False
         return self.src.step(levels, conditions.level_setpoints, conditions.flow_maxima,
                              conditions.tpm_setpoint, applied_flows, self.dt_min)
 
@@ -86,8 +88,7 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
     control = LineControl(params, structure, dt_min, applied, mpc_settings)
     conditions = Conditions.nominal(params, structure)
     player = ScenarioPlayer(scenario)
-    record = RunRecord(structure, scenario.name, params.n_tanks, dt_min,
-                       disturbance_times=[e.t_min for e in scenario.events])
+    record = RunRecord(structure, scenario.name, params.n_tanks, dt_min)
     steps = int(round(duration_min / dt_min))
     diagnostics: Dict[str, List[float]] = {}
     for k in range(steps):

@@ -24,17 +24,15 @@ TPM_MOVE_THRESHOLD_KG_MIN = 1.0
 
 def tpm_response_min(record: RunRecord, threshold: float = TPM_MOVE_THRESHOLD_KG_MIN
                      ) -> Optional[float]:
-    if not record.disturbance_times:
+    """Minutes from the first disturbance until q_0 has moved by more than ``threshold``."""
+    disturbances = record.disturbance_times
+    if not disturbances:
         return None
-    t_event = record.disturbance_times[0]
-    before = None
-    for t, flows in zip(record.t_min, record.flows):
-        if t < t_event - 1e-9:
-            before = flows[0]
-        elif before is None:
-            before = flows[0]
-        if t >= t_event - 1e-9 and abs(flows[0] - before) > threshold:
-            return t - t_event
+    k_event = record.t_min.index(disturbances[0])
+    before = record.flows[k_event - 1][0]
+    for k in range(k_event, len(record)):
+        if abs(record.flows[k][0] - before) > threshold:
+            return record.t_min[k] - disturbances[0]
     return None
 
 

@@ -49,8 +49,6 @@ class RunRecord:
     final_levels: List[float] = field(default_factory=list)
     #: Plant events as dicts {t_min, tank, kind}.
     events: List[Dict] = field(default_factory=list)
-    #: Times of the scenario's events [min].
-    disturbance_times: List[float] = field(default_factory=list)
     #: Per-sample controller diagnostics (e.g. MPC solve time), by name.
     diagnostics: Dict[str, List[float]] = field(default_factory=dict)
 
@@ -66,6 +64,20 @@ class RunRecord:
 
     def __len__(self) -> int:
         return len(self.t_min)
+
+    @property
+    def disturbance_times(self) -> List[float]:
+        """Sample times at which a flow maximum, the TPM or a level setpoint changed [min].
+
+        Derived from the rows, so a record read from a CSV or a bag has them too.
+        """
+        times = []
+        for k in range(1, len(self)):
+            if (self.flow_maxima[k] != self.flow_maxima[k - 1]
+                    or self.tpm_setpoint[k] != self.tpm_setpoint[k - 1]
+                    or self.level_setpoints[k] != self.level_setpoints[k - 1]):
+                times.append(self.t_min[k])
+        return times
 
     def rows(self):
         for k in range(len(self)):

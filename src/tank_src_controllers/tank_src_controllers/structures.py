@@ -123,7 +123,7 @@ class StationOutput:
     """Demands and selected setpoints of one station at one sample."""
 
     outlet_demand: float      # MV1_i [kg/min]
-    inlet_demand: float       # MV2_i [kg/min] (inf: no claim on the inlet)
+    inlet_demand: float       # MV2_i [kg/min] (q_max: no claim on the inlet)
     outlet_setpoint: float    # q_i after the min selector [kg/min]
     inlet_setpoint: float     # q_{i-1} after the min selector (the TPM q_0 for tank 1)
     outlet_offer: float       # what the downstream bias may count on [kg/min]
@@ -252,6 +252,7 @@ class TankStation:
             raise ValueError(f'tank {tank} outside 1..{params.n_tanks}')
         check_structure(structure)
         self.tank = tank
+        self.q_max = params.q_max_kg_min
         area = params.areas_m2[tank - 1] if area_for_tuning_m2 is None else area_for_tuning_m2
         self.kc, self.tau_i_min = level_pi_tuning(area, params.rho_kg_m3, tau_c_min, THETA_MIN)
         q_bounds = (params.q_min_kg_min, params.q_max_kg_min)
@@ -295,6 +296,9 @@ class TankStation:
             law.seed(inputs, inputs.level_setpoint_m - inputs.level_m)
             self._seeded = True
         mv1, mv2, v = law.compute(inputs, dt_min)
+        # "No claim" goes on the wire as the line's maximum flow: finite, and as a selector
+        # input it changes nothing (every flow is at most q_max).
+        mv2 = min(mv2, self.q_max)
         p_term, i_term = law.pi.components
         return StationOutput(mv1, mv2, select_outlet(inputs, mv1), select_inlet(inputs, mv2),
                              law.offer(inputs, mv1, v), v, p_term, i_term)

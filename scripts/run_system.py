@@ -1,0 +1,214 @@
+#!/usr/bin/env python3
+"""Start the distributed tank-line system, run a scenario, stop it, write the outputs.
+
+    scripts/run_system.py --structure src_bias --compare src_tracking --scenario q3_plug
+    scripts/run_system.py --structure src_tracking --scenario q3_plug --realtime --speed 60
+
+Every node runs as its own OS process, resolved the way ``ros2 run`` resolves it (ament
+index of the venv, ``lib/<pkg>/<exe>``): the plant, the supervisor, one SRC station per tank
+(and the MPC node for ``mpc``). The script waits until all are in the graph, starts the
+plant, records levels, flows and conditions from the topics, stops every process with
+SIGTERM and writes DIR/timeseries.csv, DIR/metrics.json and DIR/plot.png, as
+``simulate.py`` does. Each run uses its own ROS_DOMAIN_ID (unless --domain-id is given) and
+localhost-only discovery. Node logs go to DIR/logs/.
+"""
+import argparse
+import os
+from pathlib import Path
+import sys
+import time
+
+from ros2_lite.api.ament import command_for, resolve_executable, ros_environment
+from ros2_lite.api.domain import unique_domain_id
+from ros2_lite.api.processes import ManagedProcess, stop_all
+
+from tank_msgs_py import codec, contract
+from tank_plant.model import LineParams
+from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
+from tank_sim.closed_loop import DEFAULT_DURATION_MIN, STRUCTURES
+from tank_sim.assemble import RecordAssembler
+from tank_sim.outputs import write_outputs
+from tank_supervisor.recording import feed
+
+READY_TIMEOUT_S = 60.0
+
+
+class SystemError_(RuntimeError):
+    """The system did not run to the end (the message says which node and why)."""
+
+
+def node_specs(structure, args, scenario_path, dt_s):
+    """(name, package, executable, parameters) of every process of one run."""
+    n = args.tanks
+    common = {'n_tanks': n, 'dt_s': dt_s, 'use_sim_time': True}
+    plant = dict(common, mode='realtime' if args.realtime else 'lockstep', speed=args.speed,
+                 duration_min=args.duration, autostart=False,
+                 lockstep_timeout_s=args.lockstep_timeout)
+    supervisor = dict(common, structure=structure, scenario=str(scenario_path))
+    station_law = structure if structure in contract.SRC_STRUCTURES else 'src_tracking'
+    specs = [('plant', 'tank_plant', 'plant_node', plant),
+             ('supervisor', 'tank_supervisor', 'supervisor_node', supervisor)]
+    specs += [(f'src_tank_{i}', 'tank_src_controllers', 'src_node',
+               dict(common, tank=i, structure=station_law)) for i in range(1, n + 1)]
+    if structure == 'mpc':
+        specs.append(('mpc', 'tank_mpc', 'mpc_node', dict(common)))
+    return specs
+
+
+def ros_args(parameters):
+    out = ['--ros-args']
+    for key, value in parameters.items():
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        out += ['-p', f'{key}:={text}']
+    return out
+
+
+def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
+    import rclpy
+    from rclpy.node import Node
+    from std_msgs.msg import Empty, Float64MultiArray, String
+    from tank_msgs_py.ros import topic_qos
+
+    dt_s = args.dt
+    steps = int(round(args.duration * 60.0 / dt_s))
+    limits = codec.LineLimits(params.n_tanks, params.q_max_kg_min, params.heights_m)
+    assembler = RecordAssembler(params.n_tanks, dt_s)
+    specs = node_specs(structure, args, scenario_path, dt_s)
+    processes = []
+    for name, package, executable, parameters in specs:
+        cmd = command_for(resolve_executable(package, executable)) + ros_args(parameters)
+        if name.startswith('src_tank_'):
+            cmd += ['-r', f'__node:={name}']
+        processes.append(ManagedProcess(name, cmd, env, log_dir / f'{structure}_{name}.log'))
+
+    node = Node('run_system_recorder')
+    for topic, msg_type in ((contract.LEVELS, Float64MultiArray),
+                            (contract.APPLIED_FLOWS, Float64MultiArray),
+                            (contract.CONDITIONS, Float64MultiArray),
+                            (contract.MPC_DIAGNOSTICS, Float64MultiArray),
+                            (contract.EVENTS, String)):
+        def callback(msg, topic=topic):
+            try:
+                feed(assembler, limits, topic, msg.data)
+            except (codec.InvalidMessage, ValueError, KeyError) as exc:
+                node.get_logger().error(f'recorder ignored {topic}: {exc}')
+        node.create_subscription(msg_type, topic, callback, topic_qos(topic))
+    start_pub = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
+    try:
+        for proc in processes:
+            proc.start()
+        expected = {name for name, *_ in specs}
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while not expected <= set(node.get_node_names()):
+            rclpy.spin_once(node, timeout_sec=0.05)
+            check_processes(processes)
+            if time.monotonic() > deadline:
+                missing = expected - set(node.get_node_names())
+                raise SystemError_(f'nodes not up within {READY_TIMEOUT_S:g} s: '
+                                   f'{", ".join(sorted(missing))}')
+        start_pub.publish(Empty())
+        wall_start = time.monotonic()
+        last_report = wall_start
+        wall_limit = args.timeout or (60.0 + (args.duration * 60.0 / args.speed
+                                              if args.realtime else 20.0 * args.duration))
+        while not assembler.complete(steps):
+            rclpy.spin_once(node, timeout_sec=0.05)
+            check_processes(processes)
+            now = time.monotonic()
+            if now - last_report >= 5.0:
+                done = assembler.last_complete_sample()
+                print(f'  {structure}: t = {done * dt_s / 60.0:.0f}/{args.duration:g} min '
+                      f'({now - wall_start:.0f} s)', flush=True)
+                last_report = now
+            if now - wall_start > wall_limit:
+                raise SystemError_(f'run not complete after {wall_limit:g} s: missing '
+                                   f'{assembler.missing(steps)}')
+        wall = time.monotonic() - wall_start
+    finally:
+        codes = stop_all(processes)
+        node.destroy_node()
+    failed = [(p.name, c) for p, c in zip(processes, codes) if c not in (0, None, -15)]
+    if failed:
+        print(f'warning: exit codes at stop: {failed}', file=sys.stderr)
+    record = assembler.build(structure, scenario.name, steps)
+    print(f'  {structure}: {steps} samples in {wall:.1f} s wall '
+          f'({args.duration * 60.0 / wall:.0f}x real time)')
+    return record
+
+
+def check_processes(processes):
+    """Raise if a node has exited: say which and what it last said."""
+    for proc in processes:
+        code = proc.poll()
+        if code is not None:
+            tail = '\n'.join(line for line in proc.output().splitlines()[-5:] if line.strip())
+            raise SystemError_(f'{proc.name} exited with status {code}:\n{tail}')
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--structure', required=True, choices=STRUCTURES)
+    parser.add_argument('--compare', default='', help='comma-separated structures to overlay')
+    parser.add_argument('--scenario', required=True, help='scenario name or YAML path')
+    parser.add_argument('--tanks', type=int, default=3)
+    parser.add_argument('--duration', type=float, default=None, help='simulated minutes')
+    parser.add_argument('--dt', type=float, default=10.0, help='sample time [s]')
+    parser.add_argument('--realtime', action='store_true', help='pace to the wall clock')
+    parser.add_argument('--speed', type=float, default=1.0, help='real-time speed factor')
+    parser.add_argument('--out', type=Path, default=Path('out/system'))
+    parser.add_argument('--domain-id', type=int, default=None)
+    parser.add_argument('--lockstep-timeout', type=float, default=10.0,
+                        help='wall seconds the plant waits for a sample\'s answers')
+    parser.add_argument('--timeout', type=float, default=None,
+                        help='wall seconds for a whole run (default: from the duration)')
+    parser.add_argument('--no-plot', action='store_true')
+    args = parser.parse_args(argv)
+    structures = [args.structure] + [s for s in args.compare.split(',')
+                                     if s and s != args.structure]
+    for s in structures:
+        if s not in STRUCTURES:
+            parser.error(f"unknown structure '{s}' (choose from {', '.join(STRUCTURES)})")
+    if args.tanks < 1:
+        parser.error('--tanks must be at least 1')
+    params = LineParams(n_tanks=args.tanks)
+    try:
+        scenario = load_scenario(args.scenario, params)
+        scenario_path = resolve_scenario(args.scenario).resolve()
+    except ScenarioError as exc:
+        print(f'run_system.py: {exc}', file=sys.stderr)
+        return 2
+    args.duration = args.duration or scenario.duration_min or DEFAULT_DURATION_MIN
+    domain = args.domain_id if args.domain_id is not None else unique_domain_id()
+    env = ros_environment(domain)
+    # This process joins the same isolated graph as its children.
+    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                          'AMENT_PREFIX_PATH') if k in env})
+    log_dir = args.out / 'logs'
+    log_dir.mkdir(parents=True, exist_ok=True)
+    import rclpy
+    rclpy.init()
+    print(f'run_system: {", ".join(structures)} on {scenario.name}, {args.tanks} tanks, '
+          f'{args.duration:g} min, {"realtime x%g" % args.speed if args.realtime else "lockstep"},'
+          f' ROS_DOMAIN_ID={domain}', flush=True)
+    try:
+        records = [run_once(s, args, params, scenario, scenario_path, log_dir, env)
+                   for s in structures]
+    except SystemError_ as exc:
+        print(f'run_system.py: {exc}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print('run_system.py: interrupted, nodes stopped', file=sys.stderr)
+        return 130
+    finally:
+        rclpy.try_shutdown()
+    metrics = write_outputs(records, args.out, plot=not args.no_plot)
+    for name, m in metrics.items():
+        dev = ', '.join(f'{d:.4f}' for d in m['max_abs_level_dev_m'])
+        print(f"{scenario.name:>18} {name:>13}: TPM moves after {m['tpm_response_min']} min, "
+              f"max |h - h_s| = [{dev}] m, throughput loss {m['throughput_loss_kg']:.0f} kg")
+    print(f'wrote {args.out}/timeseries.csv, metrics.json' + ('' if args.no_plot else ', plot.png'))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

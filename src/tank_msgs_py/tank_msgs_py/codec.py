@@ -1,0 +1,216 @@
+"""Packing, unpacking and validation of the contract's messages, as plain lists of floats.
+
+Every ``unpack_*`` / ``parse_*`` function checks what a node receives and raises
+:class:`InvalidMessage` with a reason a person can act on: a NaN or inf, a negative flow, a
+flow above the line's maximum, a wrong array length, an unknown structure, a tank or flow
+index outside the line. Nodes log the reason and ignore the message, so bad input never
+changes their state. Pure Python (no rclpy): the ROS shell is :mod:`tank_msgs_py.ros`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import List, Sequence, Tuple
+
+from tank_msgs_py import contract
+
+
+class InvalidMessage(ValueError):
+    """A received value that breaks the contract (the reason is the message)."""
+
+
+@dataclass(frozen=True)
+class LineLimits:
+    """What validation needs to know of the line."""
+
+    n_tanks: int
+    q_max_kg_min: float
+    heights_m: Tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class ConditionsMsg:
+    t_s: float
+    structure: str
+    tpm_setpoint: float
+    flow_maxima: Tuple[float, ...]
+    level_setpoints: Tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class DemandMsg:
+    t_s: float
+    outlet_demand: float
+    inlet_demand: float
+    outlet_offer: float
+    v: float
+    p_term: float
+    i_term: float
+
+
+def stamp_key(t_s: float) -> int:
+    """Integer key of a sample stamp (microseconds), robust to float formatting."""
+    return int(round(t_s * 1e6))
+
+
+def _finite(values: Sequence[float], what: str) -> List[float]:
+    out = []
+    for j, v in enumerate(values):
+        v = float(v)
+        if not math.isfinite(v):
+            raise InvalidMessage(f'{what}: element {j} is {v}, not a finite number')
+        out.append(v)
+    return out
+
+
+def _length(values: Sequence[float], expected: int, what: str) -> None:
+    if len(values) != expected:
+        raise InvalidMessage(f'{what}: expected {expected} values, got {len(values)}')
+
+
+def _stamp(t_s: float, what: str) -> float:
+    if t_s < 0:
+        raise InvalidMessage(f'{what}: negative sample stamp {t_s} s')
+    return t_s
+
+
+def _flow(q: float, limits: LineLimits, what: str) -> float:
+    if q < 0:
+        raise InvalidMessage(f'{what}: negative flow {q} kg/min')
+    if q > limits.q_max_kg_min:
+        raise InvalidMessage(f'{what}: flow {q} kg/min above the maximum '
+                             f'{limits.q_max_kg_min} kg/min')
+    return q
+
+
+def _index(x: float, low: int, high: int, what: str, noun: str) -> int:
+    if x != int(x) or not low <= x <= high:
+        raise InvalidMessage(f'{what}: {noun} {x:g} outside {low}..{high}')
+    return int(x)
+
+
+def _level_setpoint(h: float, tank: int, limits: LineLimits, what: str) -> float:
+    top = limits.heights_m[tank - 1]
+    if not 0.0 < h < top:
+        raise InvalidMessage(f'{what}: level setpoint {h} m of tank {tank} outside 0..{top} m')
+    return h
+
+
+def structure_code(name: str) -> float:
+    return float(contract.STRUCTURES.index(parse_structure(name)))
+
+
+def parse_structure(name: str, allowed: Sequence[str] = contract.STRUCTURES) -> str:
+    if name not in allowed:
+        raise InvalidMessage(f"unknown structure '{name}', expected one of {', '.join(allowed)}")
+    return name
+
+
+# --- plant streams -------------------------------------------------------------------
+
+def pack_levels(t_s: float, levels: Sequence[float]) -> List[float]:
+    return [float(t_s)] + [float(h) for h in levels]
+
+
+def unpack_levels(data: Sequence[float], limits: LineLimits) -> Tuple[float, List[float]]:
+    what = contract.LEVELS
+    _length(data, limits.n_tanks + 1, what)
+    values = _finite(data, what)
+    for i, (h, top) in enumerate(zip(values[1:], limits.heights_m), start=1):
+        if not 0.0 <= h <= top:
+            raise InvalidMessage(f'{what}: level {h} m of tank {i} outside 0..{top} m')
+    return _stamp(values[0], what), values[1:]
+
+
+def pack_flows(t_s: float, flows: Sequence[float]) -> List[float]:
+    return [float(t_s)] + [float(q) for q in flows]
+
+
+def unpack_flows(data: Sequence[float], limits: LineLimits,
+                 what: str = contract.APPLIED_FLOWS) -> Tuple[float, List[float]]:
+    _length(data, limits.n_tanks + 2, what)
+    values = _finite(data, what)
+    flows = [_flow(q, limits, what) for q in values[1:]]
+    return _stamp(values[0], what), flows
+
+
+# --- supervisor ----------------------------------------------------------------------
+
+def pack_conditions(t_s: float, structure: str, tpm_setpoint: float,
+                    flow_maxima: Sequence[float], level_setpoints: Sequence[float]
+                    ) -> List[float]:
+    return ([float(t_s), structure_code(structure), float(tpm_setpoint)]
+            + [float(q) for q in flow_maxima] + [float(h) for h in level_setpoints])
+
+
+def unpack_conditions(data: Sequence[float], limits: LineLimits) -> ConditionsMsg:
+    what = contract.CONDITIONS
+    n = limits.n_tanks
+    _length(data, 2 * n + 4, what)
+    values = _finite(data, what)
+    code = _index(values[1], 0, len(contract.STRUCTURES) - 1, what, 'structure code')
+    tpm = _flow(values[2], limits, what)
+    maxima = tuple(_flow(q, limits, what) for q in values[3:n + 4])
+    setpoints = tuple(_level_setpoint(h, i, limits, what)
+                      for i, h in enumerate(values[n + 4:], start=1))
+    return ConditionsMsg(_stamp(values[0], what), contract.STRUCTURES[code], tpm, maxima,
+                         setpoints)
+
+
+# --- stations and mpc ----------------------------------------------------------------
+
+def pack_demand(t_s: float, outlet_demand: float, inlet_demand: float, outlet_offer: float,
+                v: float, p_term: float, i_term: float) -> List[float]:
+    return [float(x) for x in (t_s, outlet_demand, inlet_demand, outlet_offer, v, p_term,
+                               i_term)]
+
+
+def unpack_demand(data: Sequence[float], limits: LineLimits, tank: int) -> DemandMsg:
+    what = contract.tank_topic(tank)
+    _length(data, len(contract.DEMAND_FIELDS), what)
+    values = _finite(data, what)
+    for q in values[1:4]:
+        _flow(q, limits, what)
+    return DemandMsg(_stamp(values[0], what), *values[1:])
+
+
+def pack_setpoints(t_s: float, first_index: int, flows: Sequence[float]) -> List[float]:
+    return [float(t_s), float(first_index)] + [float(q) for q in flows]
+
+
+def unpack_setpoints(data: Sequence[float], limits: LineLimits
+                     ) -> Tuple[float, int, List[float]]:
+    what = contract.FLOW_SETPOINTS
+    if len(data) < 3:
+        raise InvalidMessage(f'{what}: expected [t_s, first_flow_index, q...], '
+                             f'got {len(data)} values')
+    values = _finite(data, what)
+    first = _index(values[1], 0, limits.n_tanks, what, 'first flow index')
+    flows = values[2:]
+    if first + len(flows) > limits.n_tanks + 1:
+        raise InvalidMessage(f'{what}: {len(flows)} flows from index {first} exceed q0..'
+                             f'q{limits.n_tanks}')
+    return _stamp(values[0], what), first, [_flow(q, limits, what) for q in flows]
+
+
+# --- commands ------------------------------------------------------------------------
+
+def parse_cmd_flow_max(data: Sequence[float], limits: LineLimits) -> Tuple[int, float]:
+    what = contract.CMD_FLOW_MAX
+    _length(data, 2, what)
+    values = _finite(data, what)
+    index = _index(values[0], 0, limits.n_tanks, what, 'flow index')
+    return index, _flow(values[1], limits, what)
+
+
+def parse_cmd_tpm_setpoint(value: float, limits: LineLimits) -> float:
+    what = contract.CMD_TPM_SETPOINT
+    return _flow(_finite([value], what)[0], limits, what)
+
+
+def parse_cmd_level_setpoint(data: Sequence[float], limits: LineLimits) -> Tuple[int, float]:
+    what = contract.CMD_LEVEL_SETPOINT
+    _length(data, 2, what)
+    values = _finite(data, what)
+    tank = _index(values[0], 1, limits.n_tanks, what, 'tank')
+    return tank, _level_setpoint(values[1], tank, limits, what)

@@ -1,0 +1,156 @@
+"""The topic contract of the tank line: every topic's name, type, QoS, units and layout.
+
+This table is the one place where topic names and message layouts are spelled;
+``docs/topics.md`` is generated from it (``scripts/make_topics_doc.py``) and a test checks
+that the two agree. Pure Python: no rclpy here (see :mod:`tank_msgs_py.ros` for the QoS
+objects and message classes).
+
+Conventions
+-----------
+* Types come from common_interfaces / rosgraph_msgs only, so ``ros2 topic pub`` and
+  ``ros2 topic echo`` work on any ROS 2 install without this project's interfaces.
+* Units are the report's: levels in m, flows in kg/min. ROS time (``/clock``) is in seconds.
+* Machine-to-machine topics are ``std_msgs/msg/Float64MultiArray`` whose ``data[0]`` is the
+  **sample stamp**: the simulated time ``t = k dt`` in seconds of the sample the message
+  belongs to. ``layout.dim[0].label`` lists the fields, so ``ros2 topic echo`` is readable.
+  The stamp lets every node assemble a sample from several topics without relying on the
+  arrival order across topics (which DDS does not guarantee), which makes lockstep
+  deterministic.
+* Command topics (``/tank_line/cmd/...``) are for people and scripts: no stamp; the
+  supervisor validates them and applies them at the next sample.
+* QoS: everything reliable. Setpoints, limits, conditions and the active structure are
+  transient-local (depth 1) so a late joiner gets the value in force; sample streams keep
+  the last 50 samples (reliable, volatile) except the plant's levels and applied flows,
+  which are transient-local too so that a controller that (re)starts gets the current sample.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import List, Tuple
+
+FLOAT64_MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
+FLOAT64 = 'std_msgs/msg/Float64'
+STRING = 'std_msgs/msg/String'
+EMPTY = 'std_msgs/msg/Empty'
+CLOCK = 'rosgraph_msgs/msg/Clock'
+
+#: QoS profile names (see tank_msgs_py.ros.qos_profile).
+LATCHED = 'latched'      # reliable, transient local, keep last 1
+STREAM = 'stream'        # reliable, volatile, keep last 50
+LATCHED_STREAM = 'latched_stream'  # reliable, transient local, keep last 50
+CLOCK_QOS = 'clock'      # best effort would drop samples; reliable, keep last 10
+
+#: Control structures in the order of their codes in the conditions message.
+STRUCTURES = ('pi_outlet', 'src', 'src_bias', 'src_tracking', 'mpc')
+SRC_STRUCTURES = STRUCTURES[:4]
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    type: str
+    qos: str
+    publishers: str
+    subscribers: str
+    layout: str
+    units: str
+    description: str
+
+
+def tank_topic(tank: int) -> str:
+    """Demand topic of tank ``tank``'s station (1-based)."""
+    return f'/tank_line/tank_{tank}/demand'
+
+
+CLOCK_TOPIC = '/clock'
+LEVELS = '/tank_line/levels'
+APPLIED_FLOWS = '/tank_line/applied_flows'
+EVENTS = '/tank_line/events'
+CONDITIONS = '/tank_line/conditions'
+STRUCTURE = '/tank_line/structure'
+FLOW_SETPOINTS = '/tank_line/flow_setpoints'
+MPC_DIAGNOSTICS = '/tank_line/mpc/diagnostics'
+MPC_STATUS = '/tank_line/mpc/status'
+CMD_STRUCTURE = '/tank_line/cmd/structure'
+CMD_FLOW_MAX = '/tank_line/cmd/flow_max'
+CMD_TPM_SETPOINT = '/tank_line/cmd/tpm_setpoint'
+CMD_LEVEL_SETPOINT = '/tank_line/cmd/level_setpoint'
+CMD_START = '/tank_line/cmd/start'
+TANK_DEMAND_PATTERN = '/tank_line/tank_<i>/demand'
+
+
+def levels_fields(n: int) -> List[str]:
+    return ['t_s'] + [f'h{i}_m' for i in range(1, n + 1)]
+
+
+def flows_fields(n: int) -> List[str]:
+    return ['t_s'] + [f'q{j}_kg_min' for j in range(n + 1)]
+
+
+def conditions_fields(n: int) -> List[str]:
+    return (['t_s', 'structure_code', 'tpm_setpoint_kg_min']
+            + [f'q{j}_max_kg_min' for j in range(n + 1)]
+            + [f'h{i}_sp_m' for i in range(1, n + 1)])
+
+
+DEMAND_FIELDS = ['t_s', 'outlet_demand_kg_min', 'inlet_demand_kg_min', 'outlet_offer_kg_min',
+                 'v_kg_min', 'p_term_kg_min', 'i_term_kg_min']
+SETPOINT_FIELDS_HEAD = ['t_s', 'first_flow_index']
+MPC_DIAGNOSTIC_FIELDS = ['t_s', 'solve_time_s', 'success', 'iterations', 'cost',
+                         'fallback_used', 'consecutive_failures']
+
+TOPICS: Tuple[Topic, ...] = (
+    Topic(CLOCK_TOPIC, CLOCK, CLOCK_QOS, 'plant', 'all nodes (use_sim_time)',
+          'clock = t_k', 's', 'Simulated time, one tick per sample.'),
+    Topic(LEVELS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant',
+          'stations, mpc, supervisor, recorder', '[t_s, h1..hN]', 'm',
+          'Levels at the sample time t_k.'),
+    Topic(APPLIED_FLOWS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant',
+          'stations, mpc, recorder', '[t_s, q0..qN]', 'kg/min',
+          'Flows delivered over [t_k - dt, t_k) (mean); at t_0 the initial flows.'),
+    Topic(EVENTS, STRING, STREAM, 'plant', 'recorder, people',
+          'JSON {"t_min", "tank", "kind"}', 'min',
+          'Physical limits reached: "overflow" or "dry" (edge-triggered).'),
+    Topic(CONDITIONS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'supervisor',
+          'plant, stations, mpc, recorder',
+          '[t_s, structure_code, tpm_setpoint, q0_max..qN_max, h1_sp..hN_sp]', 'kg/min, m',
+          'Operating conditions in force at t_k (structure_code indexes STRUCTURES).'),
+    Topic(STRUCTURE, STRING, LATCHED, 'supervisor', 'people, tools',
+          'structure name', '-', 'The active control structure (for people; nodes use '
+          'the code in the conditions, which is stamped).'),
+    Topic(TANK_DEMAND_PATTERN, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'station i',
+          'stations i-1 and i+1, recorder',
+          '[t_s, outlet_demand, inlet_demand, outlet_offer, v, p_term, i_term]', 'kg/min',
+          'Station i\'s demands: MV1 on q_i, MV2 on q_{i-1} (q_max = no claim), the outlet '
+          'flow offered to the downstream bias update, and PI telemetry.'),
+    Topic(FLOW_SETPOINTS, FLOAT64_MULTI_ARRAY, STREAM, 'active stations or mpc', 'plant',
+          '[t_s, first_flow_index, q_first, ...]', 'kg/min',
+          'Flow setpoints after the min selectors for flows first..first+n-1 (station 1: '
+          'q0, q1; station i: q_i; mpc: q0..qN).'),
+    Topic(MPC_DIAGNOSTICS, FLOAT64_MULTI_ARRAY, STREAM, 'mpc', 'recorder, people',
+          '[t_s, solve_time_s, success, iterations, cost, fallback_used, '
+          'consecutive_failures]', 's, -', 'Per-sample MPC solver diagnostics.'),
+    Topic(MPC_STATUS, STRING, LATCHED, 'mpc', 'supervisor', '"ok" or "failed: <reason>"', '-',
+          'MPC health: "failed" after too many failed solves in a row; the supervisor '
+          'then switches to its fallback SRC structure.'),
+    Topic(CMD_STRUCTURE, STRING, STREAM, 'people, scripts', 'supervisor', 'structure name',
+          '-', 'Switch the active structure (bumpless) at the next sample.'),
+    Topic(CMD_FLOW_MAX, FLOAT64_MULTI_ARRAY, STREAM, 'people, scripts', 'supervisor',
+          '[flow_index, maximum]', 'kg/min', 'A plug: the maximum of flow q_index (0..N).'),
+    Topic(CMD_TPM_SETPOINT, FLOAT64, STREAM, 'people, scripts', 'supervisor', 'data',
+          'kg/min', 'Throughput setpoint.'),
+    Topic(CMD_LEVEL_SETPOINT, FLOAT64_MULTI_ARRAY, STREAM, 'people, scripts', 'supervisor',
+          '[tank, setpoint]', 'm', 'Level setpoint of tank 1..N.'),
+    Topic(CMD_START, EMPTY, LATCHED, 'start script', 'plant', '-', '-',
+          'Start a plant that was started with autostart:=false.'),
+)
+
+
+def topic_table_markdown() -> str:
+    """The contract as a Markdown table (docs/topics.md)."""
+    lines = ['| topic | type | QoS | publishers | subscribers | layout | units | meaning |',
+             '|---|---|---|---|---|---|---|---|']
+    for t in TOPICS:
+        lines.append(f'| `{t.name}` | `{t.type}` | {t.qos} | {t.publishers} | '
+                     f'{t.subscribers} | `{t.layout}` | {t.units} | {t.description} |')
+    return '\n'.join(lines) + '\n'

@@ -1,0 +1,81 @@
+"""A :class:`RunRecord` from the stamped messages of a run (live topics or a bag).
+
+Row ``k`` takes the levels stamped ``t_k``, the conditions stamped ``t_k`` and the applied
+flows stamped ``t_{k+1}`` (the plant publishes the flows delivered over the interval that
+ends at the stamp). The sample index is ``k = round(t_s / dt_s)`` and ``t_min = k dt_min``,
+the same floats as the in-process simulator's, so records compare exactly.
+"""
+from __future__ import annotations
+
+from typing import Dict, List, Optional, Sequence
+
+from tank_sim.record import RunRecord
+
+
+class RecordAssembler:
+    """Collects levels, applied flows, conditions and events by sample index."""
+
+    def __init__(self, n_tanks: int, dt_s: float):
+        self.n_tanks = n_tanks
+        self.dt_s = dt_s
+        self.levels: Dict[int, List[float]] = {}
+        self.applied: Dict[int, List[float]] = {}
+        self.conditions: Dict[int, tuple] = {}
+        self.events: List[Dict] = []
+        self.diagnostics: Dict[str, Dict[int, float]] = {}
+
+    def index(self, t_s: float) -> int:
+        return int(round(t_s / self.dt_s))
+
+    def add_levels(self, t_s: float, levels: Sequence[float]) -> None:
+        self.levels[self.index(t_s)] = list(levels)
+
+    def add_applied(self, t_s: float, flows: Sequence[float]) -> None:
+        self.applied[self.index(t_s)] = list(flows)
+
+    def add_conditions(self, t_s: float, flow_maxima: Sequence[float], tpm_setpoint: float,
+                       level_setpoints: Sequence[float]) -> None:
+        self.conditions[self.index(t_s)] = (list(flow_maxima), float(tpm_setpoint),
+                                            list(level_setpoints))
+
+    def add_event(self, event: Dict) -> None:
+        self.events.append(dict(event))
+
+    def add_diagnostic(self, name: str, t_s: float, value: float) -> None:
+        self.diagnostics.setdefault(name, {})[self.index(t_s)] = float(value)
+
+    def last_complete_sample(self) -> int:
+        """Largest k such that rows 0..k-1 and the levels at k are all in (0 if none)."""
+        k = 0
+        while (k in self.levels and k in self.conditions and (k + 1) in self.applied):
+            k += 1
+        return k if k in self.levels else max(k - 1, 0)
+
+    def complete(self, steps: int) -> bool:
+        return (all(k in self.levels and k in self.conditions and (k + 1) in self.applied
+                    for k in range(steps)) and steps in self.levels)
+
+    def missing(self, steps: int) -> str:
+        for k in range(steps):
+            for name, table, key in (('levels', self.levels, k),
+                                     ('conditions', self.conditions, k),
+                                     ('applied flows', self.applied, k + 1)):
+                if key not in table:
+                    return f'{name} of sample {key}'
+        return '' if steps in self.levels else f'levels of sample {steps}'
+
+    def build(self, structure: str, scenario: str, steps: Optional[int] = None) -> RunRecord:
+        """The record of samples 0..steps-1 (default: as many as are complete)."""
+        if steps is None:
+            steps = self.last_complete_sample()
+        dt_min = self.dt_s / 60.0
+        record = RunRecord(structure, scenario, self.n_tanks, dt_min)
+        for k in range(steps):
+            maxima, tpm, setpoints = self.conditions[k]
+            record.append(k * dt_min, self.levels[k], self.applied[k + 1], maxima, tpm,
+                          setpoints)
+        record.final_levels = list(self.levels.get(steps, []))
+        record.events = sorted(self.events, key=lambda e: (e['t_min'], e['tank']))
+        record.diagnostics = {name: [values[k] for k in sorted(values) if k < steps]
+                              for name, values in self.diagnostics.items()}
+        return record

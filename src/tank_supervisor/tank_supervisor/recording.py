@@ -1,0 +1,38 @@
+"""Turning the system's topics into a run record: live (start script) or from a bag.
+
+:func:`feed` is the one place that maps a contract topic to the record assembler, so a run
+recorded live and the same run read back from a bag give the same record. Pure apart from
+taking message ``data`` (a list of floats or a string): rclpy is only in the node below.
+"""
+from __future__ import annotations
+
+import json
+
+from tank_msgs_py import codec, contract
+from tank_sim.assemble import RecordAssembler
+
+#: Topics a record is made of (what `run_system.py --record` and analysis need).
+RECORDED_TOPICS = (contract.CLOCK_TOPIC, contract.LEVELS, contract.APPLIED_FLOWS,
+                   contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE,
+                   contract.FLOW_SETPOINTS, contract.MPC_DIAGNOSTICS, contract.MPC_STATUS,
+                   contract.CMD_STRUCTURE, contract.CMD_FLOW_MAX, contract.CMD_TPM_SETPOINT,
+                   contract.CMD_LEVEL_SETPOINT)
+
+
+def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data) -> None:
+    """Add one message of ``topic`` to ``assembler``; raises codec.InvalidMessage if bad."""
+    if topic == contract.LEVELS:
+        assembler.add_levels(*codec.unpack_levels(data, limits))
+    elif topic == contract.APPLIED_FLOWS:
+        assembler.add_applied(*codec.unpack_flows(data, limits))
+    elif topic == contract.CONDITIONS:
+        c = codec.unpack_conditions(data, limits)
+        assembler.add_conditions(c.t_s, c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
+    elif topic == contract.EVENTS:
+        event = json.loads(data)
+        assembler.add_event({'t_min': float(event['t_min']), 'tank': int(event['tank']),
+                             'kind': str(event['kind'])})
+    elif topic == contract.MPC_DIAGNOSTICS:
+        values = list(data)
+        if len(values) == len(contract.MPC_DIAGNOSTIC_FIELDS):
+            assembler.add_diagnostic('mpc_solve_time_s', values[0], values[1])

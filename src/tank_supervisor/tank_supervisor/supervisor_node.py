@@ -1,0 +1,174 @@
+"""Supervisor node: the active structure, the TPM setpoint, scenarios and manual disturbances.
+
+``ros2 run tank_supervisor supervisor_node --ros-args -p scenario:=q3_plug -p structure:=src_bias``
+
+For every sample the plant publishes, it fires the scenario's events due at that time and
+the commands received since the last sample (each validated; a bad one is logged and
+ignored), and publishes the conditions stamped with the sample: flow maxima, TPM setpoint,
+level setpoints and the structure code. The plant and the controllers use exactly those, so
+a scenario plays the same in lockstep as in the in-process simulator.
+
+Switch structure from the command line::
+
+    ros2 topic pub --once /tank_line/cmd/structure std_msgs/msg/String "{data: src_tracking}"
+
+If the MPC reports itself failed (``/tank_line/mpc/status``), the supervisor switches to
+``fallback_structure`` (bumpless: the stations start from the applied flows).
+"""
+from __future__ import annotations
+
+import sys
+
+from rclpy.node import Node
+from rcl_interfaces.msg import ParameterType
+from std_msgs.msg import Float64, Float64MultiArray, String
+
+from tank_msgs_py import codec, contract
+from tank_msgs_py.ros import (array_msg, declare_parameters, Param, ParameterError, run_node,
+                              topic_qos)
+from tank_plant.model import LineParams, Q_NOMINAL_KG_MIN
+from tank_plant.scenario import (Conditions, Event, load_scenario, Scenario, ScenarioError,
+                                 ScenarioPlayer, FLOW_MAX, LEVEL_SETPOINT, STRUCTURE,
+                                 TPM_SETPOINT)
+
+PARAMETERS = (
+    Param('n_tanks', 3, 'Number of tanks N (must match the plant)', (1, 50)),
+    Param('heights_m', [], 'Tank heights [m] for validating level setpoints (empty: default)',
+          (1e-3, 1e3), array_type=ParameterType.PARAMETER_DOUBLE_ARRAY),
+    Param('dt_s', 10.0, 'Sample time [s] (must match the plant)', (0.01, 3600.0)),
+    Param('structure', 'src_bias', 'Control structure at start', choices=contract.STRUCTURES),
+    Param('fallback_structure', 'src_tracking', 'Structure to use when the MPC fails',
+          choices=contract.SRC_STRUCTURES),
+    Param('scenario', '', 'Scenario name or YAML path to play (empty: none)'),
+    Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
+          (0.0, 9000.0)),
+)
+
+
+class SupervisorNode(Node):
+
+    def __init__(self):
+        super().__init__('supervisor')
+        p = declare_parameters(self, PARAMETERS)
+        self.params = LineParams(n_tanks=p['n_tanks'], heights_m=tuple(p['heights_m']) or None)
+        self.limits = codec.LineLimits(p['n_tanks'], self.params.q_max_kg_min,
+                                       self.params.heights_m)
+        self.dt_s = p['dt_s']
+        self.fallback = p['fallback_structure']
+        self.conditions = Conditions.nominal(self.params, p['structure'])
+        self.conditions = Conditions(self.conditions.flow_maxima, p['tpm_setpoint_kg_min'],
+                                     self.conditions.level_setpoints, p['structure'])
+        scenario = Scenario('none', ())
+        if p['scenario']:
+            try:
+                scenario = load_scenario(p['scenario'], self.params)
+                for event in scenario.events:
+                    if event.kind == STRUCTURE:
+                        codec.parse_structure(event.value)
+            except (ScenarioError, codec.InvalidMessage) as exc:
+                raise ParameterError(f'scenario refused: {exc}') from None
+        self.player = ScenarioPlayer(scenario)
+        self.pending = []          # validated commands, applied at the next sample
+        self.last_key = None
+
+        self.pub_conditions = self.create_publisher(Float64MultiArray, contract.CONDITIONS,
+                                                    topic_qos(contract.CONDITIONS))
+        self.pub_structure = self.create_publisher(String, contract.STRUCTURE,
+                                                   topic_qos(contract.STRUCTURE))
+        sub = self.create_subscription
+        sub(Float64MultiArray, contract.LEVELS, self.on_levels, topic_qos(contract.LEVELS))
+        sub(String, contract.CMD_STRUCTURE, self.on_cmd_structure,
+            topic_qos(contract.CMD_STRUCTURE))
+        sub(Float64MultiArray, contract.CMD_FLOW_MAX, self.on_cmd_flow_max,
+            topic_qos(contract.CMD_FLOW_MAX))
+        sub(Float64, contract.CMD_TPM_SETPOINT, self.on_cmd_tpm, topic_qos(contract.CMD_TPM_SETPOINT))
+        sub(Float64MultiArray, contract.CMD_LEVEL_SETPOINT, self.on_cmd_level_setpoint,
+            topic_qos(contract.CMD_LEVEL_SETPOINT))
+        sub(String, contract.MPC_STATUS, self.on_mpc_status, topic_qos(contract.MPC_STATUS))
+        self.pub_structure.publish(String(data=p['structure']))
+        self.get_logger().info(f"supervisor: structure {p['structure']}, scenario "
+                               f"{scenario.name} ({len(scenario.events)} events)")
+
+    # --- commands: validate now, apply at the next sample -----------------------------
+
+    def _queue(self, event: Event, text: str) -> None:
+        self.pending.append(event)
+        self.get_logger().info(f'command accepted: {text} (applies at the next sample)')
+
+    def on_cmd_structure(self, msg: String) -> None:
+        try:
+            name = codec.parse_structure(msg.data)
+        except codec.InvalidMessage as exc:
+            self.get_logger().error(f'ignored {contract.CMD_STRUCTURE}: {exc}')
+            return
+        self._queue(Event(0.0, STRUCTURE, None, name), f'structure {name}')
+
+    def on_cmd_flow_max(self, msg: Float64MultiArray) -> None:
+        try:
+            index, value = codec.parse_cmd_flow_max(msg.data, self.limits)
+        except codec.InvalidMessage as exc:
+            self.get_logger().error(f'ignored: {exc}')
+            return
+        self._queue(Event(0.0, FLOW_MAX, index, value), f'q{index} maximum {value:g} kg/min')
+
+    def on_cmd_tpm(self, msg: Float64) -> None:
+        try:
+            value = codec.parse_cmd_tpm_setpoint(msg.data, self.limits)
+        except codec.InvalidMessage as exc:
+            self.get_logger().error(f'ignored: {exc}')
+            return
+        self._queue(Event(0.0, TPM_SETPOINT, None, value), f'TPM setpoint {value:g} kg/min')
+
+    def on_cmd_level_setpoint(self, msg: Float64MultiArray) -> None:
+        try:
+            tank, value = codec.parse_cmd_level_setpoint(msg.data, self.limits)
+        except codec.InvalidMessage as exc:
+            self.get_logger().error(f'ignored: {exc}')
+            return
+        self._queue(Event(0.0, LEVEL_SETPOINT, tank, value),
+                    f'tank {tank} level setpoint {value:g} m')
+
+    def on_mpc_status(self, msg: String) -> None:
+        if msg.data.startswith('failed') and self.conditions.structure == 'mpc':
+            self.get_logger().error(f'MPC reports "{msg.data}": switching to {self.fallback}')
+            self.pending.append(Event(0.0, STRUCTURE, None, self.fallback))
+
+    # --- per sample -------------------------------------------------------------------
+
+    def on_levels(self, msg: Float64MultiArray) -> None:
+        try:
+            t_s, _levels = codec.unpack_levels(msg.data, self.limits)
+        except codec.InvalidMessage as exc:
+            self.get_logger().error(f'ignored: {exc}')
+            return
+        key = codec.stamp_key(t_s)
+        if self.last_key is not None and key <= self.last_key:
+            return
+        self.last_key = key
+        # The scenario's clock is the sample index, as in the in-process simulator.
+        t_min = round(t_s / self.dt_s) * (self.dt_s / 60.0)
+        before = self.conditions.structure
+        self.conditions, fired = self.player.advance(self.conditions, t_min)
+        for event in fired:
+            self.get_logger().info(f'scenario event at {t_min:g} min: {event.kind} '
+                                   f'{event.target if event.target is not None else ""} '
+                                   f'{event.value}')
+        for event in self.pending:
+            self.conditions = self.conditions.apply(event)
+        self.pending = []
+        c = self.conditions
+        self.pub_conditions.publish(array_msg(
+            codec.pack_conditions(t_s, c.structure, c.tpm_setpoint, c.flow_maxima,
+                                  c.level_setpoints),
+            contract.conditions_fields(self.params.n_tanks)))
+        if c.structure != before:
+            self.get_logger().info(f'structure {before} -> {c.structure} at {t_min:g} min')
+            self.pub_structure.publish(String(data=c.structure))
+
+
+def main(args=None):
+    return run_node(SupervisorNode, args, 'supervisor_node')
+
+
+if __name__ == '__main__':
+    sys.exit(main())
