@@ -91,7 +91,8 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
             try:
                 feed(assembler, limits, topic, msg.data)
             except (codec.InvalidMessage, ValueError, KeyError) as exc:
-                node.get_logger().error(f'recorder ignored {topic}: {exc}')
+                node.get_logger().error(f'recorder ignored {topic}: {exc}',
+                                        throttle_duration_sec=1.0)
         node.create_subscription(msg_type, topic, callback, topic_qos(topic))
     start_pub = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
     try:

@@ -7,12 +7,14 @@
 Writes DIR/timeseries.csv, DIR/metrics.json and DIR/plot.png (tank_sim.outputs).
 """
 import argparse
+import math
 from pathlib import Path
 import sys
 
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, ScenarioError
-from tank_sim.closed_loop import (DEFAULT_DT_MIN, DEFAULT_DURATION_MIN, simulate, STRUCTURES)
+from tank_sim.closed_loop import (check_scenario_structures, DEFAULT_DT_MIN, DEFAULT_DURATION_MIN,
+                                  simulate, STRUCTURES)
 from tank_sim.outputs import write_outputs
 
 
@@ -41,10 +43,15 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.tanks < 1:
         parser.error('--tanks must be at least 1')
+    if not (args.dt > 0 and math.isfinite(args.dt)):
+        parser.error('--dt must be a positive number of seconds')
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        parser.error('--duration must be a positive number of minutes')
     params = LineParams(n_tanks=args.tanks)
     try:
         scenario = load_scenario(args.scenario, params)
-    except ScenarioError as exc:
+        check_scenario_structures(scenario)
+    except (ScenarioError, ValueError) as exc:
         print(f'simulate.py: {exc}', file=sys.stderr)
         return 2
     duration = args.duration or scenario.duration_min or DEFAULT_DURATION_MIN
@@ -56,7 +63,7 @@ def main(argv=None):
         print(f"{scenario.name:>18} {name:>13}: TPM moves after {m['tpm_response_min']} min, "
               f"max |h - h_s| = [{dev}] m, throughput loss {m['throughput_loss_kg']:.0f} kg, "
               f"overflows {len(m['overflow_events'])}")
-    print(f'wrote {args.out}/timeseries.csv, metrics.json, plot.png')
+    print(f'wrote {args.out}/timeseries.csv, metrics.json' + ('' if args.no_plot else ', plot.png'))
     return 0
 
 

@@ -20,11 +20,6 @@ CAP = RHO * AREA                      # kg per metre of level, 50265.5 kg/m
 DT = 10.0 / 60.0                      # 10 s in minutes
 
 
-def bug(reason):
-    """Mark a case that fails because of a bug in src/ (see the reason)."""
-    return pytest.mark.xfail(strict=True, reason='BUG ' + reason)
-
-
 # ----------------------------------------------------------------------------------------
 # Exact integration
 # ----------------------------------------------------------------------------------------
@@ -234,9 +229,7 @@ def test_flows_are_clipped_to_their_maxima():
     dict(n_tanks=2, heights_m=(8.0, math.inf)),
     dict(q_min_kg_min=-1.0), dict(q_min_kg_min=9000.0), dict(q_min_kg_min=9500.0),
     dict(rho_kg_m3=0.0), dict(rho_kg_m3=-1000.0),
-    pytest.param(dict(rho_kg_m3=math.nan), marks=bug(
-        'src/tank_plant/tank_plant/model.py:77: `rho_kg_m3 <= 0` lets NaN through; every '
-        'level then becomes NaN')),
+    pytest.param(dict(rho_kg_m3=math.nan)),
 ])
 def test_line_params_refuse_bad_values(kwargs):
     with pytest.raises(ValueError):
@@ -260,18 +253,10 @@ def test_step_refuses_wrong_number_of_flows(setpoints):
 
 
 @pytest.mark.parametrize('setpoints, dt', [
-    pytest.param([4500.0] * 4, 0.0, marks=bug(
-        'src/tank_plant/tank_plant/model.py:214 (TankLine.step): dt_min is not checked; '
-        'dt = 0 is accepted (and divides by zero once a limit is reached, line 239)')),
-    pytest.param([4500.0] * 4, -1.0, marks=bug(
-        'src/tank_plant/tank_plant/model.py:214 (TankLine.step): a negative dt_min is accepted '
-        'and integrates backwards in time')),
-    pytest.param([4500.0] * 4, math.nan, marks=bug(
-        'src/tank_plant/tank_plant/model.py:214 (TankLine.step): dt_min = NaN is accepted and '
-        'makes the plant time NaN')),
-    pytest.param([math.nan, 4500.0, 4500.0, 4500.0], DT, marks=bug(
-        'src/tank_plant/tank_plant/model.py:208-212 (clip_flows): min/max pass NaN through, '
-        'a NaN setpoint makes the level NaN instead of being refused')),
+    pytest.param([4500.0] * 4, 0.0),
+    pytest.param([4500.0] * 4, -1.0),
+    pytest.param([4500.0] * 4, math.nan),
+    pytest.param([math.nan, 4500.0, 4500.0, 4500.0], DT),
 ])
 def test_step_refuses_bad_sample_time_or_setpoint(setpoints, dt):
     plant = TankLine(LineParams())

@@ -26,10 +26,6 @@ SHIPPED = {
 }
 
 
-def bug(reason):
-    return pytest.mark.xfail(strict=True, reason='BUG ' + reason)
-
-
 def test_the_designed_scenarios_are_shipped():
     missing = set(SHIPPED) - set(available_scenarios())
     assert not missing, f'scenarios named in DESIGN.md are not shipped: {sorted(missing)}'
@@ -131,12 +127,8 @@ def test_malformed_file_is_refused_naming_file_and_entry(tmp_path, case):
 
 
 @pytest.mark.parametrize('text', [
-    pytest.param('events: []\nduraton_min: 100\n', marks=bug(
-        'src/tank_plant/tank_plant/scenario.py:194-206 (parse_scenario): unknown top-level '
-        'fields are silently ignored, so a misspelt duration_min (or evnts) is not refused')),
-    pytest.param('name: x\nevents: []\nevent: [{t_min: 1, kind: tpm_setpoint, value: 1}]\n',
-                 marks=bug('src/tank_plant/tank_plant/scenario.py:194-206: unknown top-level '
-                           'field "event" silently ignored')),
+    pytest.param('events: []\nduraton_min: 100\n'),
+    pytest.param('name: x\nevents: []\nevent: [{t_min: 1, kind: tpm_setpoint, value: 1}]\n'),
 ])
 def test_unknown_top_level_field_is_refused(tmp_path, text):
     path = tmp_path / 'typo.yaml'

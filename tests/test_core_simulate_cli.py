@@ -104,10 +104,6 @@ def test_unknown_structure_is_refused(tmp_path):
     assert proc.returncode != 0 and 'nonsense' in proc.stderr
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'BUG scripts/simulate.py:33-36,42-50: --dt and --duration are not validated like --tanks '
-    '(line 42): --dt 0 crashes with ZeroDivisionError, a negative --dt or --duration runs '
-    'zero samples and reports success'))
 @pytest.mark.parametrize('option', [['--dt', '0'], ['--dt', '-10'], ['--duration', '-5']])
 def test_bad_sample_time_or_duration_is_refused_with_a_message(tmp_path, option):
     proc = simulate('--structure', 'src', '--scenario', 'q3_plug', '--no-plot',

@@ -280,11 +280,6 @@ def test_saturated_output_integrates_when_the_increment_pulls_back_in():
                     err_msg='an increment pulling back in must be integrated')
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'BUG src/tank_src_controllers/tank_src_controllers/pi.py:94-96 (PIController.update): '
-    'the integrator is frozen whenever the *candidate* output would exceed a limit, also when '
-    'the output is still inside the limits; under a constant error the output stalls up to one '
-    'increment short of the limit forever (here at 9 for limit 10) instead of reaching it.'))
 def test_constant_error_drives_the_output_to_its_limit():
     """Integral action: with a persistent error the output must keep moving until it is at
     its limit. By hand: e = 3, increments 1.5 -> u = 7.5, 9, then the limit 10."""

@@ -74,8 +74,8 @@ class LineParams:
                 raise ValueError(f'{name} must be finite and positive, got {values}')
         if not 0.0 <= self.q_min_kg_min < self.q_max_kg_min:
             raise ValueError('need 0 <= q_min_kg_min < q_max_kg_min')
-        if self.rho_kg_m3 <= 0:
-            raise ValueError('rho_kg_m3 must be positive')
+        if not (math.isfinite(self.rho_kg_m3) and self.rho_kg_m3 > 0):
+            raise ValueError(f'rho_kg_m3 must be finite and positive, got {self.rho_kg_m3}')
 
     @property
     def n_flows(self) -> int:
@@ -216,6 +216,10 @@ class TankLine:
         n = self.params.n_tanks
         if len(setpoints_kg_min) != n + 1:
             raise ValueError(f'need {n + 1} flow setpoints, got {len(setpoints_kg_min)}')
+        if not (math.isfinite(dt_min) and dt_min > 0):
+            raise ValueError(f'sample time must be finite and positive, got {dt_min} min')
+        if not all(math.isfinite(q) for q in setpoints_kg_min):
+            raise ValueError(f'flow setpoints must be finite, got {list(setpoints_kg_min)}')
         q = self.clip_flows(setpoints_kg_min)
         caps, heights, levels = self._caps, self.params.heights_m, self.levels_m
         # Fast path: no tank reaches a limit during the sample, the update is the exact

@@ -194,6 +194,10 @@ def load_scenario(name_or_path: str, params: LineParams) -> Scenario:
 def parse_scenario(data, params: LineParams, source: str = '<scenario>') -> Scenario:
     if not isinstance(data, dict) or not isinstance(data.get('events'), list):
         raise ScenarioError(f'{source}: a scenario is a mapping with a list of events')
+    unknown = set(data) - {'name', 'description', 'duration_min', 'events'}
+    if unknown:
+        raise ScenarioError(f'{source}: unknown field(s) {sorted(unknown)} (expected name, '
+                            f'description, duration_min, events)')
     events = [parse_event(entry, params, f'{source}: event {k} ({entry!r})')
               for k, entry in enumerate(data['events'])]
     duration = data.get('duration_min')

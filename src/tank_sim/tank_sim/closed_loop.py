@@ -30,6 +30,17 @@ def check_structure(name: str) -> str:
     return name
 
 
+def check_scenario_structures(scenario: Scenario) -> None:
+    """Refuse a scenario whose structure events name an unknown structure."""
+    for event in scenario.events:
+        if event.kind == 'structure':
+            try:
+                check_structure(event.value)
+            except ValueError as exc:
+                raise ValueError(f'{scenario.source}: event at {event.t_min:g} min: {exc}') \
+                    from None
+
+
 class LineControl:
     """The control of the whole line: SRC stations and, when asked for, the MPC.
 
@@ -83,6 +94,7 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
              initial_levels: Optional[Sequence[float]] = None,
              initial_flows: Optional[Sequence[float]] = None, mpc_settings=None) -> RunRecord:
     """Run ``structure`` on ``scenario`` for ``duration_min`` minutes and record it."""
+    check_scenario_structures(scenario)
     plant = TankLine(params, initial_levels)
     applied = list(initial_flows) if initial_flows is not None else params.nominal_flows()
     control = LineControl(params, structure, dt_min, applied, mpc_settings)

@@ -9,8 +9,8 @@ The controller is in parallel (ideal) form, error ``e = r - y``, time in minutes
 discretised with backward Euler over the sample ``dt``: ``I_k = I_{k-1} + K_c dt/tau_I e_k``.
 
 * **Anti-windup by conditional integration** (report section 3.3: "stopping the integral
-  action"): when the output is at a limit and the new integral increment would push it
-  further out, the integrator keeps its value.
+  action"): the integral increment is taken only as far as it brings the output to its
+  limit; beyond it the integrator keeps its value.
 * **Tracking / external reset feedback** (:meth:`PIController.track`): the integrator is set
   so that the output for the last error equals the value actually applied downstream
   (``I = u_applied - K_c e_{k-1}``). The next update then moves from the applied value by the
@@ -91,8 +91,13 @@ class PIController:
         integral = self.integral + increment
         u = self.kc * error + integral
         low, high = self._limits
-        if (u > high and increment > 0.0) or (u < low and increment < 0.0):
-            integral = self.integral  # conditional integration: do not wind further out
+        # Conditional integration: integrate up to the limit, never beyond it (and never
+        # undo integral that was already there: only the new increment is held back).
+        if u > high and increment > 0.0:
+            integral = max(self.integral, high - self.kc * error)
+            u = self.kc * error + integral
+        elif u < low and increment < 0.0:
+            integral = min(self.integral, low - self.kc * error)
             u = self.kc * error + integral
         self.integral = integral
         self.last_error = error

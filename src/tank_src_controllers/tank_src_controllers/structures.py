@@ -59,7 +59,9 @@ Structures (names as in DESIGN.md):
 
 Every station keeps all four laws; the active one drives, the others are seeded from the
 applied flows when they become active (bumpless switching; tracking is memoryless, so
-seeding at the switch equals tracking all along).
+seeding at the switch equals tracking all along). Seeding lasts two samples because the
+bias of ``src_bias`` is the upstream's outlet demand of the previous sample: on the first
+sample after a switch it still comes from the old law.
 """
 from __future__ import annotations
 
@@ -85,6 +87,8 @@ TAU_C_MIN = 3.0
 THETA_MIN = 0.0
 
 INF = math.inf
+#: Samples a newly active law is seeded from the applied flows (bumpless transfer).
+SEED_SAMPLES = 2
 #: Flows closer than this are taken as equal when deciding which MV acts [kg/min].
 FLOW_TOLERANCE_KG_MIN = 1e-6
 
@@ -269,7 +273,7 @@ class TankStation:
             pi = PIController(self.design.kc, self.tau_i_min, setpoint, v_limits)
             self.laws[name] = _SplitRangeLaw(name, pi, block)
         self.active = structure
-        self._seeded = False
+        self._seed_samples = SEED_SAMPLES
 
     @property
     def law(self) -> _Law:
@@ -280,21 +284,23 @@ class TankStation:
         check_structure(structure)
         if structure != self.active:
             self.active = structure
-            self._seeded = False
+            self._seed_samples = SEED_SAMPLES
 
     def reseed(self) -> None:
         """Seed the active law from the applied flows at the next step (after the MPC)."""
-        self._seeded = False
+        self._seed_samples = SEED_SAMPLES
 
     def step(self, inputs: StationInputs, dt_min: float) -> StationOutput:
         """One sample of the active law: demands, selected setpoints, telemetry."""
         law = self.law
         law.pi.setpoint = inputs.level_setpoint_m
-        if not self._seeded:
+        if self._seed_samples:
             # Seeding with the current error as the last one: the first move of the new law
-            # is its integral increment only, no proportional kick.
+            # is its integral increment only, no proportional kick. It is done on the first
+            # two samples: on the first, the upstream offer still comes from the previous
+            # law (the upstream computes after us); on the second it is the new law's.
             law.seed(inputs, inputs.level_setpoint_m - inputs.level_m)
-            self._seeded = True
+            self._seed_samples -= 1
         mv1, mv2, v = law.compute(inputs, dt_min)
         # "No claim" goes on the wire as the line's maximum flow: finite, and as a selector
         # input it changes nothing (every flow is at most q_max).

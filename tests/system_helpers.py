@@ -1,0 +1,53 @@
+"""Helpers for the system tests: run the scripts, start nodes, compare records.
+
+Each test process has its own ROS_DOMAIN_ID (ros2_lite.api.domain) and localhost-only
+discovery; every process started here is stopped with SIGTERM by PID in a finally.
+"""
+from pathlib import Path
+import subprocess
+import sys
+
+import numpy as np
+from ros2_lite.api.ament import command_for, resolve_executable, ros_environment
+from ros2_lite.api.domain import unique_domain_id
+from ros2_lite.api.processes import ManagedProcess
+
+from tank_sim.record import RunRecord
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTS = ROOT / 'scripts'
+
+
+def env():
+    return ros_environment(unique_domain_id())
+
+
+def run_script(name, *args, timeout_s=600, check=True):
+    """Run scripts/<name> with this interpreter in the test's domain; return the result."""
+    result = subprocess.run([sys.executable, str(SCRIPTS / name), *map(str, args)],
+                            env=env(), capture_output=True, text=True, timeout=timeout_s)
+    if check and result.returncode != 0:
+        raise AssertionError(f'{name} {args} failed ({result.returncode}):\n'
+                             f'{result.stdout}\n{result.stderr}')
+    return result
+
+
+def node_process(name, package, executable, parameters, log_dir, extra=()):
+    """A ManagedProcess for `ros2 run package executable --ros-args -p ...`."""
+    cmd = command_for(resolve_executable(package, executable)) + ['--ros-args']
+    for key, value in parameters.items():
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        cmd += ['-p', f'{key}:={text}']
+    cmd += list(extra)
+    return ManagedProcess(name, cmd, env(), Path(log_dir) / f'{name}.log')
+
+
+def read_record(path):
+    return RunRecord.read_csv(Path(path))
+
+
+def assert_records_equal(a, b, atol=1e-9, what=''):
+    assert len(a) == len(b), f'{what}: {len(a)} rows vs {len(b)}'
+    for name in ('t_min', 'levels', 'flows', 'flow_maxima', 'tpm_setpoint', 'level_setpoints'):
+        np.testing.assert_allclose(np.array(getattr(a, name)), np.array(getattr(b, name)),
+                                   rtol=0, atol=atol, err_msg=f'{what}: column {name}')
