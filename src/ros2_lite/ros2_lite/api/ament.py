@@ -1,0 +1,123 @@
+"""Ament index look-ups and the environment that ROS processes need.
+
+The resolution follows ament_index / ros2run: a package is installed in the first prefix of
+``AMENT_PREFIX_PATH`` that holds ``share/ament_index/resource_index/packages/<package>``, and its
+executables are the executable files under ``<prefix>/lib/<package>``.
+
+In the project's venv ``AMENT_PREFIX_PATH`` is not set (the ROS wheels install into the venv, so
+the venv is the one prefix): every function here defaults it to ``sys.prefix``.
+"""
+import os
+import sys
+
+AMENT_PREFIX_PATH = 'AMENT_PREFIX_PATH'
+_PACKAGES_MARKER_DIR = os.path.join('share', 'ament_index', 'resource_index', 'packages')
+
+# The ros_wheels_bootstrapper .pth re-execs Python once to set LD_LIBRARY_PATH and marks that
+# with this variable; a child must inherit both variables or neither (DESIGN.md).
+_BOOTSTRAP_MARK = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'
+_LIBRARY_PATH = 'LD_LIBRARY_PATH'
+
+
+def prefix_paths(env=None) -> list[str]:
+    """Return the install prefixes to search, in order (``AMENT_PREFIX_PATH`` or sys.prefix)."""
+    value = (os.environ if env is None else env).get(AMENT_PREFIX_PATH, '')
+    paths = [path for path in value.split(os.pathsep) if path]
+    return paths or [sys.prefix]
+
+
+def package_prefix(package: str, env=None) -> str:
+    """Return the prefix in which ``package`` is installed.
+
+    :raises LookupError: with ros2cli's message when no prefix marks the package.
+    """
+    for prefix in prefix_paths(env):
+        if os.path.isfile(os.path.join(prefix, _PACKAGES_MARKER_DIR, package)):
+            return prefix
+    raise LookupError(f"Package '{package}' not found")
+
+
+def package_share_directory(package: str, env=None) -> str:
+    """Return ``<prefix>/share/<package>`` (interface files, package.xml) of a package."""
+    return os.path.join(package_prefix(package, env), 'share', package)
+
+
+def executable_paths(package: str, env=None) -> list[str]:
+    """Return every executable file under ``<prefix>/lib/<package>`` (ros2pkg's definition)."""
+    lib_dir = os.path.join(package_prefix(package, env), 'lib', package)
+    paths = []
+    for dirpath, dirnames, filenames in os.walk(lib_dir):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith('.'))
+        for filename in sorted(filenames):
+            path = os.path.join(dirpath, filename)
+            if os.access(path, os.X_OK):
+                paths.append(path)
+    return paths
+
+
+def resolve_executable(package: str, executable: str, env=None) -> str:
+    """Return the path of ``executable`` of ``package``, as ``ros2 run`` finds it.
+
+    :raises LookupError: "Package 'x' not found", "No executable found" or
+        "Multiple executables found: ..." (ros2cli's wording).
+    """
+    matches = [p for p in executable_paths(package, env) if os.path.basename(p) == executable]
+    if not matches:
+        raise LookupError('No executable found')
+    if len(matches) > 1:
+        raise LookupError('Multiple executables found:' + ''.join(f'\n- {p}' for p in matches))
+    return matches[0]
+
+
+def _is_python_script(path: str) -> bool:
+    if path.endswith('.py'):
+        return True
+    try:
+        with open(path, 'rb') as script:
+            first_line = script.readline(256)
+    except OSError:
+        return False
+    return first_line.startswith(b'#!') and b'python' in first_line
+
+
+def command_for(path: str) -> list[str]:
+    """Return the argv that runs the executable at ``path``.
+
+    Python scripts are run with ``sys.executable``: their ``#!/usr/bin/env python3`` would pick
+    whatever python3 is first on PATH, which need not be the venv's interpreter with rclpy.
+    """
+    return [sys.executable, path] if _is_python_script(path) else [path]
+
+
+def with_ament_prefix_path(env: dict) -> dict:
+    """Return a copy of ``env`` with ``AMENT_PREFIX_PATH`` defaulted to sys.prefix.
+
+    ament_index_python raises when the variable is unset, so every child gets it.
+    """
+    env = dict(env)
+    if not env.get(AMENT_PREFIX_PATH):
+        env[AMENT_PREFIX_PATH] = sys.prefix
+    return env
+
+
+def ros_environment(
+    domain_id: int | None = None, localhost_only: bool = True, base: dict | None = None
+) -> dict:
+    """Return a copy of the environment (or of ``base``) ready for a ROS child process.
+
+    ``AMENT_PREFIX_PATH`` is defaulted, ``ROS_DOMAIN_ID`` set when ``domain_id`` is given,
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` when ``localhost_only`` (so parallel runs on one
+    machine do not talk to the network), and ``PYTHONUNBUFFERED=1`` so that a child's output
+    reaches its log as it is printed (the tests and the start script wait for ready lines).
+    """
+    env = with_ament_prefix_path(os.environ if base is None else base)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(int(domain_id))
+    if localhost_only:
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    # Half of the bootstrap pair would make the child skip the re-exec with a wrong library
+    # path: drop the mark, and the child's bootstrapper recomputes LD_LIBRARY_PATH itself.
+    if (_BOOTSTRAP_MARK in env) != (_LIBRARY_PATH in env):
+        env.pop(_BOOTSTRAP_MARK, None)
+    return env

@@ -1,0 +1,84 @@
+"""Deadline loops: wait for a condition, for graph discovery, for matching endpoints.
+
+Discovery usually takes ~50 ms here but has outliers of seconds, so nothing waits a fixed time:
+every wait polls a condition until it holds or a deadline passes.
+"""
+import time
+
+
+def wait_for(predicate, timeout_s: float, poll_s: float = 0.01):
+    """Call ``predicate()`` until it returns a truthy value or ``timeout_s`` has passed.
+
+    Returns that truthy value, or the last (falsy) value on timeout, so that
+    ``assert wait_for(...)`` reads naturally and a found object can be used directly.
+    The predicate is always called at least once, and once more at the deadline.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        result = predicate()
+        if result:
+            return result
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return result
+        time.sleep(min(poll_s, remaining))
+
+
+def spin_for(node, timeout_s: float):
+    """Process the node's work for up to ``timeout_s``, or sleep if another executor owns it.
+
+    Spinning a node that an executor in another thread spins would steal it from that executor,
+    so such a node is left alone: its graph counts are updated by the middleware anyway.
+    Raises ``ExternalShutdownException`` once the context is shut down (SIGINT / SIGTERM), so a
+    wait is interrupted by Ctrl+C.
+    """
+    if node.executor is None:
+        import rclpy  # imported here so that processes/wait_for stay usable without rclpy
+        rclpy.spin_once(node, timeout_sec=timeout_s)
+    else:
+        time.sleep(timeout_s)
+
+
+def _wait_for_count(node, count_fn, count: int, timeout_s: float, poll_s: float) -> bool:
+    def enough():
+        spin_for(node, poll_s)
+        return count_fn() >= count
+    return bool(wait_for(enough, timeout_s, poll_s=0.0))
+
+
+def wait_for_publishers(node, topic: str, count: int, timeout_s: float,
+                        poll_s: float = 0.01) -> bool:
+    """Spin ``node`` until ``topic`` has at least ``count`` publishers; False on timeout."""
+    return _wait_for_count(node, lambda: node.count_publishers(topic), count, timeout_s, poll_s)
+
+
+def wait_for_subscribers(node, topic: str, count: int, timeout_s: float,
+                         poll_s: float = 0.01) -> bool:
+    """Spin ``node`` until ``topic`` has at least ``count`` subscribers; False on timeout."""
+    return _wait_for_count(node, lambda: node.count_subscribers(topic), count, timeout_s, poll_s)
+
+
+def topic_types(node, topic: str) -> list[str]:
+    """Return the types the graph currently knows for the fully qualified ``topic``."""
+    for name, types in node.get_topic_names_and_types():
+        if name == topic:
+            return list(types)
+    return []
+
+
+def wait_for_topic(node, topic: str, timeout_s: float, poll_s: float = 0.01) -> list[str]:
+    """Spin ``node`` until ``topic`` appears in the graph; return its types ([] on timeout)."""
+    def types():
+        spin_for(node, poll_s)
+        return topic_types(node, topic)
+    return wait_for(types, timeout_s, poll_s=0.0)
+
+
+def fully_qualified_node_names(names_and_namespaces, include_hidden: bool = False) -> list[str]:
+    """Return sorted ``/namespace/name`` strings of ``(name, namespace)`` pairs.
+
+    Names starting with '_' are hidden (as are the CLI's own nodes) unless ``include_hidden``.
+    """
+    return sorted(
+        namespace.rstrip('/') + '/' + name for name, namespace in names_and_namespaces
+        if include_hidden or not name.startswith('_'))
