@@ -26,6 +26,7 @@ Conventions
 from __future__ import annotations
 
 from dataclasses import dataclass
+import re
 from typing import List, Tuple
 
 FLOAT64_MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
@@ -60,6 +61,11 @@ class Topic:
 def tank_topic(tank: int) -> str:
     """Demand topic of tank ``tank``'s station (1-based)."""
     return f'/tank_line/tank_{tank}/demand'
+
+
+def is_tank_topic(name: str) -> bool:
+    """Whether ``name`` is a station's demand topic (TANK_DEMAND_PATTERN)."""
+    return re.fullmatch(r'/tank_line/tank_[1-9]\d*/demand', name) is not None
 
 
 CLOCK_TOPIC = '/clock'

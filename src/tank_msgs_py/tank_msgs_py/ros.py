@@ -41,7 +41,7 @@ def topic_qos(topic_name: str) -> QoSProfile:
     for topic in contract.TOPICS:
         if topic.name == topic_name:
             return qos_profile(topic.qos)
-    if topic_name.startswith('/tank_line/tank_') and topic_name.endswith('/demand'):
+    if contract.is_tank_topic(topic_name):
         return topic_qos(contract.TANK_DEMAND_PATTERN)
     raise KeyError(f'{topic_name} is not in the topic contract')
 

@@ -19,6 +19,7 @@ import json
 import sys
 import time
 
+from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterType
 from rosgraph_msgs.msg import Clock
@@ -98,10 +99,13 @@ class PlantNode(Node):
                                  topic_qos(contract.FLOW_SETPOINTS))
         self.create_subscription(Empty, contract.CMD_START, lambda _msg: self.start(),
                                  topic_qos(contract.CMD_START))
-        if self.mode == 'realtime':
-            self.create_timer(self.dt_s / p['speed'], self.on_realtime_tick)
-        else:
-            self.create_timer(min(0.05, self.timeout_s / 4), self.on_watchdog)
+        # Wall-clock timers: with use_sim_time the node's clock is the /clock we publish,
+        # which only moves when we step.
+        self.wall_clock = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.period_s = self.dt_s / p['speed']
+        if self.mode == 'lockstep':
+            self.create_timer(min(0.05, self.timeout_s / 4), self.on_watchdog,
+                              clock=self.wall_clock)
         self.get_logger().info(
             f'plant: {n} tanks, dt {self.dt_s:g} s, {self.mode}'
             + (f' x{p["speed"]:g}' if self.mode == 'realtime' else '')
@@ -120,6 +124,9 @@ class PlantNode(Node):
     def start(self) -> None:
         if not self.started:
             self.started = True
+            if self.mode == 'realtime':
+                # Created at the start, so the first step comes one period after sample 0.
+                self.create_timer(self.period_s, self.on_realtime_tick, clock=self.wall_clock)
             self.publish_sample()
 
     def publish_sample(self) -> None:

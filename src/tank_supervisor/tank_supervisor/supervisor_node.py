@@ -70,6 +70,7 @@ class SupervisorNode(Node):
         self.player = ScenarioPlayer(scenario)
         self.pending = []          # validated commands, applied at the next sample
         self.last_key = None
+        self.last_t_s = None
 
         self.pub_conditions = self.create_publisher(Float64MultiArray, contract.CONDITIONS,
                                                     topic_qos(contract.CONDITIONS))
@@ -81,7 +82,8 @@ class SupervisorNode(Node):
             topic_qos(contract.CMD_STRUCTURE))
         sub(Float64MultiArray, contract.CMD_FLOW_MAX, self.on_cmd_flow_max,
             topic_qos(contract.CMD_FLOW_MAX))
-        sub(Float64, contract.CMD_TPM_SETPOINT, self.on_cmd_tpm, topic_qos(contract.CMD_TPM_SETPOINT))
+        sub(Float64, contract.CMD_TPM_SETPOINT, self.on_cmd_tpm,
+            topic_qos(contract.CMD_TPM_SETPOINT))
         sub(Float64MultiArray, contract.CMD_LEVEL_SETPOINT, self.on_cmd_level_setpoint,
             topic_qos(contract.CMD_LEVEL_SETPOINT))
         sub(String, contract.MPC_STATUS, self.on_mpc_status, topic_qos(contract.MPC_STATUS))
@@ -93,7 +95,9 @@ class SupervisorNode(Node):
 
     def _queue(self, event: Event, text: str) -> None:
         self.pending.append(event)
-        self.get_logger().info(f'command accepted: {text} (applies at the next sample)')
+        last = 'none yet' if self.last_t_s is None else f't = {self.last_t_s:g} s'
+        self.get_logger().info(f'command accepted: {text} (last sample {last}; applies at the '
+                               f'next sample)')
 
     def on_cmd_structure(self, msg: String) -> None:
         try:
@@ -145,6 +149,7 @@ class SupervisorNode(Node):
         if self.last_key is not None and key <= self.last_key:
             return
         self.last_key = key
+        self.last_t_s = t_s
         # The scenario's clock is the sample index, as in the in-process simulator.
         t_min = round(t_s / self.dt_s) * (self.dt_s / 60.0)
         before = self.conditions.structure
@@ -155,6 +160,8 @@ class SupervisorNode(Node):
                                    f'{event.value}')
         for event in self.pending:
             self.conditions = self.conditions.apply(event)
+        if self.pending:
+            self.get_logger().info(f'applied {len(self.pending)} command(s) at t = {t_s:g} s')
         self.pending = []
         c = self.conditions
         self.pub_conditions.publish(array_msg(
