@@ -28,7 +28,7 @@ from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
 from tank_sim.closed_loop import DEFAULT_DURATION_MIN, STRUCTURES
 from tank_sim.assemble import RecordAssembler
 from tank_sim.outputs import write_outputs
-from tank_supervisor.recording import feed
+from tank_supervisor.recording import feed, RECORDED_TOPICS
 
 READY_TIMEOUT_S = 60.0
 
@@ -61,6 +61,21 @@ def ros_args(parameters):
         text = str(value).lower() if isinstance(value, bool) else str(value)
         out += ['-p', f'{key}:={text}']
     return out
+
+
+def recorder_process(structure, args, bag_dir, log_dir, env):
+    """`ros2 bag record` of every system topic, and the topics it must be subscribed to."""
+    topics = list(RECORDED_TOPICS) + [contract.tank_topic(i) for i in range(1, args.tanks + 1)]
+    ros2 = str(Path(sys.executable).parent / 'ros2')
+    cmd = [ros2, 'bag', 'record', '-o', str(bag_dir), '-s', args.storage] + topics
+    # Topics with a publisher from the start; command topics get one only when used.
+    needed = [contract.CLOCK_TOPIC, contract.LEVELS, contract.APPLIED_FLOWS,
+              contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE, contract.FLOW_SETPOINTS]
+    if structure == 'mpc':
+        needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS]
+    else:
+        needed += [contract.tank_topic(i) for i in range(1, args.tanks + 1)]
+    return ManagedProcess('bag_record', cmd, env, log_dir / f'{structure}_bag_record.log'), needed
 
 
 def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
@@ -107,11 +122,24 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                 missing = expected - set(node.get_node_names())
                 raise SystemError_(f'nodes not up within {READY_TIMEOUT_S:g} s: '
                                    f'{", ".join(sorted(missing))}')
+        if args.record:
+            bag_dir = args.record / structure if len(args.structures) > 1 else args.record
+            bag_dir.parent.mkdir(parents=True, exist_ok=True)
+            recorder, needed = recorder_process(structure, args, bag_dir, log_dir, env)
+            processes.insert(0, recorder.start())
+            deadline = time.monotonic() + READY_TIMEOUT_S
+            while not all(f"Subscribed to topic '{t}'" in recorder.output() for t in needed):
+                rclpy.spin_once(node, timeout_sec=0.05)
+                check_processes(processes)
+                if time.monotonic() > deadline:
+                    raise SystemError_(f'bag recorder not subscribed within {READY_TIMEOUT_S:g}'
+                                       f' s:\n{recorder.output()[-2000:]}')
         start_pub.publish(Empty())
         wall_start = time.monotonic()
         last_report = wall_start
-        wall_limit = args.timeout or (60.0 + (args.duration * 60.0 / args.speed
-                                              if args.realtime else 20.0 * args.duration))
+        # Real time: the run's own length; lockstep: far more than it ever takes.
+        run_s = args.duration * 60.0 / args.speed if args.realtime else 20.0 * args.duration
+        wall_limit = args.timeout or 60.0 + run_s
         while not assembler.complete(steps):
             rclpy.spin_once(node, timeout_sec=0.05)
             check_processes(processes)
@@ -126,6 +154,10 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                                    f'{assembler.missing(steps)}')
         wall = time.monotonic() - wall_start
     finally:
+        # The recorder first (processes[0] when recording), so it finalises a complete bag
+        # while the nodes are still up; then every node.
+        if args.record and processes and processes[0].name == 'bag_record':
+            processes[0].stop(timeout_s=30.0)
         codes = stop_all(processes)
         node.destroy_node()
     failed = [(p.name, c) for p, c in zip(processes, codes) if c not in (0, None, -15)]
@@ -162,10 +194,15 @@ def main(argv=None):
                         help='wall seconds the plant waits for a sample\'s answers')
     parser.add_argument('--timeout', type=float, default=None,
                         help='wall seconds for a whole run (default: from the duration)')
+    parser.add_argument('--record', type=Path, default=None,
+                        help='record every system topic to this rosbag2 directory '
+                             '(DIR/<structure> with --compare)')
+    parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     parser.add_argument('--no-plot', action='store_true')
     args = parser.parse_args(argv)
     structures = [args.structure] + [s for s in args.compare.split(',')
                                      if s and s != args.structure]
+    args.structures = structures
     for s in structures:
         if s not in STRUCTURES:
             parser.error(f"unknown structure '{s}' (choose from {', '.join(STRUCTURES)})")
@@ -207,7 +244,8 @@ def main(argv=None):
         dev = ', '.join(f'{d:.4f}' for d in m['max_abs_level_dev_m'])
         print(f"{scenario.name:>18} {name:>13}: TPM moves after {m['tpm_response_min']} min, "
               f"max |h - h_s| = [{dev}] m, throughput loss {m['throughput_loss_kg']:.0f} kg")
-    print(f'wrote {args.out}/timeseries.csv, metrics.json' + ('' if args.no_plot else ', plot.png'))
+    written = 'timeseries.csv, metrics.json' + ('' if args.no_plot else ', plot.png')
+    print(f'wrote {written} in {args.out}')
     return 0
 
 

@@ -63,7 +63,8 @@ def main(argv=None):
         print(f"{scenario.name:>18} {name:>13}: TPM moves after {m['tpm_response_min']} min, "
               f"max |h - h_s| = [{dev}] m, throughput loss {m['throughput_loss_kg']:.0f} kg, "
               f"overflows {len(m['overflow_events'])}")
-    print(f'wrote {args.out}/timeseries.csv, metrics.json' + ('' if args.no_plot else ', plot.png'))
+    written = 'timeseries.csv, metrics.json' + ('' if args.no_plot else ', plot.png')
+    print(f'wrote {written} in {args.out}')
     return 0
 
 

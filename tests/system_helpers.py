@@ -51,3 +51,45 @@ def assert_records_equal(a, b, atol=1e-9, what=''):
     for name in ('t_min', 'levels', 'flows', 'flow_maxima', 'tpm_setpoint', 'level_setpoints'):
         np.testing.assert_allclose(np.array(getattr(a, name)), np.array(getattr(b, name)),
                                    rtol=0, atol=atol, err_msg=f'{what}: column {name}')
+
+
+class LevelsWatcher:
+    """A node in this test process's domain that follows the plant's sample stamps."""
+
+    def __init__(self):
+        import os
+
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import Float64MultiArray
+
+        from tank_msgs_py import contract
+        from tank_msgs_py.ros import topic_qos
+
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self._rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=unique_domain_id())
+        self.node = rclpy.create_node('levels_watcher', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.stamps = []
+        self.node.create_subscription(Float64MultiArray, contract.LEVELS,
+                                      lambda msg: self.stamps.append(msg.data[0]),
+                                      topic_qos(contract.LEVELS))
+
+    def wait_until(self, t_s, timeout_s, proc=None):
+        """Spin until a levels sample at or after ``t_s`` arrived (False on timeout/exit)."""
+        import time
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and (proc is None or proc.poll() is None):
+            if self.stamps and max(self.stamps) >= t_s:
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(self.stamps) and max(self.stamps) >= t_s
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)

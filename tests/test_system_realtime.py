@@ -5,19 +5,15 @@ plant applies those conditions to that very sample).
 Pacing to the wall clock is measured by scripts/bench_system.py (speed is for benchmarks,
 not tests).
 """
-import os
 import re
 import subprocess
 import sys
 import time
 
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float64MultiArray
 
 from ros2_lite.api.domain import unique_domain_id
-from system_helpers import env, read_record, SCRIPTS
+from system_helpers import env, LevelsWatcher, read_record, SCRIPTS
 from tank_msgs_py import contract
 from tank_msgs_py.ros import topic_qos
 
@@ -25,17 +21,9 @@ DT_S = 10.0
 
 
 def test_plug_published_while_running_applies_at_the_next_sample(tmp_path):
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    context = Context()
-    rclpy.init(context=context, domain_id=unique_domain_id())
-    node = rclpy.create_node('plug_injector', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    seen = []
-    node.create_subscription(Float64MultiArray, contract.LEVELS,
-                             lambda msg: seen.append(msg.data[0]), topic_qos(contract.LEVELS))
-    plug = node.create_publisher(Float64MultiArray, contract.CMD_FLOW_MAX,
-                                 topic_qos(contract.CMD_FLOW_MAX))
+    watcher = LevelsWatcher()
+    plug = watcher.node.create_publisher(Float64MultiArray, contract.CMD_FLOW_MAX,
+                                         topic_qos(contract.CMD_FLOW_MAX))
     out = tmp_path / 'run'
     with open(tmp_path / 'console.txt', 'w') as console:
         proc = subprocess.Popen(
@@ -44,22 +32,18 @@ def test_plug_published_while_running_applies_at_the_next_sample(tmp_path):
              '--out', str(out), '--no-plot', '--domain-id', str(unique_domain_id())],
             env=env(), stdout=console, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 60
         # Publish once, after the run has passed 60 s of simulated time.
-        while not (seen and max(seen) >= 60.0) and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.02)
-        assert seen, 'no levels received from the running system'
+        assert watcher.wait_until(60.0, timeout_s=60, proc=proc), 'no levels from the system'
+        deadline = time.monotonic() + 30
         while plug.get_subscription_count() == 0 and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.02)
+            watcher.executor.spin_once(timeout_sec=0.02)
         plug.publish(Float64MultiArray(data=[1.0, 3000.0]))
         assert proc.wait(timeout=120) == 0, (tmp_path / 'console.txt').read_text()
     finally:
         if proc.poll() is None:
             proc.terminate()
             proc.wait(timeout=30)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        watcher.close()
     log = (out / 'logs' / 'src_tracking_supervisor.log').read_text()
     accepted = re.search(r'command accepted: q1 maximum 3000 kg/min \(last sample t = ([\d.]+) s',
                          log)

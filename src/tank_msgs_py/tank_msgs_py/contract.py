@@ -18,10 +18,11 @@ Conventions
   deterministic.
 * Command topics (``/tank_line/cmd/...``) are for people and scripts: no stamp; the
   supervisor validates them and applies them at the next sample.
-* QoS: everything reliable. Setpoints, limits, conditions and the active structure are
-  transient-local (depth 1) so a late joiner gets the value in force; sample streams keep
-  the last 50 samples (reliable, volatile) except the plant's levels and applied flows,
-  which are transient-local too so that a controller that (re)starts gets the current sample.
+* QoS: everything reliable. The active structure, the MPC status and the start command
+  are transient-local with depth 1, so a late joiner gets the value in force. Sample streams
+  keep the last 1000 samples (so that a recorder that lags never loses one); the stamped
+  streams the controllers need (levels, applied flows, conditions, demands) are
+  transient-local too, so that a node that (re)starts gets the current sample.
 """
 from __future__ import annotations
 
@@ -37,9 +38,9 @@ CLOCK = 'rosgraph_msgs/msg/Clock'
 
 #: QoS profile names (see tank_msgs_py.ros.qos_profile).
 LATCHED = 'latched'      # reliable, transient local, keep last 1
-STREAM = 'stream'        # reliable, volatile, keep last 50
-LATCHED_STREAM = 'latched_stream'  # reliable, transient local, keep last 50
-CLOCK_QOS = 'clock'      # best effort would drop samples; reliable, keep last 10
+STREAM = 'stream'        # reliable, volatile, keep last 1000
+LATCHED_STREAM = 'latched_stream'  # reliable, transient local, keep last 1000
+CLOCK_QOS = 'clock'      # reliable (best effort would drop ticks), volatile, keep last 1000
 
 #: Control structures in the order of their codes in the conditions message.
 STRUCTURES = ('pi_outlet', 'src', 'src_bias', 'src_tracking', 'mpc')

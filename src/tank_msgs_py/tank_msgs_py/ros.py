@@ -27,8 +27,11 @@ from tank_msgs_py import contract
 
 def qos_profile(name: str) -> QoSProfile:
     """QoS of a contract profile name (see contract.py's conventions)."""
-    depth = {contract.LATCHED: 1, contract.STREAM: 50, contract.LATCHED_STREAM: 50,
-             contract.CLOCK_QOS: 10}[name]
+    # Streams keep 1000 samples: a reliable writer drops what a slow reader has not
+    # acknowledged once its history is full, and a recorder must never lose a sample
+    # (1000 samples is seconds of lag even in lockstep at full speed).
+    depth = {contract.LATCHED: 1, contract.STREAM: 1000, contract.LATCHED_STREAM: 1000,
+             contract.CLOCK_QOS: 1000}[name]
     durability = (DurabilityPolicy.TRANSIENT_LOCAL
                   if name in (contract.LATCHED, contract.LATCHED_STREAM)
                   else DurabilityPolicy.VOLATILE)
