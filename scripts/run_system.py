@@ -219,8 +219,9 @@ def main(argv=None):
     domain = args.domain_id if args.domain_id is not None else unique_domain_id()
     env = ros_environment(domain)
     # This process joins the same isolated graph as its children.
-    os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                          'AMENT_PREFIX_PATH') if k in env})
+    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'AMENT_PREFIX_PATH'):
+        if key in env:
+            os.environ[key] = env[key]
     log_dir = args.out / 'logs'
     log_dir.mkdir(parents=True, exist_ok=True)
     import rclpy

@@ -49,7 +49,8 @@ class LineControl:
     """
 
     def __init__(self, params: LineParams, structure: str, dt_min: float,
-                 initial_flows: Sequence[float], mpc_settings=None):
+                 initial_flows: Sequence[float], mpc_settings=None,
+                 fallback_structure: str = 'src_tracking'):
         self.params = params
         self.dt_min = dt_min
         self.active = check_structure(structure)
@@ -57,11 +58,15 @@ class LineControl:
                            initial_flows)
         self._mpc_settings = mpc_settings
         self._reseed_src = False
+        self.fallback = fallback_structure
+        self._pending_fallback = False
         self.mpc = None
         self.last_mpc_result = None
 
     def switch(self, structure: str) -> None:
         check_structure(structure)
+        if structure == MPC and self.active != MPC and self.mpc is not None:
+            self.mpc.reset()  # a plan from before another structure ran is stale
         if structure != MPC:
             # Back from the MPC: the stations start from the flows of this sample's step.
             self._reseed_src = self._reseed_src or self.active == MPC
@@ -70,17 +75,23 @@ class LineControl:
 
     def _mpc(self):
         if self.mpc is None:
-            from tank_mpc.controller import LineMpc, MpcSettings  # casadi only when needed
+            from tank_mpc.controller import LineMpc  # casadi only when needed
+            from tank_mpc.settings import MpcSettings
             settings = self._mpc_settings or MpcSettings()
             self.mpc = LineMpc(self.params, settings)
         return self.mpc
 
     def step(self, levels: Sequence[float], conditions: Conditions,
              applied_flows: Sequence[float]) -> List[float]:
+        if self._pending_fallback:
+            # The MPC reported itself failed last sample: the supervisor's fallback.
+            self._pending_fallback = False
+            self.switch(self.fallback)
         if self.active == MPC:
             result = self._mpc().step(levels, applied_flows, conditions.flow_maxima,
                                       conditions.tpm_setpoint, conditions.level_setpoints)
             self.last_mpc_result = result
+            self._pending_fallback = result.failed
             return list(result.flows_kg_min)
         if self._reseed_src:
             self.src.reseed(applied_flows)

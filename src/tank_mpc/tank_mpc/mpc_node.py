@@ -1,0 +1,176 @@
+"""MPC node: one model predictive controller for the whole line (tank_mpc.controller).
+
+``ros2 run tank_mpc mpc_node --ros-args -p formulation:=qp``
+
+For each sample in which the supervisor's conditions name ``mpc``, it takes the levels, the
+applied flows and the conditions (flow maxima, TPM and level setpoints), solves, and
+publishes the setpoints of all flows q_0..q_N and the solver's diagnostics. The failure
+policy is the pure one of ``LineMpc``: a failed or late solve applies the next move of the
+last good plan; after ``failures_until_failed`` in a row the node publishes
+``failed: <reason>`` on the status topic and the supervisor switches to its fallback SRC
+structure (bumpless). While another structure is active the node only listens.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+from rclpy.node import Node
+from rcl_interfaces.msg import ParameterType
+from std_msgs.msg import Float64MultiArray, String
+
+from tank_msgs_py import codec, contract
+from tank_msgs_py.ros import array_msg, declare_parameters, Param, run_node, topic_qos
+from tank_msgs_py.sync import SampleAssembler
+from tank_plant.model import LineParams
+
+from tank_mpc.controller import LineMpc
+from tank_mpc.settings import MpcSettings
+
+LEVELS, APPLIED, CONDITIONS = 'levels', 'applied', 'conditions'
+DEFAULTS = MpcSettings()
+
+PARAMETERS = (
+    Param('n_tanks', 3, 'Number of tanks N (must match the plant)', (1, 50)),
+    Param('heights_m', [], 'Tank heights [m] (empty: default)', (1e-3, 1e3),
+          array_type=ParameterType.PARAMETER_DOUBLE_ARRAY),
+    Param('dt_s', 10.0, 'Sample time [s] (must match the plant)', (0.01, 3600.0)),
+    Param('formulation', DEFAULTS.formulation, 'qp (structured QP) or ipopt (report: Radau '
+          'collocation NLP)', choices=('qp', 'ipopt')),
+    Param('solver', '', 'CasADi solver plugin (empty: the formulation\'s default)'),
+    Param('horizon_steps', DEFAULTS.horizon_steps, 'Prediction horizon in samples', (1, 10000)),
+    Param('level_weight', float(DEFAULTS.level_weight), 'Q: weight of (h - h_s)^2 [1/m^2]',
+          (0.0, 1e12)),
+    Param('flow_weight', float(DEFAULTS.flow_weight), 'W: weight of (u - u_s)^2',
+          (0.0, 1e12)),
+    Param('move_weight', float(DEFAULTS.move_weight), 'R: weight of (u_k - u_k-1)^2',
+          (0.0, 1e12)),
+    Param('max_iterations', 0, 'Solver iteration limit (0: the solver\'s default)', (0, 100000)),
+    Param('time_budget_s', DEFAULTS.time_budget_s, 'Wall time a solve may take [s]',
+          (1e-4, 3600.0)),
+    Param('failures_until_failed', DEFAULTS.failures_until_failed,
+          'Failed solves in a row before the MPC reports itself failed', (1, 100000)),
+)
+
+
+def rss_mb() -> float:
+    """Resident memory of this process [MB] (Linux /proc)."""
+    with open('/proc/self/statm') as f:
+        return int(f.read().split()[1]) * os.sysconf('SC_PAGE_SIZE') / 1e6
+
+
+class MpcNode(Node):
+
+    def __init__(self):
+        super().__init__('mpc')
+        p = declare_parameters(self, PARAMETERS)
+        self.params = LineParams(n_tanks=p['n_tanks'], heights_m=tuple(p['heights_m']) or None)
+        self.limits = codec.LineLimits(p['n_tanks'], self.params.q_max_kg_min,
+                                       self.params.heights_m)
+        settings = MpcSettings(
+            horizon_steps=p['horizon_steps'], dt_min=p['dt_s'] / 60.0,
+            level_weight=p['level_weight'], flow_weight=p['flow_weight'],
+            move_weight=p['move_weight'], formulation=p['formulation'],
+            solver=p['solver'] or None, max_iterations=p['max_iterations'] or None,
+            time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'])
+        self.mpc = LineMpc(self.params, settings)
+        self.parts = SampleAssembler([LEVELS, APPLIED, CONDITIONS])
+        self.target = None
+        self.done_key = None
+        self.active = False
+        self.samples = 0
+        self.status = None
+        self.rss_start_mb = rss_mb()
+
+        self.pub_setpoints = self.create_publisher(Float64MultiArray, contract.FLOW_SETPOINTS,
+                                                   topic_qos(contract.FLOW_SETPOINTS))
+        self.pub_diagnostics = self.create_publisher(Float64MultiArray, contract.MPC_DIAGNOSTICS,
+                                                     topic_qos(contract.MPC_DIAGNOSTICS))
+        self.pub_status = self.create_publisher(String, contract.MPC_STATUS,
+                                                topic_qos(contract.MPC_STATUS))
+        sub = self.create_subscription
+        sub(Float64MultiArray, contract.LEVELS, self.on_levels, topic_qos(contract.LEVELS))
+        sub(Float64MultiArray, contract.APPLIED_FLOWS, self.on_applied,
+            topic_qos(contract.APPLIED_FLOWS))
+        sub(Float64MultiArray, contract.CONDITIONS, self.on_conditions,
+            topic_qos(contract.CONDITIONS))
+        self.publish_status('ok')
+        self.get_logger().info(
+            f"mpc: {settings.formulation} ({settings.solver or 'default solver'}), horizon "
+            f'{settings.horizon_steps} x {p["dt_s"]:g} s, RSS {self.rss_start_mb:.0f} MB')
+
+    def publish_status(self, text: str) -> None:
+        if text != self.status:
+            self.status = text
+            self.pub_status.publish(String(data=text))
+
+    def _reject(self, exc):
+        self.get_logger().error(f'ignored: {exc}')
+
+    def on_levels(self, msg):
+        try:
+            t_s, levels = codec.unpack_levels(msg.data, self.limits)
+        except codec.InvalidMessage as exc:
+            return self._reject(exc)
+        self.parts.add(LEVELS, t_s, levels)
+        if self.done_key is None or codec.stamp_key(t_s) > self.done_key:
+            self.target = t_s
+        self.try_compute()
+
+    def on_applied(self, msg):
+        try:
+            t_s, flows = codec.unpack_flows(msg.data, self.limits)
+        except codec.InvalidMessage as exc:
+            return self._reject(exc)
+        self.parts.add(APPLIED, t_s, flows)
+        self.try_compute()
+
+    def on_conditions(self, msg):
+        try:
+            c = codec.unpack_conditions(msg.data, self.limits)
+        except codec.InvalidMessage as exc:
+            return self._reject(exc)
+        self.parts.add(CONDITIONS, c.t_s, c)
+        self.try_compute()
+
+    def try_compute(self) -> None:
+        t_s = self.target
+        if t_s is None or not self.parts.complete(t_s):
+            return
+        self.target = None
+        self.done_key = codec.stamp_key(t_s)
+        c = self.parts.get(CONDITIONS, t_s)
+        if c.structure != 'mpc':
+            self.active = False
+            return
+        if not self.active:
+            self.mpc.reset()  # a plan from before another structure ran is stale
+            self.publish_status('ok')
+            self.active = True
+        result = self.mpc.step(self.parts.get(LEVELS, t_s), self.parts.get(APPLIED, t_s),
+                               c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
+        self.pub_setpoints.publish(array_msg(codec.pack_setpoints(t_s, 0, result.flows_kg_min)))
+        self.pub_diagnostics.publish(array_msg(
+            [t_s, result.solve_time_s, float(result.success), float(result.iterations),
+             result.cost, float(result.fallback_used), float(result.consecutive_failures)],
+            contract.MPC_DIAGNOSTIC_FIELDS))
+        if not result.success:
+            self.get_logger().warning(
+                f'solve failed at t = {t_s:g} s ({result.status}, {result.solve_time_s:.3f} s):'
+                f' applying the last good plan ({result.consecutive_failures} in a row)')
+        if result.failed:
+            self.publish_status(f'failed: {result.consecutive_failures} failed solves in a '
+                                f'row, last {result.status}')
+        self.samples += 1
+        if self.samples % 1000 == 0:
+            self.get_logger().info(f'{self.samples} samples, RSS {rss_mb():.0f} MB '
+                                   f'(start {self.rss_start_mb:.0f} MB)')
+        self.parts.drop_before(t_s)
+
+
+def main(args=None):
+    return run_node(MpcNode, args, 'mpc_node')
+
+
+if __name__ == '__main__':
+    sys.exit(main())
