@@ -20,14 +20,13 @@ from rcl_interfaces.msg import ParameterType
 from std_msgs.msg import Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.ros import array_msg, declare_parameters, Param, run_node, topic_qos
-from tank_msgs_py.sync import SampleAssembler
+from tank_msgs_py.ros import (array_msg, declare_parameters, Param, run_node, SampleInputs,
+                              topic_qos)
 from tank_plant.model import LineParams
 
 from tank_mpc.controller import LineMpc
 from tank_mpc.settings import MpcSettings
 
-LEVELS, APPLIED, CONDITIONS = 'levels', 'applied', 'conditions'
 DEFAULTS = MpcSettings()
 
 PARAMETERS = (
@@ -74,9 +73,7 @@ class MpcNode(Node):
             solver=p['solver'] or None, max_iterations=p['max_iterations'] or None,
             time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'])
         self.mpc = LineMpc(self.params, settings)
-        self.parts = SampleAssembler([LEVELS, APPLIED, CONDITIONS])
-        self.target = None
-        self.done_key = None
+        self.inputs = SampleInputs(self, self.limits, self.try_compute)
         self.active = False
         self.samples = 0
         self.status = None
@@ -88,12 +85,6 @@ class MpcNode(Node):
                                                      topic_qos(contract.MPC_DIAGNOSTICS))
         self.pub_status = self.create_publisher(String, contract.MPC_STATUS,
                                                 topic_qos(contract.MPC_STATUS))
-        sub = self.create_subscription
-        sub(Float64MultiArray, contract.LEVELS, self.on_levels, topic_qos(contract.LEVELS))
-        sub(Float64MultiArray, contract.APPLIED_FLOWS, self.on_applied,
-            topic_qos(contract.APPLIED_FLOWS))
-        sub(Float64MultiArray, contract.CONDITIONS, self.on_conditions,
-            topic_qos(contract.CONDITIONS))
         self.publish_status('ok')
         self.get_logger().info(
             f"mpc: {settings.formulation} ({settings.solver or 'default solver'}), horizon "
@@ -104,42 +95,12 @@ class MpcNode(Node):
             self.status = text
             self.pub_status.publish(String(data=text))
 
-    def _reject(self, exc):
-        self.get_logger().error(f'ignored: {exc}')
-
-    def on_levels(self, msg):
-        try:
-            t_s, levels = codec.unpack_levels(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            return self._reject(exc)
-        self.parts.add(LEVELS, t_s, levels)
-        if self.done_key is None or codec.stamp_key(t_s) > self.done_key:
-            self.target = t_s
-        self.try_compute()
-
-    def on_applied(self, msg):
-        try:
-            t_s, flows = codec.unpack_flows(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            return self._reject(exc)
-        self.parts.add(APPLIED, t_s, flows)
-        self.try_compute()
-
-    def on_conditions(self, msg):
-        try:
-            c = codec.unpack_conditions(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            return self._reject(exc)
-        self.parts.add(CONDITIONS, c.t_s, c)
-        self.try_compute()
-
     def try_compute(self) -> None:
-        t_s = self.target
-        if t_s is None or not self.parts.complete(t_s):
+        t_s = self.inputs.ready()
+        if t_s is None:
             return
-        self.target = None
-        self.done_key = codec.stamp_key(t_s)
-        c = self.parts.get(CONDITIONS, t_s)
+        self.inputs.answered(t_s)
+        c = self.inputs.get(SampleInputs.CONDITIONS, t_s)
         if c.structure != 'mpc':
             self.active = False
             return
@@ -147,7 +108,8 @@ class MpcNode(Node):
             self.mpc.reset()  # a plan from before another structure ran is stale
             self.publish_status('ok')
             self.active = True
-        result = self.mpc.step(self.parts.get(LEVELS, t_s), self.parts.get(APPLIED, t_s),
+        result = self.mpc.step(self.inputs.get(SampleInputs.LEVELS, t_s),
+                               self.inputs.get(SampleInputs.APPLIED, t_s),
                                c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
         self.pub_setpoints.publish(array_msg(codec.pack_setpoints(t_s, 0, result.flows_kg_min)))
         self.pub_diagnostics.publish(array_msg(
@@ -165,7 +127,7 @@ class MpcNode(Node):
         if self.samples % 1000 == 0:
             self.get_logger().info(f'{self.samples} samples, RSS {rss_mb():.0f} MB '
                                    f'(start {self.rss_start_mb:.0f} MB)')
-        self.parts.drop_before(t_s)
+        self.inputs.parts.drop_before(t_s)
 
 
 def main(args=None):

@@ -201,3 +201,66 @@ def run_node(make_node: Callable[[], Node], args=None, program: str = 'node') ->
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+# --- a controller's stamped inputs ----------------------------------------------------
+
+class SampleInputs:
+    """A controller node's inputs, validated and assembled per sample stamp.
+
+    Subscribes to the plant's levels and applied flows and the supervisor's conditions
+    (parts ``levels``, ``applied``, ``conditions``); more stamped parts can be added with
+    :meth:`subscribe`. A message that breaks the contract is logged and dropped. After every
+    accepted message ``on_update()`` is called; :meth:`ready` gives the newest sample whose
+    levels came in, once all its required parts are there, until :meth:`answered`.
+    """
+
+    LEVELS, APPLIED, CONDITIONS = 'levels', 'applied', 'conditions'
+
+    def __init__(self, node: Node, limits, on_update: Callable[[], None],
+                 extra_parts: Sequence[str] = ()):
+        from tank_msgs_py import codec
+        from tank_msgs_py.sync import SampleAssembler
+        self._codec = codec
+        self.node = node
+        self.on_update = on_update
+        self.parts = SampleAssembler([self.LEVELS, self.APPLIED, self.CONDITIONS,
+                                      *extra_parts])
+        self.target = None
+        self.done_key = None
+        self.subscribe(contract.LEVELS, lambda d: codec.unpack_levels(d, limits),
+                       self._on_levels)
+        self.subscribe(contract.APPLIED_FLOWS, lambda d: codec.unpack_flows(d, limits),
+                       lambda value: self.parts.add(self.APPLIED, *value))
+        self.subscribe(contract.CONDITIONS, lambda d: codec.unpack_conditions(d, limits),
+                       lambda c: self.parts.add(self.CONDITIONS, c.t_s, c))
+
+    def subscribe(self, topic: str, unpack: Callable, store: Callable) -> None:
+        """Subscribe to a Float64MultiArray topic: ``store(unpack(msg.data))`` if valid."""
+        def callback(msg):
+            try:
+                value = unpack(msg.data)
+            except self._codec.InvalidMessage as exc:
+                self.node.get_logger().error(f'ignored: {exc}')
+                return
+            store(value)
+            self.on_update()
+        self.node.create_subscription(Float64MultiArray, topic, callback, topic_qos(topic))
+
+    def _on_levels(self, value) -> None:
+        t_s, levels = value
+        self.parts.add(self.LEVELS, t_s, levels)
+        if self.done_key is None or self._codec.stamp_key(t_s) > self.done_key:
+            self.target = t_s
+
+    def ready(self) -> Optional[float]:
+        t_s = self.target
+        return t_s if t_s is not None and self.parts.complete(t_s) else None
+
+    def get(self, part: str, t_s: float):
+        return self.parts.get(part, t_s)
+
+    def answered(self, t_s: float) -> None:
+        """Sample ``t_s`` is dealt with: wait for the next one."""
+        self.target = None
+        self.done_key = self._codec.stamp_key(t_s)

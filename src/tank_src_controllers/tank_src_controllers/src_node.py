@@ -24,14 +24,12 @@ from std_msgs.msg import Float64MultiArray
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.ros import (array_msg, declare_parameters, Param, ParameterError, run_node,
-                              topic_qos)
-from tank_msgs_py.sync import SampleAssembler
+                              SampleInputs, topic_qos)
 from tank_plant.model import LineParams
 from tank_src_controllers.structures import (SRC_STRUCTURES, station_inputs, TAU_C_MIN,
                                              TankStation)
 
-LEVELS, APPLIED, CONDITIONS, DOWNSTREAM, UPSTREAM = (
-    'levels', 'applied', 'conditions', 'downstream', 'upstream')
+DOWNSTREAM, UPSTREAM = 'downstream', 'upstream'
 
 PARAMETERS = (
     Param('tank', 1, 'Which tank this station controls (1..n_tanks)', (1, 50)),
@@ -61,103 +59,53 @@ class SrcNode(Node):
         self.limits = codec.LineLimits(n, self.params.q_max_kg_min, self.params.heights_m)
         self.station = TankStation(i, self.params, p['structure'], tau_c_min=p['tau_c_min'])
         self.dt_min = p['dt_s'] / 60.0
-        self.parts = SampleAssembler([LEVELS, APPLIED, CONDITIONS]
-                                     + ([DOWNSTREAM] if i < n else []))
-        self.target = None          # stamp of the sample being assembled
-        self.done_key = None        # last sample answered
+        self.inputs = SampleInputs(self, self.limits, self.try_compute,
+                                   extra_parts=[DOWNSTREAM] if i < n else [])
         self.was_active = False     # SRC active at the previous sample
 
         self.pub_demand = self.create_publisher(Float64MultiArray, contract.tank_topic(i),
                                                 topic_qos(contract.tank_topic(i)))
         self.pub_setpoints = self.create_publisher(Float64MultiArray, contract.FLOW_SETPOINTS,
                                                    topic_qos(contract.FLOW_SETPOINTS))
-        sub = self.create_subscription
-        sub(Float64MultiArray, contract.LEVELS, self.on_levels, topic_qos(contract.LEVELS))
-        sub(Float64MultiArray, contract.APPLIED_FLOWS, self.on_applied,
-            topic_qos(contract.APPLIED_FLOWS))
-        sub(Float64MultiArray, contract.CONDITIONS, self.on_conditions,
-            topic_qos(contract.CONDITIONS))
-        if i < n:
-            sub(Float64MultiArray, contract.tank_topic(i + 1),
-                lambda msg: self.on_demand(msg, i + 1, DOWNSTREAM),
-                topic_qos(contract.tank_topic(i + 1)))
-        if i > 1:
-            sub(Float64MultiArray, contract.tank_topic(i - 1),
-                lambda msg: self.on_demand(msg, i - 1, UPSTREAM),
-                topic_qos(contract.tank_topic(i - 1)))
+        for neighbour, part in ((i + 1, DOWNSTREAM), (i - 1, UPSTREAM)):
+            if 1 <= neighbour <= n:
+                self.inputs.subscribe(
+                    contract.tank_topic(neighbour),
+                    lambda data, tank=neighbour: codec.unpack_demand(data, self.limits, tank),
+                    lambda d, part=part: self.inputs.parts.add(part, d.t_s, d))
         self.get_logger().info(f'station of tank {i}/{n}: {p["structure"]}, Kc '
                                f'{self.station.kc:.5g} (kg/min)/m, tau_I '
                                f'{self.station.tau_i_min:g} min')
 
-    # --- inputs (validated; a bad message is logged and changes nothing) -------------
-
-    def _reject(self, exc: Exception) -> None:
-        self.get_logger().error(f'ignored: {exc}')
-
-    def on_levels(self, msg):
-        try:
-            t_s, levels = codec.unpack_levels(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            return self._reject(exc)
-        self.parts.add(LEVELS, t_s, levels)
-        if self.done_key is None or codec.stamp_key(t_s) > self.done_key:
-            self.target = t_s
-        self.try_compute()
-
-    def on_applied(self, msg):
-        try:
-            t_s, flows = codec.unpack_flows(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            return self._reject(exc)
-        self.parts.add(APPLIED, t_s, flows)
-        self.try_compute()
-
-    def on_conditions(self, msg):
-        try:
-            c = codec.unpack_conditions(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            return self._reject(exc)
-        self.parts.add(CONDITIONS, c.t_s, c)
-        self.try_compute()
-
-    def on_demand(self, msg, tank, part):
-        try:
-            d = codec.unpack_demand(msg.data, self.limits, tank)
-        except codec.InvalidMessage as exc:
-            return self._reject(exc)
-        self.parts.add(part, d.t_s, d)
-        self.try_compute()
-
     # --- one sample --------------------------------------------------------------------
 
     def try_compute(self) -> None:
-        t_s = self.target
-        if t_s is None or not self.parts.complete(t_s):
+        t_s = self.inputs.ready()
+        if t_s is None:
             return
-        conditions = self.parts.get(CONDITIONS, t_s)
-        applied = self.parts.get(APPLIED, t_s)
+        conditions = self.inputs.get(SampleInputs.CONDITIONS, t_s)
+        applied = self.inputs.get(SampleInputs.APPLIED, t_s)
         active = conditions.structure in SRC_STRUCTURES
         previous_t = t_s - self.dt_min * 60.0
         if active and self.was_active and self.tank > 1:
             # The upstream offer of the previous sample; wait for it.
-            upstream = self.parts.get(UPSTREAM, previous_t)
+            upstream = self.inputs.get(UPSTREAM, previous_t)
             if upstream is None:
                 return
             offer = upstream.outlet_offer
         else:
             # First active sample (start, or back from the MPC): the applied inlet flow.
             offer = applied[self.tank - 1] if self.tank > 1 else None
-        self.target = None
-        self.done_key = codec.stamp_key(t_s)
+        self.inputs.answered(t_s)
         if not active:
             self.was_active = False
             return
         if not self.was_active:
             self.station.reseed()
         self.station.switch(conditions.structure)
-        downstream = self.parts.get(DOWNSTREAM, t_s)
+        downstream = self.inputs.get(DOWNSTREAM, t_s)
         inputs = station_inputs(
-            self.tank, self.parts.get(LEVELS, t_s), conditions.level_setpoints,
+            self.tank, self.inputs.get(SampleInputs.LEVELS, t_s), conditions.level_setpoints,
             conditions.flow_maxima, conditions.tpm_setpoint, applied,
             downstream.inlet_demand if downstream is not None else float('inf'),
             offer if offer is not None else float('inf'))
@@ -171,7 +119,7 @@ class SrcNode(Node):
         else:
             values = codec.pack_setpoints(t_s, self.tank, [out.outlet_setpoint])
         self.pub_setpoints.publish(array_msg(values))
-        self.parts.drop_before(previous_t)
+        self.inputs.parts.drop_before(previous_t)
 
 
 def node_name_for(argv) -> str:
