@@ -51,7 +51,7 @@ def node_specs(structure, args, scenario_path, dt_s):
     specs += [(f'src_tank_{i}', 'tank_src_controllers', 'src_node',
                dict(common, tank=i, structure=station_law)) for i in range(1, n + 1)]
     if structure == 'mpc':
-        specs.append(('mpc', 'tank_mpc', 'mpc_node', dict(common)))
+        specs.append(('mpc', 'tank_mpc', 'mpc_node', dict(common, **dict(args.mpc_param))))
     return specs
 
 
@@ -169,6 +169,13 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     return record
 
 
+def key_value(text):
+    name, sep, value = text.partition(':=')
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME:=VALUE, got '{text}'")
+    return name, value
+
+
 def check_processes(processes):
     """Raise if a node has exited: say which and what it last said."""
     for proc in processes:
@@ -198,6 +205,9 @@ def main(argv=None):
                         help='record every system topic to this rosbag2 directory '
                              '(DIR/<structure> with --compare)')
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
+    parser.add_argument('--mpc-param', type=key_value, action='append', default=[],
+                        metavar='NAME:=VALUE',
+                        help='a parameter of the MPC node, e.g. formulation:=ipopt (repeatable)')
     parser.add_argument('--no-plot', action='store_true')
     args = parser.parse_args(argv)
     structures = [args.structure] + [s for s in args.compare.split(',')
