@@ -194,8 +194,9 @@ def echo_main(args) -> int:
             received.append(True)
 
         node.create_subscription(msg_class, topic, callback, profile)
-        while not (args.once and received):
-            rclpy.spin_once(node)
+        # A bounded wait, so that a shutdown by signal is seen even if its wake-up is lost.
+        while rclpy.ok(context=node.context) and not (args.once and received):
+            rclpy.spin_once(node, timeout_sec=0.1)
     return 0
 
 
