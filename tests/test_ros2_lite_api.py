@@ -373,8 +373,8 @@ def test_resolve_executable(prefix, package, executable, expected):
             ament.resolve_executable(package, executable, env)
         assert str(error.value) == str(expected)
     else:
-        assert ament.resolve_executable(package, executable, env) == os.path.join(prefix,
-                                                                                 expected)
+        resolved = ament.resolve_executable(package, executable, env)
+        assert resolved == os.path.join(prefix, expected)
 
 
 @pytest.mark.parametrize('name, python', [

@@ -21,7 +21,8 @@ setup(
     zip_safe=True,
     maintainer='Tank line team',
     maintainer_email='tank-line@example.com',
-    description='MPC of the tank line (pure CasADi: Radau collocation NLP and structured QP) and the MPC node.',
+    description=('MPC of the tank line (pure CasADi: Radau collocation NLP and'
+                 ' structured QP) and the MPC node.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

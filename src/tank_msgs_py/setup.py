@@ -16,7 +16,8 @@ setup(
     zip_safe=True,
     maintainer='Tank line team',
     maintainer_email='tank-line@example.com',
-    description='Topic contract of the tank line: names, types, QoS, units, packing and validation.',
+    description=('Topic contract of the tank line: names, types, QoS, units, packing'
+                 ' and validation.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -16,7 +16,8 @@ setup(
     zip_safe=True,
     maintainer='Tank line team',
     maintainer_email='tank-line@example.com',
-    description='In-process closed loop, run records (CSV), metrics and report-style plots of tank-line runs (pure).',
+    description=('In-process closed loop, run records (CSV), metrics and report-style'
+                 ' plots of tank-line runs (pure).'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -21,7 +21,8 @@ setup(
     zip_safe=True,
     maintainer='Tank line team',
     maintainer_email='tank-line@example.com',
-    description='PI, split-range block, selectors and SRC structures (pure), and the per-tank SRC node.',
+    description=('PI, split-range block, selectors and SRC structures (pure), and the'
+                 ' per-tank SRC node.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -21,7 +21,8 @@ setup(
     zip_safe=True,
     maintainer='Tank line team',
     maintainer_email='tank-line@example.com',
-    description='Scenario files, scenario player and the supervisor node (active structure, TPM, disturbances).',
+    description=('Scenario files, scenario player and the supervisor node (active'
+                 ' structure, TPM, disturbances).'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

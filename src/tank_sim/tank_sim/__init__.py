@@ -1,1 +1,3 @@
-"""In-process closed loop, run records (CSV), metrics and report-style plots of tank-line runs (pure)."""
+"""In-process closed loop, run records (CSV), metrics and report-style plots of
+tank-line runs (pure).
+"""

@@ -313,7 +313,8 @@ class TankStation:
 def check_structure(name: str) -> str:
     """Return ``name`` if it is a known SRC structure, else raise ValueError."""
     if name not in SRC_STRUCTURES:
-        raise ValueError(f"unknown structure '{name}', expected one of {', '.join(SRC_STRUCTURES)}")
+        raise ValueError(f"unknown structure '{name}', "
+                         f"expected one of {', '.join(SRC_STRUCTURES)}")
     return name
 
 

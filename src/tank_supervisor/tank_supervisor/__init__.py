@@ -1,1 +1,3 @@
-"""Scenario files, scenario player and the supervisor node (active structure, TPM, disturbances)."""
+"""Scenario files, scenario player and the supervisor node (active structure, TPM,
+disturbances).
+"""
