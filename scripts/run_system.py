@@ -33,7 +33,7 @@ from tank_supervisor.recording import feed, RECORDED_TOPICS
 READY_TIMEOUT_S = 60.0
 
 
-class SystemError_(RuntimeError):
+class RunFailed(RuntimeError):
     """The system did not run to the end (the message says which node and why)."""
 
 
@@ -120,8 +120,8 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
             check_processes(processes)
             if time.monotonic() > deadline:
                 missing = expected - set(node.get_node_names())
-                raise SystemError_(f'nodes not up within {READY_TIMEOUT_S:g} s: '
-                                   f'{", ".join(sorted(missing))}')
+                raise RunFailed(f'nodes not up within {READY_TIMEOUT_S:g} s: '
+                                f'{", ".join(sorted(missing))}')
         if args.record:
             bag_dir = args.record / structure if len(args.structures) > 1 else args.record
             bag_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -132,8 +132,8 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                 rclpy.spin_once(node, timeout_sec=0.05)
                 check_processes(processes)
                 if time.monotonic() > deadline:
-                    raise SystemError_(f'bag recorder not subscribed within {READY_TIMEOUT_S:g}'
-                                       f' s:\n{recorder.output()[-2000:]}')
+                    raise RunFailed(f'bag recorder not subscribed within {READY_TIMEOUT_S:g}'
+                                    f' s:\n{recorder.output()[-2000:]}')
         start_pub.publish(Empty())
         wall_start = time.monotonic()
         last_report = wall_start
@@ -150,8 +150,8 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                       f'({now - wall_start:.0f} s)', flush=True)
                 last_report = now
             if now - wall_start > wall_limit:
-                raise SystemError_(f'run not complete after {wall_limit:g} s: missing '
-                                   f'{assembler.missing(steps)}')
+                raise RunFailed(f'run not complete after {wall_limit:g} s: missing '
+                                f'{assembler.missing(steps)}')
         wall = time.monotonic() - wall_start
     finally:
         # The recorder first (processes[0] when recording), so it finalises a complete bag
@@ -182,7 +182,7 @@ def check_processes(processes):
         code = proc.poll()
         if code is not None:
             tail = '\n'.join(line for line in proc.output().splitlines()[-5:] if line.strip())
-            raise SystemError_(f'{proc.name} exited with status {code}:\n{tail}')
+            raise RunFailed(f'{proc.name} exited with status {code}:\n{tail}')
 
 
 def main(argv=None):
@@ -242,7 +242,7 @@ def main(argv=None):
     try:
         records = [run_once(s, args, params, scenario, scenario_path, log_dir, env)
                    for s in structures]
-    except SystemError_ as exc:
+    except RunFailed as exc:
         print(f'run_system.py: {exc}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
