@@ -1,0 +1,184 @@
+"""The line MPC: one interface over both formulations, with the failure policy.
+
+:class:`LineMpc` takes the measurements of one sample and returns the flows q_0..q_N to apply
+(:class:`MpcResult`). It builds its formulation once (tank_mpc.formulation for 'ipopt',
+tank_mpc.qp for 'qp', see :class:`tank_mpc.settings.MpcSettings`), and the formulation warm
+starts each sample from its previous solution shifted by one sample.
+
+Failure policy (pure, no ROS): a solve that fails (solver status not successful, e.g. the
+iteration limit) or takes longer than ``settings.time_budget_s`` is not used. Instead the
+controller applies the next move of the last good plan: ``i`` samples after the last good
+solve, row ``i`` of its planned flows (the last row once the plan is used up), clipped to the
+current bounds ``0..maximum``. Before any good solve it holds the previous flows (clipped).
+Consecutive failures are counted in ``consecutive_failures``; once
+``settings.failures_until_failed`` are reached in a row the result reports ``failed`` (the
+caller should switch to another control structure); a good solve resets the count.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+import time
+from typing import List, Optional, Sequence
+
+import numpy as np
+
+from tank_plant.model import LineParams
+
+from .formulation import CollocationMpc
+from .problem import Plan, ProblemData, flow_setpoint
+from .qp import StructuredQpMpc
+from .settings import MpcSettings
+
+
+@dataclass
+class MpcResult:
+    """What one call of :meth:`LineMpc.step` decided (flows in kg/min, levels in m)."""
+
+    flows_kg_min: List[float]
+    """Flow setpoints q_0..q_N to apply now."""
+    success: bool
+    """This sample's solve succeeded within its time budget and its plan was used."""
+    status: str
+    """Solver status, with '(over time budget ...)' appended when the budget was exceeded."""
+    iterations: int
+    """Solver iterations of this sample's solve (-1 where the plugin does not report them:
+    piqp, osqp)."""
+    solve_time_s: float
+    """Wall-clock time of this sample's solve [s]."""
+    cost: float
+    """Objective of this sample's plan (eq. 32 + slack penalty); nan when not successful."""
+    fallback_used: bool
+    """The flows come from the last good plan (or the held previous flows), not this solve."""
+    failed: bool = False
+    """``consecutive_failures`` reached ``settings.failures_until_failed``."""
+    consecutive_failures: int = 0
+    """Failed solves in a row, this one included."""
+    flow_setpoint_kg_min: float = math.nan
+    """u_s used in the cost: the lowest of the TPM setpoint and the flows' maxima."""
+    planned_flows_kg_min: Optional[np.ndarray] = field(default=None, repr=False)
+    """N x (n+1) plan the flows were taken from (None when holding the previous flows)."""
+    planned_levels_m: Optional[np.ndarray] = field(default=None, repr=False)
+    """(N+1) x n predicted levels of that plan."""
+
+
+class LineMpc:
+    """MPC of ``params.n_tanks`` tanks in series (report section 3.5), one call per sample."""
+
+    def __init__(self, params: LineParams, settings: Optional[MpcSettings] = None, *,
+                 formulation=None):
+        """Build the formulation chosen by ``settings`` once (about 0.5 s for N = 360).
+
+        ``formulation`` replaces it with any object with ``solve(ProblemData) -> Plan`` and
+        ``reset()`` (used by the tests of the failure policy).
+        """
+        self.params = params
+        self.settings = settings if settings is not None else MpcSettings()
+        self.settings.weights(params.n_tanks)   # validates the weight sizes
+        if formulation is not None:
+            self.formulation = formulation
+        elif self.settings.formulation == 'ipopt':
+            self.formulation = CollocationMpc(params, self.settings)
+        else:
+            self.formulation = StructuredQpMpc(params, self.settings)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start, the last good plan and the failure count."""
+        self.formulation.reset()
+        self._good: Optional[Plan] = None
+        self._since_good = 0
+        self.consecutive_failures = 0
+        self.last_result: Optional[MpcResult] = None
+
+    @property
+    def failed(self) -> bool:
+        """The configured number of consecutive failures has been reached."""
+        return self.consecutive_failures >= self.settings.failures_until_failed
+
+    def _vector(self, name: str, values: Sequence[float], size: int) -> np.ndarray:
+        try:
+            a = np.asarray(values, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f'{name} must be numbers: {exc}') from None
+        if a.shape != (size,):
+            raise ValueError(f'{name} needs {size} values, got shape {a.shape}')
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f'{name} must be finite, got {a.tolist()}')
+        return a
+
+    def problem_data(self, levels_m, prev_flows_kg_min, flow_maxima_kg_min,
+                     tpm_setpoint_kg_min, level_setpoints_m) -> ProblemData:
+        """Check the inputs of :meth:`step` and assemble one sample's problem data."""
+        p = self.params
+        n, m = p.n_tanks, p.n_flows
+        h0 = self._vector('levels_m', levels_m, n)
+        q_prev = self._vector('prev_flows_kg_min', prev_flows_kg_min, m)
+        q_max = self._vector('flow_maxima_kg_min', flow_maxima_kg_min, m)
+        h_s = self._vector('level_setpoints_m', level_setpoints_m, n)
+        tpm = self._vector('tpm_setpoint_kg_min', [tpm_setpoint_kg_min], 1)[0]
+        if np.any(q_max < p.q_min_kg_min) or np.any(q_max > p.q_max_kg_min):
+            raise ValueError(f'flow_maxima_kg_min must lie in {p.q_min_kg_min}..'
+                             f'{p.q_max_kg_min} kg/min, got {q_max.tolist()}')
+        if not p.q_min_kg_min <= tpm <= p.q_max_kg_min:
+            raise ValueError(f'tpm_setpoint_kg_min must lie in {p.q_min_kg_min}..'
+                             f'{p.q_max_kg_min} kg/min, got {tpm}')
+        return ProblemData(levels_m=h0, prev_flows_kg_min=q_prev, flow_upper_kg_min=q_max,
+                           flow_setpoint_kg_min=flow_setpoint(q_max, tpm),
+                           level_setpoints_m=h_s)
+
+    def step(self, levels_m: Sequence[float], prev_flows_kg_min: Sequence[float],
+             flow_maxima_kg_min: Sequence[float], tpm_setpoint_kg_min: float,
+             level_setpoints_m: Sequence[float]) -> MpcResult:
+        """Solve one sample and return the flows q_0..q_N to apply [kg/min].
+
+        ``levels_m``: measured levels (n); ``prev_flows_kg_min``: flows applied in the
+        previous sample (n+1), the reference of the first move; ``flow_maxima_kg_min``: each
+        flow's maximum (n+1, plugs included), which bounds it over the horizon;
+        ``tpm_setpoint_kg_min``: the throughput setpoint; it enters the cost through
+        u_s = min(TPM setpoint, flow maxima) and bounds nothing: q_0 is bounded by its maximum
+        only (decided against the reference numbers, see tank_mpc.problem);
+        ``level_setpoints_m``: h_s (n). Raises ValueError on wrong shapes or values.
+        """
+        data = self.problem_data(levels_m, prev_flows_kg_min, flow_maxima_kg_min,
+                                 tpm_setpoint_kg_min, level_setpoints_m)
+        budget = self.settings.time_budget_s
+        start = time.perf_counter()
+        try:
+            plan = self.formulation.solve(data)
+        except RuntimeError as exc:   # CasADi raises RuntimeError on evaluation errors
+            plan = Plan(False, f'exception: {exc}', -1, math.nan,
+                        np.zeros((0, self.params.n_flows)), np.zeros((0, self.params.n_tanks)))
+        elapsed = time.perf_counter() - start
+        status = plan.status
+        ok = plan.success
+        if ok and elapsed > budget:
+            ok = False
+            status = f'{status} (over time budget {elapsed:.3f} s > {budget:.3f} s)'
+        if ok:
+            self._good = plan
+            self._since_good = 0
+            self.consecutive_failures = 0
+            flows = plan.flows_kg_min[0]
+            source = plan
+        else:
+            self.consecutive_failures += 1
+            self._since_good += 1
+            if self._good is not None:
+                rows = self._good.flows_kg_min
+                flows = rows[min(self._since_good, rows.shape[0] - 1)]
+                source = self._good
+            else:
+                flows = data.prev_flows_kg_min
+                source = None
+        flows = np.clip(flows, self.params.q_min_kg_min, data.flow_upper_kg_min)
+        result = MpcResult(
+            flows_kg_min=[float(q) for q in flows], success=ok, status=status,
+            iterations=int(plan.iterations), solve_time_s=elapsed,
+            cost=float(plan.cost) if ok else math.nan, fallback_used=not ok,
+            failed=self.failed, consecutive_failures=self.consecutive_failures,
+            flow_setpoint_kg_min=data.flow_setpoint_kg_min,
+            planned_flows_kg_min=None if source is None else source.flows_kg_min,
+            planned_levels_m=None if source is None else source.levels_m)
+        self.last_result = result
+        return result

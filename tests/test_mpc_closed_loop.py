@@ -1,0 +1,142 @@
+"""The report's MPC in closed loop against an independent implementation, and QP == IPOPT.
+
+Reference (independent implementation of the report's formulation, section 3.5: Radau
+collocation, 3 points, 10 s, N = 360, Q = 1000 I, W = 1e-4 I, R = 1e-2 I; A = pi*16 m^2,
+3 tanks, levels 4 m, flows 4500 kg/min; q3 maximum 4500 -> 3500 kg/min at t = 10 min):
+
+* first move at the plug sample q = [4402.4, 4401.5, 4397.3, 3500] kg/min;
+* largest level deviations +0.0024, +0.0061, +0.025 m;
+* all flows within 10 kg/min of 3500 from about 63 min after the plug.
+
+Cost of the suite: IPOPT takes ~50 ms per sample, so it runs only from the plug sample for
+SHORTENED_WINDOW_MIN (the whole transient: the settling time above is 63 min) instead of the
+full 120 min; the QP runs the full 120 min. Starting IPOPT at the plug sample from the nominal
+state is exact, not an approximation: before the plug the line is at the nominal steady
+state and the MPC holds it (checked below on the QP run and on IPOPT's first solve).
+"""
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+
+from tank_mpc import LineMpc, MpcSettings
+from tank_mpc.closed_loop import simulate
+from tank_plant.model import LineParams
+
+PLUG_T_MIN = 10.0
+FULL_RUN_MIN = 120.0
+#: SHORTENED (IPOPT only): minutes simulated from the plug sample on.
+SHORTENED_WINDOW_MIN = 70.0
+DT = 1.0 / 6.0
+PLUG_SAMPLE = int(round(PLUG_T_MIN / DT))
+WINDOW = int(round(SHORTENED_WINDOW_MIN / DT))
+
+CASES = {
+    'q3': (3, 3500.0),
+    'q1': (1, 2250.0),
+}
+
+REFERENCE_FIRST_MOVE_Q3 = [4402.4, 4401.5, 4397.3, 3500.0]
+REFERENCE_MAX_DEVIATION_Q3 = [0.0024, 0.0061, 0.025]
+REFERENCE_SETTLING_MIN = 63.0
+
+
+@pytest.fixture(scope='module')
+def params():
+    return LineParams()          # A = pi * 4^2 = pi * 16 m^2, 3 tanks, heights 8 m
+
+
+@pytest.fixture(scope='module')
+def qp_runs(params):
+    """The QP (default settings) on the full 120 min of each case."""
+    runs = {}
+    for name, (flow, value) in CASES.items():
+        mpc = LineMpc(params, MpcSettings(formulation='qp'))
+        runs[name] = simulate(mpc, FULL_RUN_MIN, changes=[(flow, value, PLUG_T_MIN)])
+    return runs
+
+
+@pytest.fixture(scope='module')
+def ipopt_runs(params):
+    """IPOPT from the plug sample on (SHORTENED), nominal state, plug in place."""
+    runs = {}
+    for name, (flow, value) in CASES.items():
+        mpc = LineMpc(params, MpcSettings(formulation='ipopt', time_budget_s=30.0))
+        maxima = params.default_flow_maxima()
+        maxima[flow] = value
+        runs[name] = simulate(mpc, SHORTENED_WINDOW_MIN, flow_maxima_kg_min=maxima,
+                              t0_min=PLUG_T_MIN)
+    return runs
+
+
+def settling_minutes_after_plug(run, capacity, band=10.0):
+    """First time after which all flows stay within ``band`` of ``capacity``."""
+    off = np.where(np.abs(run.flows_kg_min - capacity).max(axis=1) > band)[0]
+    return run.t_min[off[-1] + 1] - PLUG_T_MIN
+
+
+def test_qp_holds_the_nominal_state_before_the_plug(qp_runs):
+    for name, run in qp_runs.items():
+        before = slice(0, PLUG_SAMPLE)
+        assert_allclose(run.flows_kg_min[before], 4500.0, rtol=0, atol=1e-6,
+                        err_msg=f'{name}: flows moved before the plug')
+        assert_allclose(run.levels_m[:PLUG_SAMPLE + 1], 4.0, rtol=0, atol=1e-9,
+                        err_msg=f'{name}: levels moved before the plug')
+        assert all(r.success for r in run.results), f'{name}: a QP solve failed'
+
+
+def test_ipopt_holds_the_nominal_state(params):
+    mpc = LineMpc(params, MpcSettings(formulation='ipopt'))
+    result = mpc.step([4.0] * 3, [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
+    assert result.success, result.status
+    assert_allclose(result.flows_kg_min, 4500.0, rtol=0, atol=1e-3,
+                    err_msg='IPOPT moves the flows at the nominal steady state')
+
+
+@pytest.mark.parametrize('formulation', ['qp', 'ipopt'])
+def test_first_move_at_the_plug_matches_the_reference(formulation, qp_runs, ipopt_runs):
+    run = qp_runs['q3'] if formulation == 'qp' else ipopt_runs['q3']
+    k = PLUG_SAMPLE if formulation == 'qp' else 0
+    # Printed to 0.1 kg/min: agreement to half a unit in the last place.
+    assert_allclose(run.flows_kg_min[k], REFERENCE_FIRST_MOVE_Q3, rtol=0, atol=0.05,
+                    err_msg=f'{formulation}: first move after the q3 plug')
+
+
+@pytest.mark.parametrize('formulation', ['qp', 'ipopt'])
+def test_largest_level_deviations_match_the_reference(formulation, qp_runs, ipopt_runs):
+    run = qp_runs['q3'] if formulation == 'qp' else ipopt_runs['q3']
+    levels = np.vstack([run.levels_m, run.final_levels_m])
+    deviation = (levels - 4.0).max(axis=0)
+    # Printed to two significant digits: half a unit in the last place.
+    for tank, (value, reference, atol) in enumerate(zip(deviation, REFERENCE_MAX_DEVIATION_Q3,
+                                                        [0.5e-4, 0.5e-4, 0.5e-3]), start=1):
+        assert_allclose(value, reference, rtol=0, atol=atol,
+                        err_msg=f'{formulation}: largest deviation of tank {tank}, q3 plug')
+    assert (levels - 4.0).min() > -1e-6, 'on the q3 plug no level falls below its setpoint'
+
+
+@pytest.mark.parametrize('formulation', ['qp', 'ipopt'])
+def test_flows_settle_at_the_plug_about_63_min_after_it(formulation, qp_runs, ipopt_runs):
+    run = qp_runs['q3'] if formulation == 'qp' else ipopt_runs['q3']
+    settling = settling_minutes_after_plug(run, 3500.0)
+    assert settling == pytest.approx(REFERENCE_SETTLING_MIN, abs=1.0), \
+        f'{formulation}: flows within 10 kg/min of 3500 from {settling:.2f} min after the plug'
+
+
+@pytest.mark.parametrize('case', sorted(CASES))
+def test_qp_closed_loop_equals_ipopt(case, qp_runs, ipopt_runs):
+    qp, ipopt = qp_runs[case], ipopt_runs[case]
+    window = slice(PLUG_SAMPLE, PLUG_SAMPLE + WINDOW)
+    assert all(r.success for r in ipopt.results), f'{case}: an IPOPT solve failed'
+    assert_allclose(qp.levels_m[window], ipopt.levels_m, rtol=0, atol=1e-3,
+                    err_msg=f'{case}: QP and IPOPT closed-loop levels differ (m)')
+    assert_allclose(qp.flows_kg_min[window], ipopt.flows_kg_min, rtol=0, atol=1.0,
+                    err_msg=f'{case}: QP and IPOPT closed-loop flows differ (kg/min)')
+
+
+def test_q1_plug_moves_the_tpm_at_once_and_settles_at_the_plug(qp_runs):
+    run = qp_runs['q1']
+    first = run.flows_kg_min[PLUG_SAMPLE]
+    assert first[1] == pytest.approx(2250.0, abs=1e-3), 'q1 at its plug maximum'
+    assert first[0] < 4500.0 - 100.0, 'the TPM (q0) moves in the plug sample itself'
+    assert_allclose(run.flows_kg_min[-1], 2250.0, rtol=0, atol=10.0,
+                    err_msg='flows at the q1 plug 110 min after it')
