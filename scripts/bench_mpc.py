@@ -3,8 +3,10 @@
 
 Closed loop with the plant model (tank_plant.model.TankLine): levels 4 m, flows 4500 kg/min,
 the maximum of q3 lowered 4500 -> 3500 kg/min at t = 10 min, 120 simulated minutes, 10 s
-samples (720 solves per formulation). The closed loops run side by side, one sample of each in
-turn, so that a change in the machine's load hits all of them alike. Prints the per-sample
+samples (720 solves per formulation). The closed loops run side by side, in turns of 30
+samples each: long enough for warm caches (one sample of each in turn would charge the QP
+for the cache IPOPT evicted: 3.3 instead of 2.6 ms), short enough that a change in the
+machine's load hits all of them alike. Prints the per-sample
 solve time of each (median, p95, max over the warm samples; the first, cold solve
 separately), the ratio of the medians, and how closely the closed loops agree.
 
@@ -31,6 +33,7 @@ PLUG_FLOW = 3
 PLUG_MAX_KG_MIN = 3500.0
 PLUG_T_MIN = 10.0
 IPOPT = 'ipopt (collocation)'
+BLOCK = 30
 
 
 class Loop:
@@ -94,10 +97,12 @@ def main(argv=None) -> int:
                                                                  time_budget_s=60.0), params)
     dt = MpcSettings().dt_min
     n_samples = int(round(args.minutes / dt))
-    for k in range(n_samples):
-        plug = abs(k * dt - PLUG_T_MIN) < 1e-9
+    # Blocks of samples in turn: each solver runs BLOCK samples in a row (its caches warm,
+    # as in the MPC node), and load changes of the machine still hit all of them alike.
+    for start in range(0, n_samples, BLOCK):
         for loop in loops.values():
-            loop.sample(plug)
+            for k in range(start, min(start + BLOCK, n_samples)):
+                loop.sample(abs(k * dt - PLUG_T_MIN) < 1e-9)
     print(f'q3 plug case, {args.tanks} tanks, N = {MpcSettings().horizon_steps}, '
           f'{n_samples} samples per formulation; solve time per sample:')
     for loop in loops.values():

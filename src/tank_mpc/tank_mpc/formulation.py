@@ -68,7 +68,7 @@ class CollocationMpc:
         self._n_slack = n_slack
         self._stage = m + n * k_pts + n_slack
 
-        q_w, w_w, r_w = settings.weights(n)
+        q_w, w_w, r_w = self._weights = settings.weights(n)
         coll = radau_collocation_matrix(k_pts)
         b_rate = ca.DM(params.flow_to_level_rate())
         h_sym = ca.SX.sym('h', n)
@@ -201,7 +201,8 @@ class CollocationMpc:
             self._guess = (self._shift_flat(g_x, self._stage),
                            None if g_lx is None else self._shift_flat(g_lx, self._stage),
                            None if g_lg is None else self._shift_flat(g_lg, self._n_con_stage))
-        cost = plan_cost(self.settings, self.params, data, flows, levels, slack)
+        cost = plan_cost(self.settings, self.params, data, flows, levels, slack,
+                         self._weights)
         return Plan(success, status, iterations, cost, flows, levels, slack)
 
     def _shift_flat(self, v: np.ndarray, rows: int) -> np.ndarray:

@@ -93,12 +93,14 @@ def discrete_model(params: LineParams, dt_min: float) -> Tuple[np.ndarray, np.nd
 
 def plan_cost(settings: MpcSettings, params: LineParams, data: ProblemData,
               flows_kg_min: np.ndarray, levels_m: np.ndarray,
-              slacks_m: Optional[np.ndarray] = None) -> float:
+              slacks_m: Optional[np.ndarray] = None,
+              weights: Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]] = None) -> float:
     """Objective value of a plan (the formula in this module's docstring), in its own units.
 
     Used to report one comparable cost whatever the (scaled) formulation solved.
+    ``weights`` are ``settings.weights(n)`` if the caller has them already.
     """
-    q_w, w_w, r_w = settings.weights(params.n_tanks)
+    q_w, w_w, r_w = weights if weights is not None else settings.weights(params.n_tanks)
     u = np.asarray(flows_kg_min, dtype=float)
     h = np.asarray(levels_m, dtype=float)[1:]
     du = np.diff(np.vstack([data.prev_flows_kg_min, u]), axis=0)

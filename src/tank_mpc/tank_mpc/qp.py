@@ -67,11 +67,12 @@ compares both paths with the slack NLP), and the QP is always feasible.
 Solver choice
 -------------
 Measured with scripts/bench_mpc.py on this machine (2 cores, shared with other work: load
-1-5 during the runs), q3 plug case, 3 tanks, N = 360, 720 samples of each formulation side by
-side; per-sample solve time over the warm samples, median / p95 / max::
+0.3-5 during the runs), q3 plug case, 3 tanks, N = 360, 720 samples of each formulation;
+per-sample solve time over the warm samples, median / p95 / max::
 
-    hpipm  Riccati IPM, speed_abs, tol 1e-8        2.6-3.5 / 3.1-5.4 / 7-14 ms  <- chosen
-           (4 iterations median, 9 at the plug; closed loop = IPOPT's to 0.27 kg/min)
+    hpipm  Riccati IPM, speed_abs, tol 1e-8        2.6-3.1 / 3.1-3.8 / 5-8 ms    <- chosen
+           (4 iterations median, 9 at the plug; closed loop = IPOPT's to 0.27 kg/min;
+           3.4 / 5.4 / 14 ms at load 5)
     piqp   sparse proximal IPM, no OCP structure   11.3 / 14-16 / 27-40 ms
     osqp   ADMM with polishing, tol 1e-8 (CasADi re-factorises on every call)
                                                    17 / 25 / 59 ms (on the first layout,
@@ -80,15 +81,18 @@ side; per-sample solve time over the warm samples, median / p95 / max::
            first layout, aborts (free(): invalid size) on this one: rejected
     daqp   dense active set: one solve 70 s (exact); qpOASES: one solve did not finish in
            10 min. Dense methods on ~4000 variables are out of the question.
-    IPOPT  on the collocation NLP (tank_mpc.formulation), warm started: 51-56 ms median
+    IPOPT  on the collocation NLP (tank_mpc.formulation), warm started: 51-58 ms median
            (7 iterations); with IPOPT's default start (mu_init 0.1, no warm-start point)
            96 ms (15 iterations)
 
-Ratio of medians IPOPT / hpipm: 16-20x (20.0x at load ~1, 16.3x at load ~5: the 3 ms QP
-suffers more from a busy neighbour than the 50 ms NLP); against IPOPT's default start 28x.
-The floor through CasADi is ~0.35 ms per call plus ~0.48 ms per hpipm iteration for
-N = 360, nx = 7, nu = 4 (the 4 states of ``p`` double the cost of a stage: nx = 3 alone would
-take 0.45 ms per call).
+Ratio of medians IPOPT / hpipm: 18-20x on a quiet machine (18.8x in the last run), 16x at
+load 5; against IPOPT's default start 28x. Where the QP's ~3 ms go: ~0.53 ms per hpipm
+iteration (N = 360, nx = 7, nu = 4; the wheel's BLASFEO is its generic C target, and the
+4 states of ``p`` double the cost of a stage: nx = 3 alone would halve it), ~0.25 ms of
+per-call set-up inside CasADi's interface, ~0.4 ms in Python (data, conversions, cost).
+Tried and rejected: hpipm's warm start, centring on the previous flows (4.35 iterations
+against 3.78), blocking 2-3 intervals per stage (partial condensing: -10 % per iteration,
+not worth its complexity), other modes and mu0 (speed: 9.8, balance: 5.7 iterations).
 """
 from __future__ import annotations
 
@@ -417,6 +421,9 @@ class StructuredQpMpc:
         self.soft_qp = _OcpQp(params, settings, with_slacks=True) if self.soft_bounds else None
         self.solver_name = self.box_qp.solver_name
         self._level_center = np.asarray(params.heights_m) / 2.0
+        self._heights = np.asarray(params.heights_m)
+        self._weights = settings.weights(params.n_tanks)
+        self._keep_guess = self.box_qp.uses_initial_guess
         reach = params.q_max_kg_min * settings.horizon_min / min(params.capacities_kg_per_m)
         self._reach = reach
         #: Samples whose answer came from the soft (slack) QP, for telemetry and tests.
@@ -445,14 +452,14 @@ class StructuredQpMpc:
 
     def _near_bounds(self, levels: np.ndarray) -> bool:
         """Some planned level within 1 mm of a bound (else its multiplier is ~mu/1e-3 ~ 0)."""
-        heights = np.asarray(self.params.heights_m)
+        heights = self._heights
         planned = levels[1:]
         return bool(np.any(planned < 1e-3) or np.any(planned > heights - 1e-3))
 
     def solve(self, data: ProblemData) -> Plan:
         """Solve one sample; on return the warm start is shifted for the next sample."""
         big = self._big_bound(data)
-        heights = np.asarray(self.params.heights_m)
+        heights = self._heights
         iterations = 0
         result = None
         note = ''
@@ -474,9 +481,12 @@ class StructuredQpMpc:
         ok, status, _, flows, levels, slacks, _ = result
         if self.soft_bounds and slacks is None:
             slacks = np.zeros((self.settings.horizon_steps, self.params.n_tanks))
-        if ok:
+        if not self._keep_guess:
+            pass                     # no solver of ours uses it: skip the bookkeeping
+        elif ok:
             self._guess = (shift(flows), shift(levels), None)
         elif self._guess is not None:
             self._guess = tuple(None if a is None else shift(a) for a in self._guess)
-        cost = plan_cost(self.settings, self.params, data, flows, levels, slacks)
+        cost = plan_cost(self.settings, self.params, data, flows, levels, slacks,
+                         self._weights)
         return Plan(ok, status + note, iterations, cost, flows, levels, slacks)

@@ -69,15 +69,22 @@ def test_formulations_agree_for_any_number_of_tanks(n_tanks):
     assert results['qp'].flow_setpoint_kg_min == 3500.0
 
 
-def test_warm_start_plan_is_shifted_and_reset_forgets(qp_mpc):
-    qp_mpc.reset()
-    first = qp_mpc.step(**dict(NOMINAL, flow_maxima_kg_min=[9000.0] * 3 + [3500.0]))
-    guess = qp_mpc.formulation._guess
+def test_qp_warm_start_plan_is_shifted_and_reset_forgets():
+    # hpipm's interior point gains nothing from a primal guess (tank_mpc.qp), so the default
+    # keeps none; told to warm start, it gets the previous plan shifted by one sample.
+    mpc = LineMpc(LineParams(), MpcSettings(solver_options={'hpipm': {'warm_start': 1}},
+                                            **SHORT))
+    first = mpc.step(**dict(NOMINAL, flow_maxima_kg_min=[9000.0] * 3 + [3500.0]))
+    guess = mpc.formulation._guess
     assert guess is not None
     assert_allclose(guess[0][:-1], first.planned_flows_kg_min[1:], rtol=0, atol=0,
                     err_msg='warm start is not the previous plan shifted by one sample')
-    qp_mpc.reset()
-    assert qp_mpc.formulation._guess is None and qp_mpc.consecutive_failures == 0
+    second = mpc.step(**dict(NOMINAL, flow_maxima_kg_min=[9000.0] * 3 + [3500.0],
+                             levels_m=list(first.planned_levels_m[1]),
+                             prev_flows_kg_min=first.flows_kg_min))
+    assert second.success, second.status
+    mpc.reset()
+    assert mpc.formulation._guess is None and mpc.consecutive_failures == 0
 
 
 def test_ipopt_warm_start_needs_fewer_iterations():
