@@ -4,8 +4,8 @@
     scripts/analyze_bag.py out/bags/src_bias --compare out/bags/src_tracking --out out/analysis
 
 Reads each bag with an independent reader (rosbags' AnyReader, MCAP or sqlite3), rebuilds the
-run record from /tank_line/levels, /tank_line/applied_flows, /tank_line/conditions and
-/tank_line/events (tank_supervisor.recording.feed, the same code the start script records
+run record from the plant's levels, applied flows and applied flow maxima, the conditions and the
+events (tank_supervisor.recording.feed, the same code the start script records
 with), and writes DIR/timeseries.csv, DIR/metrics.json and DIR/plot.png. The number of tanks
 and the sample time come from the messages; the structure from /tank_line/structure.
 """
@@ -19,8 +19,8 @@ from tank_sim.assemble import RecordAssembler
 from tank_sim.outputs import write_outputs
 from tank_supervisor.recording import feed
 
-USED = (contract.LEVELS, contract.APPLIED_FLOWS, contract.CONDITIONS, contract.EVENTS,
-        contract.STRUCTURE, contract.MPC_DIAGNOSTICS)
+USED = (contract.LEVELS, contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.CONDITIONS,
+        contract.EVENTS, contract.STRUCTURE, contract.MPC_DIAGNOSTICS)
 
 
 class BagError(RuntimeError):

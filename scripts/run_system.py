@@ -70,6 +70,7 @@ def recorder_process(structure, args, bag_dir, log_dir, env):
     cmd = [ros2, 'bag', 'record', '-o', str(bag_dir), '-s', args.storage] + topics
     # Topics with a publisher from the start; command topics get one only when used.
     needed = [contract.CLOCK_TOPIC, contract.LEVELS, contract.APPLIED_FLOWS,
+              contract.APPLIED_MAXIMA,
               contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE, contract.FLOW_SETPOINTS]
     if structure == 'mpc':
         needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS]
@@ -99,6 +100,7 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     node = Node('run_system_recorder')
     for topic, msg_type in ((contract.LEVELS, Float64MultiArray),
                             (contract.APPLIED_FLOWS, Float64MultiArray),
+                            (contract.APPLIED_MAXIMA, Float64MultiArray),
                             (contract.CONDITIONS, Float64MultiArray),
                             (contract.MPC_DIAGNOSTICS, Float64MultiArray),
                             (contract.EVENTS, String)):

@@ -72,6 +72,7 @@ def is_tank_topic(name: str) -> bool:
 CLOCK_TOPIC = '/clock'
 LEVELS = '/tank_line/levels'
 APPLIED_FLOWS = '/tank_line/applied_flows'
+APPLIED_MAXIMA = '/tank_line/applied_flow_maxima'
 EVENTS = '/tank_line/events'
 CONDITIONS = '/tank_line/conditions'
 STRUCTURE = '/tank_line/structure'
@@ -92,6 +93,10 @@ def levels_fields(n: int) -> List[str]:
 
 def flows_fields(n: int) -> List[str]:
     return ['t_s'] + [f'q{j}_kg_min' for j in range(n + 1)]
+
+
+def maxima_fields(n: int) -> List[str]:
+    return ['t_s'] + [f'q{j}_max_kg_min' for j in range(n + 1)]
 
 
 def conditions_fields(n: int) -> List[str]:
@@ -115,6 +120,10 @@ TOPICS: Tuple[Topic, ...] = (
     Topic(APPLIED_FLOWS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant',
           'stations, mpc, recorder', '[t_s, q0..qN]', 'kg/min',
           'Flows delivered over [t_k - dt, t_k) (mean); at t_0 the initial flows.'),
+    Topic(APPLIED_MAXIMA, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant', 'recorder',
+          '[t_s, q0_max..qN_max]', 'kg/min',
+          'Flow maxima the plant applied over [t_k - dt, t_k) (what the valves could pass); '
+          'at t_0 the initial ones.'),
     Topic(EVENTS, STRING, STREAM, 'plant', 'recorder, people',
           'JSON {"t_min", "tank", "kind"}', 'min',
           'Physical limits reached: "overflow" or "dry" (edge-triggered).'),

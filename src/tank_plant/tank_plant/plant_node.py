@@ -84,6 +84,7 @@ class PlantNode(Node):
         self.conditions = {}      # stamp key -> ConditionsMsg
         self.last_setpoints = list(self.applied)
         self.waiting_since = None
+        self.step_due = False     # real time: the wall clock asked for a step
 
         self.pub_clock = self.create_publisher(Clock, contract.CLOCK_TOPIC,
                                                topic_qos(contract.CLOCK_TOPIC))
@@ -93,6 +94,9 @@ class PlantNode(Node):
                                                  topic_qos(contract.APPLIED_FLOWS))
         self.pub_events = self.create_publisher(String, contract.EVENTS,
                                                 topic_qos(contract.EVENTS))
+        self.pub_maxima = self.create_publisher(Float64MultiArray, contract.APPLIED_MAXIMA,
+                                                topic_qos(contract.APPLIED_MAXIMA))
+        self.applied_maxima = list(self.plant.flow_maxima_kg_min)
         self.create_subscription(Float64MultiArray, contract.CONDITIONS, self.on_conditions,
                                  topic_qos(contract.CONDITIONS))
         self.create_subscription(Float64MultiArray, contract.FLOW_SETPOINTS, self.on_setpoints,
@@ -140,6 +144,8 @@ class PlantNode(Node):
                                           contract.levels_fields(n)))
         self.pub_applied.publish(array_msg(codec.pack_flows(t_s, self.applied),
                                            contract.flows_fields(n)))
+        self.pub_maxima.publish(array_msg(codec.pack_flows(t_s, self.applied_maxima),
+                                          contract.maxima_fields(n)))
         self.waiting_since = time.monotonic()
         if self.duration_min and self.k * self.dt_min >= self.duration_min - 1e-9:
             self.finished = True
@@ -178,31 +184,51 @@ class PlantNode(Node):
         stamps = [k for k in self.conditions if k <= key]
         return self.conditions[max(stamps)] if stamps else None
 
-    def try_advance(self) -> None:
-        if self.mode != 'lockstep' or not self.started or self.finished:
-            return
+    def _answers(self):
+        """Conditions and setpoints of the current sample, or None while incomplete."""
         key = codec.stamp_key(self.t_s)
         conditions = self.conditions.get(key)
         slot = self.setpoints.get(key, {})
         if conditions is None or len(slot) < self.params.n_flows:
-            return
-        self.advance(conditions, [slot[j] for j in range(self.params.n_flows)])
+            return None
+        return conditions, [slot[j] for j in range(self.params.n_flows)]
 
-    def on_realtime_tick(self) -> None:
+    def try_advance(self) -> None:
         if not self.started or self.finished:
             return
-        slot = self.setpoints.get(codec.stamp_key(self.t_s), {})
-        setpoints = [slot.get(j, self.last_setpoints[j]) for j in range(self.params.n_flows)]
-        conditions = self._conditions_now()
-        if conditions is None:
-            self.get_logger().warning('realtime: no conditions yet, flow maxima unchanged',
-                                      throttle_duration_sec=10.0)
-        self.advance(conditions, setpoints)
+        if self.mode == 'lockstep' or self.step_due:
+            answers = self._answers()
+            if answers is not None:
+                self.step_due = False
+                self.advance(*answers)
+
+    def on_realtime_tick(self) -> None:
+        """The wall clock says: integrate the current sample.
+
+        Normally its answers came in long before the tick. If not, the step waits for them
+        (try_advance), but at most until the next tick: then it goes on with the newest
+        conditions and the last setpoints, so the pace holds whatever a node does.
+        """
+        if not self.started or self.finished:
+            return
+        if self.step_due:
+            slot = self.setpoints.get(codec.stamp_key(self.t_s), {})
+            missing = [j for j in range(self.params.n_flows) if j not in slot]
+            self.get_logger().warning(
+                f'realtime: answers for t = {self.t_s:g} s late by a sample (missing '
+                f'{"conditions, " if self._conditions_now() is None else ""}setpoints of '
+                f'{missing}): stepping with the newest values', throttle_duration_sec=10.0)
+            self.step_due = False
+            self.advance(self._conditions_now(),
+                         [slot.get(j, self.last_setpoints[j]) for j in range(self.params.n_flows)])
+        self.step_due = True
+        self.try_advance()
 
     def advance(self, conditions, setpoints) -> None:
         if conditions is not None:
             for j, q_max in enumerate(conditions.flow_maxima):
                 self.plant.set_flow_maximum(j, q_max)
+        self.applied_maxima = list(self.plant.flow_maxima_kg_min)
         result = self.plant.step(setpoints, self.dt_min)
         self.last_setpoints = list(setpoints)
         self.applied = result.applied_flows_kg_min

@@ -1,9 +1,11 @@
 """A :class:`RunRecord` from the stamped messages of a run (live topics or a bag).
 
-Row ``k`` takes the levels stamped ``t_k``, the conditions stamped ``t_k`` and the applied
-flows stamped ``t_{k+1}`` (the plant publishes the flows delivered over the interval that
-ends at the stamp). The sample index is ``k = round(t_s / dt_s)`` and ``t_min = k dt_min``,
-the same floats as the in-process simulator's, so records compare exactly.
+Row ``k`` takes the levels stamped ``t_k``, the conditions stamped ``t_k`` (TPM and level
+setpoints), and the applied flows and applied flow maxima stamped ``t_{k+1}`` (the plant
+publishes what it delivered, and the limits it applied, over the interval that ends at the
+stamp: in real time a late plug may reach the plant a sample after the conditions). The
+sample index is ``k = round(t_s / dt_s)`` and ``t_min = k dt_min``, the same floats as the
+in-process simulator's, so records compare exactly.
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ class RecordAssembler:
         self.dt_s = dt_s
         self.levels: Dict[int, List[float]] = {}
         self.applied: Dict[int, List[float]] = {}
+        self.maxima: Dict[int, List[float]] = {}
         self.conditions: Dict[int, tuple] = {}
         self.events: List[Dict] = []
         self.diagnostics: Dict[str, Dict[int, float]] = {}
@@ -33,6 +36,9 @@ class RecordAssembler:
     def add_applied(self, t_s: float, flows: Sequence[float]) -> None:
         self.applied[self.index(t_s)] = list(flows)
 
+    def add_maxima(self, t_s: float, maxima: Sequence[float]) -> None:
+        self.maxima[self.index(t_s)] = list(maxima)
+
     def add_conditions(self, t_s: float, flow_maxima: Sequence[float], tpm_setpoint: float,
                        level_setpoints: Sequence[float]) -> None:
         self.conditions[self.index(t_s)] = (list(flow_maxima), float(tpm_setpoint),
@@ -44,22 +50,27 @@ class RecordAssembler:
     def add_diagnostic(self, name: str, t_s: float, value: float) -> None:
         self.diagnostics.setdefault(name, {})[self.index(t_s)] = float(value)
 
+    def _row_parts(self, k: int):
+        return (('levels', self.levels, k), ('conditions', self.conditions, k),
+                ('applied flows', self.applied, k + 1),
+                ('applied flow maxima', self.maxima, k + 1))
+
+    def _row_complete(self, k: int) -> bool:
+        return all(key in table for _name, table, key in self._row_parts(k))
+
     def last_complete_sample(self) -> int:
         """Largest k such that rows 0..k-1 and the levels at k are all in (0 if none)."""
         k = 0
-        while (k in self.levels and k in self.conditions and (k + 1) in self.applied):
+        while self._row_complete(k):
             k += 1
         return k if k in self.levels else max(k - 1, 0)
 
     def complete(self, steps: int) -> bool:
-        return (all(k in self.levels and k in self.conditions and (k + 1) in self.applied
-                    for k in range(steps)) and steps in self.levels)
+        return all(self._row_complete(k) for k in range(steps)) and steps in self.levels
 
     def missing(self, steps: int) -> str:
         for k in range(steps):
-            for name, table, key in (('levels', self.levels, k),
-                                     ('conditions', self.conditions, k),
-                                     ('applied flows', self.applied, k + 1)):
+            for name, table, key in self._row_parts(k):
                 if key not in table:
                     return f'{name} of sample {key}'
         return '' if steps in self.levels else f'levels of sample {steps}'
@@ -71,9 +82,9 @@ class RecordAssembler:
         dt_min = self.dt_s / 60.0
         record = RunRecord(structure, scenario, self.n_tanks, dt_min)
         for k in range(steps):
-            maxima, tpm, setpoints = self.conditions[k]
-            record.append(k * dt_min, self.levels[k], self.applied[k + 1], maxima, tpm,
-                          setpoints)
+            _conditions_maxima, tpm, setpoints = self.conditions[k]
+            record.append(k * dt_min, self.levels[k], self.applied[k + 1], self.maxima[k + 1],
+                          tpm, setpoints)
         record.final_levels = list(self.levels.get(steps, []))
         record.events = sorted(self.events, key=lambda e: (e['t_min'], e['tank']))
         record.diagnostics = {name: [values[k] for k in sorted(values) if k < steps]

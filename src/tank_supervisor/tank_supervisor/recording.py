@@ -13,6 +13,7 @@ from tank_sim.assemble import RecordAssembler
 
 #: Topics a record is made of (what `run_system.py --record` and analysis need).
 RECORDED_TOPICS = (contract.CLOCK_TOPIC, contract.LEVELS, contract.APPLIED_FLOWS,
+                   contract.APPLIED_MAXIMA,
                    contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE,
                    contract.FLOW_SETPOINTS, contract.MPC_DIAGNOSTICS, contract.MPC_STATUS,
                    contract.CMD_STRUCTURE, contract.CMD_FLOW_MAX, contract.CMD_TPM_SETPOINT,
@@ -25,6 +26,8 @@ def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data)
         assembler.add_levels(*codec.unpack_levels(data, limits))
     elif topic == contract.APPLIED_FLOWS:
         assembler.add_applied(*codec.unpack_flows(data, limits))
+    elif topic == contract.APPLIED_MAXIMA:
+        assembler.add_maxima(*codec.unpack_flows(data, limits, contract.APPLIED_MAXIMA))
     elif topic == contract.CONDITIONS:
         c = codec.unpack_conditions(data, limits)
         assembler.add_conditions(c.t_s, c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
