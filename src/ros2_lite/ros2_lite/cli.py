@@ -6,6 +6,7 @@ never as a traceback.
 """
 import argparse
 import importlib
+import os
 import sys
 
 COMMANDS = {
@@ -47,6 +48,11 @@ def main(argv: list[str] | None = None) -> int:
         print(str(error) or type(error).__name__, file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        return 0
+    except BrokenPipeError:
+        # The reader went away (`ros2 topic echo ... | head`): stop quietly, as shell tools do
+        # (stdout to /dev/null, so the interpreter's final flush does not fail again).
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     return code or 0
 
