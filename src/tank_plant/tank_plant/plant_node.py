@@ -10,8 +10,9 @@ and the conditions (flow maxima) stamped t_k.
   sample k are in, so a run is deterministic and as fast as the nodes answer. If they do not
   answer within ``lockstep_timeout_s`` of wall time, it logs which node is missing and exits
   with status 3.
-* ``realtime``: it advances every ``dt_s / speed`` wall seconds with the newest conditions
-  and setpoints it has (holding the last ones when a controller is late).
+* ``realtime``: it advances every ``dt_s / speed`` wall seconds. A sample's answers normally
+  arrive well before the tick; a late one is waited for until the next tick at most, then
+  the plant steps with the newest conditions and the last setpoints (the pace holds).
 """
 from __future__ import annotations
 
@@ -79,7 +80,6 @@ class PlantNode(Node):
         self.k = 0
         self.started = False
         self.finished = False
-        self.failure = None
         self.setpoints = {}       # stamp key -> {flow index: value}
         self.conditions = {}      # stamp key -> ConditionsMsg
         self.last_setpoints = list(self.applied)
@@ -247,8 +247,7 @@ class PlantNode(Node):
             return
         if time.monotonic() - self.waiting_since <= self.timeout_s:
             return
-        self.failure = self.describe_missing()
-        raise LockstepTimeout(self.failure)
+        raise LockstepTimeout(self.describe_missing())
 
     def describe_missing(self) -> str:
         """Which node did not answer the current sample (for the timeout message)."""
