@@ -18,7 +18,7 @@ from pathlib import Path
 import sys
 import time
 
-from ros2_lite.api.ament import command_for, resolve_executable, ros_environment
+from ros2_lite.api.ament import command_for, resolve_executable, ros_args, ros_environment
 from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.processes import ManagedProcess, stop_all
 
@@ -53,14 +53,6 @@ def node_specs(structure, args, scenario_path, dt_s):
     if structure == 'mpc':
         specs.append(('mpc', 'tank_mpc', 'mpc_node', dict(common, **dict(args.mpc_param))))
     return specs
-
-
-def ros_args(parameters):
-    out = ['--ros-args']
-    for key, value in parameters.items():
-        text = str(value).lower() if isinstance(value, bool) else str(value)
-        out += ['-p', f'{key}:={text}']
-    return out
 
 
 def recorder_process(structure, args, bag_dir, log_dir, env):

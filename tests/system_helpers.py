@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
-from ros2_lite.api.ament import command_for, resolve_executable, ros_environment
+from ros2_lite.api.ament import command_for, resolve_executable, ros_args, ros_environment
 from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.processes import ManagedProcess
 
@@ -34,10 +34,7 @@ def run_script(name, *args, timeout_s=600, check=True):
 
 def node_process(name, package, executable, parameters, log_dir, extra=()):
     """A ManagedProcess for `ros2 run package executable --ros-args -p ...`."""
-    cmd = command_for(resolve_executable(package, executable)) + ['--ros-args']
-    for key, value in parameters.items():
-        text = str(value).lower() if isinstance(value, bool) else str(value)
-        cmd += ['-p', f'{key}:={text}']
+    cmd = command_for(resolve_executable(package, executable)) + ros_args(parameters)
     cmd += list(extra)
     return ManagedProcess(name, cmd, env(), Path(log_dir) / f'{name}.log')
 

@@ -17,6 +17,7 @@ If the MPC reports itself failed (``/tank_line/mpc/status``), the supervisor swi
 """
 from __future__ import annotations
 
+from dataclasses import replace
 import sys
 
 from rclpy.node import Node
@@ -55,9 +56,8 @@ class SupervisorNode(Node):
                                        self.params.heights_m)
         self.dt_s = p['dt_s']
         self.fallback = p['fallback_structure']
-        self.conditions = Conditions.nominal(self.params, p['structure'])
-        self.conditions = Conditions(self.conditions.flow_maxima, p['tpm_setpoint_kg_min'],
-                                     self.conditions.level_setpoints, p['structure'])
+        self.conditions = replace(Conditions.nominal(self.params, p['structure']),
+                                  tpm_setpoint=p['tpm_setpoint_kg_min'])
         scenario = Scenario('none', ())
         if p['scenario']:
             try:

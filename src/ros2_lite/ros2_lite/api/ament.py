@@ -121,3 +121,12 @@ def ros_environment(
     if (_BOOTSTRAP_MARK in env) != (_LIBRARY_PATH in env):
         env.pop(_BOOTSTRAP_MARK, None)
     return env
+
+
+def ros_args(parameters: dict) -> list[str]:
+    """``--ros-args -p name:=value ...`` for a dict of parameters (booleans as true/false)."""
+    out = ['--ros-args']
+    for key, value in parameters.items():
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        out += ['-p', f'{key}:={text}']
+    return out
