@@ -5,7 +5,7 @@
 
 Reads each bag with an independent reader (rosbags' AnyReader, MCAP or sqlite3), rebuilds the
 run record from the plant's levels, applied flows and applied flow maxima, the conditions and the
-events (tank_supervisor.recording.feed, the same code the start script records
+events (tank_sim.recording.feed, the same code the start script records
 with), and writes DIR/timeseries.csv, DIR/metrics.json and DIR/plot.png. The number of tanks
 and the sample time come from the messages; the structure from /tank_line/structure.
 """
@@ -17,7 +17,7 @@ from tank_msgs_py import codec, contract
 from tank_plant.model import LineParams
 from tank_sim.assemble import RecordAssembler
 from tank_sim.outputs import write_outputs
-from tank_supervisor.recording import feed
+from tank_sim.recording import feed
 
 USED = (contract.LEVELS, contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.CONDITIONS,
         contract.EVENTS, contract.STRUCTURE, contract.MPC_DIAGNOSTICS)

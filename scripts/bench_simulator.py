@@ -9,8 +9,8 @@ import time
 
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario
+from tank_msgs_py.contract import SRC_STRUCTURES
 from tank_sim.closed_loop import simulate
-from tank_src_controllers.structures import SRC_STRUCTURES
 
 
 def main():

@@ -30,5 +30,11 @@ for pkg in "$root"/src/*/; do
 done
 "${pip[@]}" install --no-deps --force-reinstall --no-build-isolation "${pkg_args[@]}"
 rm -rf "$root"/src/*/build "$root"/src/*/*.egg-info
+# The venv is the workspace's install prefix: every venv Python gets AMENT_PREFIX_PATH (unless
+# set), as sourcing a ROS workspace's setup script would, so ament_index_python finds the
+# packages and `ros2 run` their executables.
+site="$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+echo "import os, sys; os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)" \
+  > "$site/tank_line_ament_prefix.pth"
 echo "$stamp_now" > "$stamp_file"
 echo "bootstrap: .venv ready ($("$venv/bin/python" --version))"

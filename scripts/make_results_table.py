@@ -12,11 +12,11 @@ import argparse
 from pathlib import Path
 import sys
 
+from tank_msgs_py.contract import SRC_STRUCTURES, Structure
 from tank_plant.model import LineParams
 from tank_plant.scenario import available_scenarios, load_scenario
-from tank_sim.closed_loop import DEFAULT_DURATION_MIN, MPC, simulate
+from tank_sim.closed_loop import DEFAULT_DURATION_MIN, simulate
 from tank_sim.metrics import compute_metrics
-from tank_src_controllers.structures import SRC_STRUCTURES
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -97,7 +97,7 @@ def main(argv=None):
         parser.error('--duration must be positive')
     structures = list(SRC_STRUCTURES)
     if args.with_mpc and mpc_available():
-        structures.append(MPC)
+        structures.append(Structure.MPC)
     command = 'python scripts/make_results_table.py'
     if args.with_mpc:
         command += ' --with-mpc'

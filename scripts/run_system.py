@@ -23,12 +23,13 @@ from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.processes import ManagedProcess, stop_all
 
 from tank_msgs_py import codec, contract
+from tank_msgs_py.contract import Structure, STRUCTURES
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
-from tank_sim.closed_loop import DEFAULT_DURATION_MIN, STRUCTURES
+from tank_sim.closed_loop import DEFAULT_DURATION_MIN
 from tank_sim.assemble import RecordAssembler
 from tank_sim.outputs import write_outputs
-from tank_supervisor.recording import feed, RECORDED_TOPICS
+from tank_sim.recording import feed, RECORDED_TOPICS
 
 READY_TIMEOUT_S = 60.0
 
@@ -37,20 +38,24 @@ class RunFailed(RuntimeError):
     """The system did not run to the end (the message says which node and why)."""
 
 
-def node_specs(structure, args, scenario_path, dt_s):
-    """(name, package, executable, parameters) of every process of one run."""
+def node_specs(structure, args, params, scenario_path, dt_s):
+    """(name, package, executable, parameters) of every process of one run.
+
+    Every node gets the same line parameters (tank_msgs_py.param_table.LINE_PARAMETERS),
+    so each builds the same model of the line.
+    """
     n = args.tanks
-    common = {'n_tanks': n, 'dt_s': dt_s, 'use_sim_time': True}
+    common = dict(params.parameters(), dt_s=dt_s, use_sim_time=True)
     plant = dict(common, mode='realtime' if args.realtime else 'lockstep', speed=args.speed,
                  duration_min=args.duration, autostart=False,
                  lockstep_timeout_s=args.lockstep_timeout)
     supervisor = dict(common, structure=structure, scenario=str(scenario_path))
-    station_law = structure if structure in contract.SRC_STRUCTURES else 'src_tracking'
+    station_law = structure if structure.is_src else contract.DEFAULT_FALLBACK
     specs = [('plant', 'tank_plant', 'plant_node', plant),
              ('supervisor', 'tank_supervisor', 'supervisor_node', supervisor)]
     specs += [(f'src_tank_{i}', 'tank_src_controllers', 'src_node',
                dict(common, tank=i, structure=station_law)) for i in range(1, n + 1)]
-    if structure == 'mpc':
+    if structure is Structure.MPC:
         specs.append(('mpc', 'tank_mpc', 'mpc_node', dict(common, **dict(args.mpc_param))))
     return specs
 
@@ -64,7 +69,7 @@ def recorder_process(structure, args, bag_dir, log_dir, env):
     needed = [contract.CLOCK_TOPIC, contract.LEVELS, contract.APPLIED_FLOWS,
               contract.APPLIED_MAXIMA,
               contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE, contract.FLOW_SETPOINTS]
-    if structure == 'mpc':
+    if structure is Structure.MPC:
         needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS]
     else:
         needed += [contract.tank_topic(i) for i in range(1, args.tanks + 1)]
@@ -75,13 +80,13 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     import rclpy
     from rclpy.node import Node
     from std_msgs.msg import Empty, Float64MultiArray, String
-    from tank_msgs_py.ros import topic_qos
+    from tank_msgs_py.ros_qos import topic_qos
 
     dt_s = args.dt
     steps = int(round(args.duration * 60.0 / dt_s))
-    limits = codec.LineLimits(params.n_tanks, params.q_max_kg_min, params.heights_m)
+    limits = codec.LineLimits.of(params)
     assembler = RecordAssembler(params.n_tanks, dt_s)
-    specs = node_specs(structure, args, scenario_path, dt_s)
+    specs = node_specs(structure, args, params, scenario_path, dt_s)
     processes = []
     for name, package, executable, parameters in specs:
         cmd = command_for(resolve_executable(package, executable)) + ros_args(parameters)
@@ -206,10 +211,11 @@ def main(argv=None):
     args = parser.parse_args(argv)
     structures = [args.structure] + [s for s in args.compare.split(',')
                                      if s and s != args.structure]
+    try:
+        structures = [Structure.parse(s) for s in structures]
+    except ValueError as exc:
+        parser.error(str(exc))
     args.structures = structures
-    for s in structures:
-        if s not in STRUCTURES:
-            parser.error(f"unknown structure '{s}' (choose from {', '.join(STRUCTURES)})")
     if args.tanks < 1:
         parser.error('--tanks must be at least 1')
     params = LineParams(n_tanks=args.tanks)

@@ -11,10 +11,10 @@ import math
 from pathlib import Path
 import sys
 
+from tank_msgs_py.contract import STRUCTURES
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, ScenarioError
-from tank_sim.closed_loop import (check_scenario_structures, DEFAULT_DT_MIN, DEFAULT_DURATION_MIN,
-                                  simulate, STRUCTURES)
+from tank_sim.closed_loop import DEFAULT_DT_MIN, DEFAULT_DURATION_MIN, simulate
 from tank_sim.outputs import write_outputs
 
 
@@ -50,8 +50,7 @@ def main(argv=None):
     params = LineParams(n_tanks=args.tanks)
     try:
         scenario = load_scenario(args.scenario, params)
-        check_scenario_structures(scenario)
-    except (ScenarioError, ValueError) as exc:
+    except ScenarioError as exc:
         print(f'simulate.py: {exc}', file=sys.stderr)
         return 2
     duration = args.duration or scenario.duration_min or DEFAULT_DURATION_MIN

@@ -62,7 +62,7 @@ class LevelsWatcher:
         from std_msgs.msg import Float64MultiArray
 
         from tank_msgs_py import contract
-        from tank_msgs_py.ros import topic_qos
+        from tank_msgs_py.ros_qos import topic_qos
 
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         self._rclpy = rclpy

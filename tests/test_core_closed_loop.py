@@ -205,14 +205,15 @@ def run_unknown_plug(structure, duration=300.0):
     params = LineParams()
     plant, conditions = TankLine(params), Conditions.nominal(params, structure)
     applied = params.nominal_flows()
-    control = LineControl(params, structure, DT, applied)
+    control = LineControl(params, DT)
     record = RunRecord(structure, 'unknown_q3_plug', 3, DT)
     for k in range(round(duration / DT)):
         t = k * DT
         if k == round(PLUG_TIME_MIN / DT):
             plant.set_flow_maximum(3, 3500.0)
         levels = plant.levels_m
-        result = plant.step(control.step(levels, conditions, applied), DT)
+        setpoints, _mpc = control.step(t * 60.0, levels, conditions, applied)
+        result = plant.step(setpoints, DT)
         applied = result.applied_flows_kg_min
         record.append(t, levels, applied, [9000.0] * 4, 4500.0, [H_SP] * 3)
         record.events += [{'t_min': e.t_min, 'tank': e.tank, 'kind': e.kind}

@@ -19,7 +19,7 @@ from numpy.testing import assert_allclose
 import pytest
 
 from tank_mpc import LineMpc, MpcSettings
-from tank_mpc.closed_loop import simulate
+from mpc_runs import run_mpc
 from tank_plant.model import LineParams
 
 PLUG_T_MIN = 10.0
@@ -51,7 +51,7 @@ def qp_runs(params):
     runs = {}
     for name, (flow, value) in CASES.items():
         mpc = LineMpc(params, MpcSettings(formulation='qp'))
-        runs[name] = simulate(mpc, FULL_RUN_MIN, changes=[(flow, value, PLUG_T_MIN)])
+        runs[name] = run_mpc(mpc, FULL_RUN_MIN, changes=[(flow, value, PLUG_T_MIN)])
     return runs
 
 
@@ -63,8 +63,8 @@ def ipopt_runs(params):
         mpc = LineMpc(params, MpcSettings(formulation='ipopt', time_budget_s=30.0))
         maxima = params.default_flow_maxima()
         maxima[flow] = value
-        runs[name] = simulate(mpc, SHORTENED_WINDOW_MIN, flow_maxima_kg_min=maxima,
-                              t0_min=PLUG_T_MIN)
+        runs[name] = run_mpc(mpc, SHORTENED_WINDOW_MIN, flow_maxima_kg_min=maxima,
+                             t0_min=PLUG_T_MIN)
     return runs
 
 

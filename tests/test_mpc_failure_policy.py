@@ -11,7 +11,7 @@ import numpy as np
 from numpy.testing import assert_allclose
 
 from tank_mpc import LineMpc, MpcSettings
-from tank_mpc.closed_loop import simulate
+from mpc_runs import run_mpc
 from tank_mpc.problem import Plan
 from tank_plant.model import LineParams
 
@@ -136,7 +136,7 @@ def test_qp_iteration_limit_falls_back_to_the_last_good_plan_after_a_plug():
     # of 4 the solves before the plug succeed and those after it fail.
     params = LineParams()
     mpc = LineMpc(params, MpcSettings(max_iterations=4, failures_until_failed=3))
-    run = simulate(mpc, 10.5, changes=[(3, 3500.0, 10.0)])
+    run = run_mpc(mpc, 10.5, changes=[(3, 3500.0, 10.0)])
     plug = 60
     assert all(r.success for r in run.results[:plug])
     after = run.results[plug:]

@@ -14,7 +14,7 @@ from numpy.testing import assert_allclose
 import pytest
 
 from tank_mpc import LineMpc, MpcSettings
-from tank_mpc.closed_loop import simulate
+from mpc_runs import run_mpc
 from tank_plant.model import LineParams
 
 RUN_MIN = 300.0
@@ -35,7 +35,7 @@ CASES = [
 def test_steady_state_runs_at_the_bottleneck_capacity(name, n_tanks, changes, tpm, capacity):
     params = LineParams(n_tanks=n_tanks)
     mpc = LineMpc(params, MpcSettings())
-    run = simulate(mpc, RUN_MIN, changes=changes, tpm_setpoint_kg_min=tpm)
+    run = run_mpc(mpc, RUN_MIN, changes=changes, tpm_setpoint_kg_min=tpm)
     assert all(r.success for r in run.results), f'{name}: a solve failed'
     assert run.overflow_kg == 0.0, f'{name}: a tank overflowed'
     assert_allclose(run.final_levels_m, 4.0, rtol=0, atol=5e-4,
@@ -56,7 +56,7 @@ def test_tpm_setpoint_is_soft_a_drained_line_is_refilled_through_q0():
     # nothing (q0 is bounded by its maximum only), so the MPC refills with q0 above it.
     params = LineParams()
     mpc = LineMpc(params, MpcSettings())
-    run = simulate(mpc, 120.0, levels_m=[3.5] * 3)
+    run = run_mpc(mpc, 120.0, levels_m=[3.5] * 3)
     assert run.flows_kg_min[:, 0].max() > 4500.0 + 100.0
     assert run.flows_kg_min[:, -1].min() < 4500.0 - 100.0
     assert_allclose(run.final_levels_m, 4.0, rtol=0, atol=5e-3,

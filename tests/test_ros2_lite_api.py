@@ -366,14 +366,14 @@ def prefix(tmp_path):
     ('demo', 'missing', LookupError('No executable found')),
     ('nope', 'py_node', LookupError("Package 'nope' not found")),
 ])
-def test_resolve_executable(prefix, package, executable, expected):
-    env = {'AMENT_PREFIX_PATH': os.pathsep.join([prefix, sys.prefix])}
+def test_resolve_executable(prefix, package, executable, expected, monkeypatch):
+    monkeypatch.setenv('AMENT_PREFIX_PATH', os.pathsep.join([prefix, sys.prefix]))
     if isinstance(expected, Exception):
         with pytest.raises(LookupError) as error:
-            ament.resolve_executable(package, executable, env)
+            ament.resolve_executable(package, executable)
         assert str(error.value) == str(expected)
     else:
-        resolved = ament.resolve_executable(package, executable, env)
+        resolved = ament.resolve_executable(package, executable)
         assert resolved == os.path.join(prefix, expected)
 
 
@@ -384,10 +384,10 @@ def test_command_for_runs_python_scripts_with_this_interpreter(prefix, name, pyt
     assert ament.command_for(path) == ([sys.executable, path] if python else [path])
 
 
-def test_prefix_paths_default_to_sys_prefix():
-    assert ament.prefix_paths({}) == [sys.prefix]
-    assert ament.prefix_paths({'AMENT_PREFIX_PATH': f'/a{os.pathsep}/b'}) == ['/a', '/b']
-    assert ament.package_prefix('std_msgs', {}) == sys.prefix
+def test_the_venv_is_an_ament_prefix():
+    """bootstrap.sh makes the venv an install prefix, as sourcing a ROS workspace would."""
+    assert sys.prefix in os.environ['AMENT_PREFIX_PATH'].split(os.pathsep)
+    assert ament.package_prefix('std_msgs') == sys.prefix
 
 
 @pytest.mark.parametrize('base, domain_id, localhost_only, expected, absent', [

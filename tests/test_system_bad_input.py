@@ -20,7 +20,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from ros2_lite.api.domain import unique_domain_id
 from system_helpers import assert_records_equal, env, read_record, run_script, SCRIPTS
 from tank_msgs_py import contract
-from tank_msgs_py.ros import topic_qos
+from tank_msgs_py.ros_qos import topic_qos
 
 NAN, INF = math.nan, math.inf
 ARGS = ['--structure', 'src_tracking', '--scenario', 'q3_plug', '--duration', 120, '--no-plot']

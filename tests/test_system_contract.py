@@ -31,11 +31,3 @@ def test_no_node_spells_a_topic_name():
         offenders += [f'{path}:{n}' for n, line in enumerate(path.read_text().splitlines(), 1)
                       if pattern.search(line)]
     assert not offenders, f'topic names spelled outside the contract: {offenders}'
-
-
-def test_contract_structures_are_the_controllers_structures():
-    """The structure codes on the wire index the same list the controllers know."""
-    from tank_sim.closed_loop import STRUCTURES
-    from tank_src_controllers.structures import SRC_STRUCTURES
-    assert contract.STRUCTURES == STRUCTURES
-    assert contract.SRC_STRUCTURES == SRC_STRUCTURES

@@ -15,7 +15,7 @@ from std_msgs.msg import Float64MultiArray
 from ros2_lite.api.domain import unique_domain_id
 from system_helpers import env, LevelsWatcher, read_record, SCRIPTS
 from tank_msgs_py import contract
-from tank_msgs_py.ros import topic_qos
+from tank_msgs_py.ros_qos import topic_qos
 
 DT_S = 10.0
 

@@ -7,6 +7,7 @@
   <maintainer email="tank-line@example.com">Tank line team</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>tank_msgs_py</exec_depend>
   <exec_depend>tank_plant</exec_depend>
   <exec_depend>tank_src_controllers</exec_depend>
   <exec_depend>tank_mpc</exec_depend>

@@ -16,24 +16,23 @@ import os
 import sys
 
 from rclpy.node import Node
-from rcl_interfaces.msg import ParameterType
 from std_msgs.msg import Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.ros import (array_msg, declare_parameters, Param, run_node, SampleInputs,
-                              topic_qos)
+from tank_msgs_py.param_table import LINE_PARAMETERS, Param
+from tank_msgs_py.ros_main import run_node
+from tank_msgs_py.ros_messages import array_msg, subscribe_validated
+from tank_msgs_py.ros_params import declare_parameters
+from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
 
 from tank_mpc.controller import LineMpc
+from tank_mpc.protocol import MpcProtocol, MpcReply
 from tank_mpc.settings import MpcSettings
 
 DEFAULTS = MpcSettings()
 
-PARAMETERS = (
-    Param('n_tanks', 3, 'Number of tanks N (must match the plant)', (1, 50)),
-    Param('heights_m', [], 'Tank heights [m] (empty: default)', (1e-3, 1e3),
-          array_type=ParameterType.PARAMETER_DOUBLE_ARRAY),
-    Param('dt_s', 10.0, 'Sample time [s] (must match the plant)', (0.01, 3600.0)),
+PARAMETERS = LINE_PARAMETERS + (
     Param('formulation', DEFAULTS.formulation, 'qp (structured QP) or ipopt (report: Radau '
           'collocation NLP)', choices=('qp', 'ipopt')),
     Param('solver', '', 'CasADi solver plugin (empty: the formulation\'s default)'),
@@ -63,9 +62,9 @@ class MpcNode(Node):
     def __init__(self):
         super().__init__('mpc')
         p = declare_parameters(self, PARAMETERS)
-        self.params = LineParams(n_tanks=p['n_tanks'], heights_m=tuple(p['heights_m']) or None)
-        self.limits = codec.LineLimits(p['n_tanks'], self.params.q_max_kg_min,
-                                       self.params.heights_m)
+        # The model is the plant's: the same line parameters (areas included).
+        self.params = LineParams.from_parameters(p)
+        self.limits = codec.LineLimits.of(self.params)
         settings = MpcSettings(
             horizon_steps=p['horizon_steps'], dt_min=p['dt_s'] / 60.0,
             level_weight=p['level_weight'], flow_weight=p['flow_weight'],
@@ -73,8 +72,7 @@ class MpcNode(Node):
             solver=p['solver'] or None, max_iterations=p['max_iterations'] or None,
             time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'])
         self.mpc = LineMpc(self.params, settings)
-        self.inputs = SampleInputs(self, self.limits, self.try_compute)
-        self.active = False
+        self.protocol = MpcProtocol(self.mpc, p['dt_s'])
         self.samples = 0
         self.status = None
         self.rss_start_mb = rss_mb()
@@ -85,6 +83,15 @@ class MpcNode(Node):
                                                      topic_qos(contract.MPC_DIAGNOSTICS))
         self.pub_status = self.create_publisher(String, contract.MPC_STATUS,
                                                 topic_qos(contract.MPC_STATUS))
+        limits = self.limits
+        for topic, unpack, store in (
+                (contract.LEVELS, lambda d: codec.unpack_levels(d, limits),
+                 lambda v: self.protocol.add_levels(*v)),
+                (contract.APPLIED_FLOWS, lambda d: codec.unpack_flows(d, limits),
+                 lambda v: self.protocol.add_applied(*v)),
+                (contract.CONDITIONS, lambda d: codec.unpack_conditions(d, limits),
+                 lambda c: self.protocol.add_conditions(c.t_s, c))):
+            subscribe_validated(self, Float64MultiArray, topic, unpack, store, self.answer)
         self.publish_status('ok')
         self.get_logger().info(
             f"mpc: {settings.formulation} ({settings.solver or 'default solver'}), horizon "
@@ -95,22 +102,14 @@ class MpcNode(Node):
             self.status = text
             self.pub_status.publish(String(data=text))
 
-    def try_compute(self) -> None:
-        t_s = self.inputs.ready()
-        if t_s is None:
+    def answer(self) -> None:
+        """Solve and publish the newest sample, if it is the MPC's and complete."""
+        reply = self.protocol.poll()
+        if not isinstance(reply, MpcReply):
             return
-        self.inputs.answered(t_s)
-        c = self.inputs.get(SampleInputs.CONDITIONS, t_s)
-        if c.structure != 'mpc':
-            self.active = False
-            return
-        if not self.active:
-            self.mpc.reset()  # a plan from before another structure ran is stale
+        t_s, result = reply.t_s, reply.result
+        if reply.reset:
             self.publish_status('ok')
-            self.active = True
-        result = self.mpc.step(self.inputs.get(SampleInputs.LEVELS, t_s),
-                               self.inputs.get(SampleInputs.APPLIED, t_s),
-                               c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
         self.pub_setpoints.publish(array_msg(codec.pack_setpoints(t_s, 0, result.flows_kg_min)))
         self.pub_diagnostics.publish(array_msg(
             [t_s, result.solve_time_s, float(result.success), float(result.iterations),
@@ -127,7 +126,6 @@ class MpcNode(Node):
         if self.samples % 1000 == 0:
             self.get_logger().info(f'{self.samples} samples, RSS {rss_mb():.0f} MB '
                                    f'(start {self.rss_start_mb:.0f} MB)')
-        self.inputs.parts.drop_before(t_s)
 
 
 def main(args=None):

@@ -9,6 +9,7 @@ changes their state. Pure Python (no rclpy): the ROS shell is :mod:`tank_msgs_py
 from __future__ import annotations
 
 from dataclasses import dataclass
+import json
 import math
 from typing import List, Sequence, Tuple
 
@@ -26,6 +27,11 @@ class LineLimits:
     n_tanks: int
     q_max_kg_min: float
     heights_m: Tuple[float, ...]
+
+    @classmethod
+    def of(cls, params) -> 'LineLimits':
+        """The limits of a line described by ``params`` (e.g. tank_plant.model.LineParams)."""
+        return cls(params.n_tanks, params.q_max_kg_min, tuple(params.heights_m))
 
 
 @dataclass(frozen=True)
@@ -97,13 +103,15 @@ def _level_setpoint(h: float, tank: int, limits: LineLimits, what: str) -> float
 
 
 def structure_code(name: str) -> float:
-    return float(contract.STRUCTURES.index(parse_structure(name)))
+    return float(parse_structure(name).code)
 
 
-def parse_structure(name: str, allowed: Sequence[str] = contract.STRUCTURES) -> str:
-    if name not in allowed:
-        raise InvalidMessage(f"unknown structure '{name}', expected one of {', '.join(allowed)}")
-    return name
+def parse_structure(name: str) -> contract.Structure:
+    """The structure called ``name``, or InvalidMessage naming the choices."""
+    try:
+        return contract.Structure.parse(name)
+    except ValueError as exc:
+        raise InvalidMessage(str(exc)) from None
 
 
 # --- plant streams -------------------------------------------------------------------
@@ -134,6 +142,33 @@ def unpack_flows(data: Sequence[float], limits: LineLimits,
     return _stamp(values[0], what), flows
 
 
+def pack_event(t_min: float, tank: int, kind: str) -> str:
+    """A plant event as the JSON text of the events topic."""
+    return json.dumps({'t_min': float(t_min), 'tank': int(tank), 'kind': str(kind)})
+
+
+def unpack_event(text: str, limits: LineLimits) -> dict:
+    """``{'t_min', 'tank', 'kind'}`` from the events topic's JSON text (validated)."""
+    what = contract.EVENTS
+    try:
+        event = json.loads(text)
+    except (TypeError, ValueError) as exc:
+        raise InvalidMessage(f'{what}: not JSON: {exc}') from None
+    if not isinstance(event, dict) or set(event) != {'t_min', 'tank', 'kind'}:
+        raise InvalidMessage(f'{what}: expected {{"t_min", "tank", "kind"}}, got {text!r}')
+    if event['kind'] not in contract.PLANT_EVENT_KINDS:
+        raise InvalidMessage(f"{what}: unknown kind {event['kind']!r}")
+    t_min = _finite([event['t_min']], what)[0] if isinstance(event['t_min'], (int, float)) \
+        else None
+    if t_min is None or t_min < 0:
+        raise InvalidMessage(f"{what}: bad time {event['t_min']!r}")
+    tank = event['tank']
+    if isinstance(tank, bool) or not isinstance(tank, int):
+        raise InvalidMessage(f'{what}: tank {tank!r} is not an integer')
+    return {'t_min': t_min, 'tank': _index(tank, 1, limits.n_tanks, what, 'tank'),
+            'kind': event['kind']}
+
+
 # --- supervisor ----------------------------------------------------------------------
 
 def pack_conditions(t_s: float, structure: str, tpm_setpoint: float,
@@ -148,13 +183,13 @@ def unpack_conditions(data: Sequence[float], limits: LineLimits) -> ConditionsMs
     n = limits.n_tanks
     _length(data, 2 * n + 4, what)
     values = _finite(data, what)
-    code = _index(values[1], 0, len(contract.STRUCTURES) - 1, what, 'structure code')
+    code = _index(values[1], 0, len(contract.Structure) - 1, what, 'structure code')
     tpm = _flow(values[2], limits, what)
     maxima = tuple(_flow(q, limits, what) for q in values[3:n + 4])
     setpoints = tuple(_level_setpoint(h, i, limits, what)
                       for i, h in enumerate(values[n + 4:], start=1))
-    return ConditionsMsg(_stamp(values[0], what), contract.STRUCTURES[code], tpm, maxima,
-                         setpoints)
+    return ConditionsMsg(_stamp(values[0], what), contract.Structure.from_code(code), tpm,
+                         maxima, setpoints)
 
 
 # --- stations and mpc ----------------------------------------------------------------

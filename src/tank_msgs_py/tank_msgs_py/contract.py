@@ -2,8 +2,8 @@
 
 This table is the one place where topic names and message layouts are spelled;
 ``docs/topics.md`` is generated from it (``scripts/make_topics_doc.py``) and a test checks
-that the two agree. Pure Python: no rclpy here (see :mod:`tank_msgs_py.ros` for the QoS
-objects and message classes).
+that the two agree. Pure Python: no rclpy here (the ``ros_*`` modules beside it hold the
+rclpy side: QoS profiles, messages, parameters, the node entry point).
 
 Conventions
 -----------
@@ -27,6 +27,7 @@ Conventions
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 import re
 from typing import List, Tuple
 
@@ -36,15 +37,60 @@ STRING = 'std_msgs/msg/String'
 EMPTY = 'std_msgs/msg/Empty'
 CLOCK = 'rosgraph_msgs/msg/Clock'
 
-#: QoS profile names (see tank_msgs_py.ros.qos_profile).
+#: QoS profile names (see tank_msgs_py.ros_qos.qos_profile).
 LATCHED = 'latched'      # reliable, transient local, keep last 1
 STREAM = 'stream'        # reliable, volatile, keep last 1000
 LATCHED_STREAM = 'latched_stream'  # reliable, transient local, keep last 1000
 CLOCK_QOS = 'clock'      # reliable (best effort would drop ticks), volatile, keep last 1000
 
-#: Control structures in the order of their codes in the conditions message.
-STRUCTURES = ('pi_outlet', 'src', 'src_bias', 'src_tracking', 'mpc')
-SRC_STRUCTURES = STRUCTURES[:4]
+
+class Structure(StrEnum):
+    """The control structures, the one definition every node, script and test uses.
+
+    A member is its name as a string (``Structure.MPC == 'mpc'``), so parameters, YAML and
+    ``ros2 topic pub`` take the plain names. The order is the order of the codes in the
+    conditions message (``structure_code``): append new structures, never reorder.
+    """
+
+    PI_OUTLET = 'pi_outlet'
+    SRC = 'src'
+    SRC_BIAS = 'src_bias'
+    SRC_TRACKING = 'src_tracking'
+    MPC = 'mpc'
+
+    @property
+    def code(self) -> int:
+        """The structure's code on the wire (index in declaration order)."""
+        return list(Structure).index(self)
+
+    @property
+    def is_src(self) -> bool:
+        """Whether the per-tank stations drive the valves (every structure but the MPC)."""
+        return self is not Structure.MPC
+
+    @classmethod
+    def from_code(cls, code: int) -> 'Structure':
+        return list(cls)[code]
+
+    @classmethod
+    def parse(cls, name: str, src_only: bool = False) -> 'Structure':
+        """The structure called ``name``; ValueError naming the choices if there is none."""
+        allowed = SRC_STRUCTURES if src_only else STRUCTURES
+        if name not in allowed:
+            raise ValueError(f"unknown structure '{name}', expected one of {', '.join(allowed)}")
+        return cls(name)
+
+
+#: Plant events on the events topic: a tank full (the excess leaves as overflow) or empty.
+OVERFLOW, DRY = 'overflow', 'dry'
+PLANT_EVENT_KINDS = (OVERFLOW, DRY)
+
+#: Every structure's name, in code order, and those run by the stations.
+STRUCTURES: Tuple[str, ...] = tuple(s.value for s in Structure)
+SRC_STRUCTURES: Tuple[str, ...] = tuple(s.value for s in Structure if s.is_src)
+#: The SRC structure that takes over from a lost or failed MPC (windup-free, see
+#: docs/structures.md).
+DEFAULT_FALLBACK = Structure.SRC_TRACKING
 
 
 @dataclass(frozen=True)
@@ -160,6 +206,28 @@ TOPICS: Tuple[Topic, ...] = (
     Topic(CMD_START, EMPTY, LATCHED, 'start script', 'plant', '-', '-',
           'Start a plant that was started with autostart:=false.'),
 )
+
+
+def find_topic(name: str) -> Topic:
+    """The contract's entry for topic ``name`` (a demand topic: its pattern's entry)."""
+    for topic in TOPICS:
+        if topic.name == name:
+            return topic
+    if is_tank_topic(name):
+        return find_topic(TANK_DEMAND_PATTERN)
+    raise KeyError(f'{name} is not in the topic contract')
+
+
+#: Units that end a field name; a record's CSV column is the field without its unit.
+FIELD_UNITS = ('_kg_min', '_m', '_s')
+
+
+def column_name(field: str) -> str:
+    """A contract field as a record column: ``h1_m`` -> ``h1``, ``q0_max_kg_min`` -> ``q0_max``."""
+    for unit in FIELD_UNITS:
+        if field.endswith(unit):
+            return field[:-len(unit)]
+    return field
 
 
 def topic_table_markdown() -> str:

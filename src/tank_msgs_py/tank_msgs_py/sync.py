@@ -1,27 +1,52 @@
-"""Assembling a sample from several stamped topics (pure, no rclpy).
+"""Which sample a controller answers, from stamped parts on several topics (pure, no rclpy).
 
 DDS keeps the order of one publisher's messages on one topic, not across topics, so a node
-that needs, say, the levels, the applied flows and the conditions of sample ``k`` stores
-each part under the sample's stamp and acts when the parts are complete.
+that needs, say, the levels, the applied flows and the conditions of sample ``k`` stores each
+part under the sample's stamp and acts when the parts are complete. A controller answers
+the **newest** sample whose levels came in: after a restart, or when it fell behind, it joins
+at the current sample instead of working through stale history.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Dict, Iterable, Optional
 
 from tank_msgs_py.codec import stamp_key
 
+LEVELS, APPLIED, CONDITIONS = 'levels', 'applied', 'conditions'
+#: What every controller needs of a sample: the plant's levels and applied flows, and the
+#: supervisor's conditions.
+LINE_PARTS = (LEVELS, APPLIED, CONDITIONS)
 
-class SampleAssembler:
-    """Parts of samples by stamp; ``complete(t)`` when every required part of t is in."""
 
-    def __init__(self, required: Iterable[str], keep: int = 64):
+@dataclass(frozen=True)
+class Idle:
+    """Sample ``t_s`` is answered by another controller: publish nothing."""
+
+    t_s: float
+
+
+class SampleInbox:
+    """Parts of samples by stamp, and the next sample to answer.
+
+    ``add(part, t_s, value)`` stores a part; :meth:`next_sample` is the newest sample whose
+    levels came in and that is not answered yet, once every part of ``required`` is there;
+    :meth:`answered` marks it done. Only the last ``keep`` stamps are kept.
+    """
+
+    def __init__(self, required: Iterable[str] = LINE_PARTS, keep: int = 64):
         self.required = frozenset(required)
         self.keep = keep
         self._parts: Dict[int, Dict[str, Any]] = {}
+        self._target: Optional[int] = None
+        self._done: Optional[int] = None
 
     def add(self, part: str, t_s: float, value: Any) -> None:
         key = stamp_key(t_s)
         self._parts.setdefault(key, {})[part] = value
+        if part == LEVELS and (self._done is None or key > self._done) and (
+                self._target is None or key > self._target):
+            self._target = key
         if len(self._parts) > self.keep:
             for old in sorted(self._parts)[:len(self._parts) - self.keep]:
                 del self._parts[old]
@@ -29,21 +54,44 @@ class SampleAssembler:
     def get(self, part: str, t_s: float) -> Optional[Any]:
         return self._parts.get(stamp_key(t_s), {}).get(part)
 
-    def missing(self, t_s: float, required: Optional[Iterable[str]] = None) -> frozenset:
+    def missing(self, t_s: float) -> frozenset:
         have = self._parts.get(stamp_key(t_s), {})
-        need = self.required if required is None else frozenset(required)
-        return frozenset(p for p in need if p not in have)
+        return frozenset(p for p in self.required if p not in have)
 
-    def complete(self, t_s: float, required: Optional[Iterable[str]] = None) -> bool:
-        return not self.missing(t_s, required)
+    def next_sample(self) -> Optional[float]:
+        """Stamp [s] of the newest unanswered sample with all required parts, else None."""
+        if self._target is None:
+            return None
+        t_s = self._target / 1e6
+        return t_s if not self.missing(t_s) else None
 
-    def latest_stamp(self, part: str) -> Optional[float]:
-        for key in sorted(self._parts, reverse=True):
-            if part in self._parts[key]:
-                return key / 1e6
-        return None
+    def answered(self, t_s: float) -> None:
+        """Sample ``t_s`` is dealt with: wait for a newer one."""
+        key = stamp_key(t_s)
+        self._done = key if self._done is None else max(self._done, key)
+        if self._target is not None and self._target <= self._done:
+            self._target = None
 
-    def drop_before(self, t_s: float) -> None:
-        limit = stamp_key(t_s)
-        for key in [k for k in self._parts if k < limit]:
-            del self._parts[key]
+    @property
+    def last_answered(self) -> Optional[float]:
+        return None if self._done is None else self._done / 1e6
+
+
+class LineInputs:
+    """Base of a controller's protocol: the plant's and supervisor's parts of each sample.
+
+    Subclasses (a station, the MPC) decide in ``poll()`` what to do with a complete sample.
+    """
+
+    def __init__(self):
+        self.inbox = SampleInbox()
+
+    def add_levels(self, t_s: float, levels_m) -> None:
+        self.inbox.add(LEVELS, t_s, tuple(levels_m))
+
+    def add_applied(self, t_s: float, flows_kg_min) -> None:
+        self.inbox.add(APPLIED, t_s, tuple(flows_kg_min))
+
+    def add_conditions(self, t_s: float, conditions) -> None:
+        """Conditions of sample ``t_s`` (structure, tpm_setpoint, flow_maxima, level_setpoints)."""
+        self.inbox.add(CONDITIONS, t_s, conditions)

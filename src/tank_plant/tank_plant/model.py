@@ -26,7 +26,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
-from typing import List, Optional, Sequence, Tuple
+from typing import List, Mapping, Optional, Sequence, Tuple
+
+# The event names are part of the topic contract (the plant publishes them).
+from tank_msgs_py.contract import DRY, OVERFLOW
 
 RHO_WATER_KG_M3 = 1000.0
 TANK_DIAMETER_M = 8.0
@@ -39,9 +42,6 @@ Q_NOMINAL_KG_MIN = 4500.0
 #: Tank height: the report gives none. 8 m puts the nominal 4 m level at mid-height, so a
 #: downstream plug with an uncontrolled TPM (1000 kg/min surplus) overflows after ~200 min.
 TANK_HEIGHT_M = 8.0
-
-OVERFLOW = 'overflow'
-DRY = 'dry'
 
 
 @dataclass(frozen=True)
@@ -76,6 +76,22 @@ class LineParams:
             raise ValueError('need 0 <= q_min_kg_min < q_max_kg_min')
         if not (math.isfinite(self.rho_kg_m3) and self.rho_kg_m3 > 0):
             raise ValueError(f'rho_kg_m3 must be finite and positive, got {self.rho_kg_m3}')
+
+    @classmethod
+    def from_parameters(cls, values: Mapping) -> 'LineParams':
+        """The line of a node's parameter values (tank_msgs_py.params.LINE_PARAMETERS).
+
+        Empty ``areas_m2`` / ``heights_m`` mean the defaults; ValueError if inconsistent.
+        """
+        return cls(n_tanks=int(values['n_tanks']),
+                   areas_m2=tuple(values.get('areas_m2') or ()) or None,
+                   heights_m=tuple(values.get('heights_m') or ()) or None,
+                   q_max_kg_min=float(values.get('q_max_kg_min', Q_MAX_KG_MIN)))
+
+    def parameters(self) -> dict:
+        """The LINE_PARAMETERS values (without dt_s) that rebuild this line on a node."""
+        return {'n_tanks': self.n_tanks, 'areas_m2': list(self.areas_m2),
+                'heights_m': list(self.heights_m), 'q_max_kg_min': self.q_max_kg_min}
 
     @property
     def n_flows(self) -> int:

@@ -29,11 +29,12 @@ from dataclasses import dataclass, field, replace
 import math
 import os
 from pathlib import Path
-import sys
 from typing import List, Optional, Sequence, Tuple, Union
 
+from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 import yaml
 
+from tank_msgs_py.contract import Structure
 from tank_plant.model import LineParams
 
 FLOW_MAX = 'flow_max'
@@ -125,7 +126,10 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
     if kind == STRUCTURE:
         if not isinstance(value, str) or not value:
             raise ScenarioError(f'{where}: a structure event needs a structure name as value')
-        return Event(float(t_min), kind, None, value)
+        try:
+            return Event(float(t_min), kind, None, Structure.parse(value))
+        except ValueError as exc:
+            raise ScenarioError(f'{where}: {exc}') from None
     number = _number(value, where)
     if kind == FLOW_MAX:
         if isinstance(target, bool) or not isinstance(target, int) \
@@ -152,9 +156,10 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
 def scenario_dirs() -> List[Path]:
     """Where scenario names are looked up: $TANK_SCENARIO_PATH, then installed share dirs."""
     dirs = [Path(p) for p in os.environ.get('TANK_SCENARIO_PATH', '').split(os.pathsep) if p]
-    prefixes = [sys.prefix] + os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
-    dirs += [Path(p) / 'share' / 'tank_plant' / 'scenarios' for p in prefixes if p]
-    # Running from a source checkout (tests, scripts) finds the package's own directory.
+    try:
+        dirs.append(Path(get_package_share_directory('tank_plant')) / 'scenarios')
+    except (PackageNotFoundError, EnvironmentError):
+        pass  # not installed in an ament prefix: the source checkout's directory below
     dirs.append(Path(__file__).resolve().parent.parent / 'scenarios')
     return dirs
 

@@ -22,14 +22,22 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence
+
+from tank_msgs_py import contract
 
 
 def csv_header(n_tanks: int) -> List[str]:
-    return (['t_min'] + [f'h{i}' for i in range(1, n_tanks + 1)]
-            + [f'q{i}' for i in range(n_tanks + 1)]
-            + [f'q{i}_max' for i in range(n_tanks + 1)] + ['tpm_setpoint']
-            + [f'h{i}_sp' for i in range(1, n_tanks + 1)])
+    """The CSV columns: the contract's fields without their units (contract.column_name).
+
+    Levels from the levels topic, flows from the applied flows, maxima from the applied
+    maxima, then the conditions' TPM and level setpoints; time in minutes.
+    """
+    conditions = contract.conditions_fields(n_tanks)
+    fields = (contract.levels_fields(n_tanks)[1:] + contract.flows_fields(n_tanks)[1:]
+              + contract.maxima_fields(n_tanks)[1:] + [conditions[2]]
+              + conditions[-n_tanks:])
+    return ['t_min'] + [contract.column_name(f) for f in fields]
 
 
 @dataclass
@@ -51,6 +59,12 @@ class RunRecord:
     events: List[Dict] = field(default_factory=list)
     #: Per-sample controller diagnostics (e.g. MPC solve time), by name.
     diagnostics: Dict[str, List[float]] = field(default_factory=dict)
+    #: In-process runs only (not in the CSV): the setpoints q_0..q_N the controllers asked
+    #: for, each sample's MpcResult (None while the stations drive) and the overflow of
+    #: each tank over the run [kg].
+    setpoints: List[List[float]] = field(default_factory=list)
+    mpc_results: List[Any] = field(default_factory=list)
+    overflow_kg: List[float] = field(default_factory=list)
 
     def append(self, t_min: float, levels: Sequence[float], flows: Sequence[float],
                flow_maxima: Sequence[float], tpm_setpoint: float,

@@ -67,18 +67,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
+from tank_msgs_py.contract import Structure
 from tank_plant.model import LineParams
 
 from tank_src_controllers.pi import level_pi_tuning, PIController
 from tank_src_controllers.split_range import design_split_range, SplitRangeBlock
 
-PI_OUTLET = 'pi_outlet'
-SRC = 'src'
-SRC_BIAS = 'src_bias'
-SRC_TRACKING = 'src_tracking'
-SRC_STRUCTURES = (PI_OUTLET, SRC, SRC_BIAS, SRC_TRACKING)
+PI_OUTLET, SRC, SRC_BIAS, SRC_TRACKING = (Structure.PI_OUTLET, Structure.SRC, Structure.SRC_BIAS,
+                                          Structure.SRC_TRACKING)
 
 #: Report section 3.3, step 1: range of the internal signal v [kg/min].
 V_RANGE = (-4500.0, 13500.0)
@@ -254,7 +252,7 @@ class TankStation:
                  area_for_tuning_m2: Optional[float] = None):
         if not 1 <= tank <= params.n_tanks:
             raise ValueError(f'tank {tank} outside 1..{params.n_tanks}')
-        check_structure(structure)
+        structure = Structure.parse(structure, src_only=True)
         self.tank = tank
         self.q_max = params.q_max_kg_min
         area = params.areas_m2[tank - 1] if area_for_tuning_m2 is None else area_for_tuning_m2
@@ -281,7 +279,7 @@ class TankStation:
 
     def switch(self, structure: str) -> None:
         """Make ``structure`` active; it is seeded from the applied flows at its next step."""
-        check_structure(structure)
+        structure = Structure.parse(structure, src_only=True)
         if structure != self.active:
             self.active = structure
             self._seed_samples = SEED_SAMPLES
@@ -310,14 +308,6 @@ class TankStation:
                              law.offer(inputs, mv1, v), v, p_term, i_term)
 
 
-def check_structure(name: str) -> str:
-    """Return ``name`` if it is a known SRC structure, else raise ValueError."""
-    if name not in SRC_STRUCTURES:
-        raise ValueError(f"unknown structure '{name}', "
-                         f"expected one of {', '.join(SRC_STRUCTURES)}")
-    return name
-
-
 def station_inputs(tank: int, levels_m: Sequence[float], level_setpoints_m: Sequence[float],
                    flow_maxima: Sequence[float], tpm_setpoint: float,
                    applied_flows: Sequence[float], downstream_inlet_demand: float,
@@ -331,52 +321,3 @@ def station_inputs(tank: int, levels_m: Sequence[float], level_setpoints_m: Sequ
         downstream_inlet_demand=downstream_inlet_demand,
         upstream_outlet_offer=upstream_outlet_offer,
         applied_outlet=applied_flows[i], applied_inlet=applied_flows[i - 1])
-
-
-class SrcLine:
-    """All stations of the line computed in-process, in the order the nodes use.
-
-    ``step`` is what the distributed system does over topics: stations N..1 in turn, each
-    with its downstream neighbour's inlet demand of this sample and its upstream
-    neighbour's outlet offer of the previous sample.
-    """
-
-    def __init__(self, params: LineParams, structure: str = SRC_BIAS,
-                 initial_flows: Optional[Sequence[float]] = None, **station_kwargs):
-        self.params = params
-        self.stations = [TankStation(i, params, structure, **station_kwargs)
-                         for i in range(1, params.n_tanks + 1)]
-        flows = params.nominal_flows() if initial_flows is None else list(initial_flows)
-        # Before the first sample the upstream offer is the flow being applied.
-        self.outlet_offers: List[float] = [flows[i] for i in range(1, params.n_flows)]
-        self.last_outputs: List[Optional[StationOutput]] = [None] * params.n_tanks
-
-    def switch(self, structure: str) -> None:
-        for station in self.stations:
-            station.switch(structure)
-
-    def reseed(self, applied_flows: Sequence[float]) -> None:
-        """Start the active law again from the applied flows (after another controller)."""
-        self.outlet_offers = [applied_flows[i] for i in range(1, self.params.n_flows)]
-        for station in self.stations:
-            station.reseed()
-
-    def step(self, levels_m, level_setpoints_m, flow_maxima, tpm_setpoint, applied_flows,
-             dt_min) -> List[float]:
-        """Flow setpoints q_0..q_N for this sample."""
-        n = self.params.n_tanks
-        setpoints = [0.0] * (n + 1)
-        downstream = INF
-        previous_offers = list(self.outlet_offers)
-        for i in range(n, 0, -1):
-            upstream = previous_offers[i - 2] if i > 1 else INF
-            inputs = station_inputs(i, levels_m, level_setpoints_m, flow_maxima, tpm_setpoint,
-                                    applied_flows, downstream, upstream)
-            out = self.stations[i - 1].step(inputs, dt_min)
-            self.last_outputs[i - 1] = out
-            self.outlet_offers[i - 1] = out.outlet_offer
-            setpoints[i] = out.outlet_setpoint
-            downstream = out.inlet_demand
-            if i == 1:
-                setpoints[0] = out.inlet_setpoint
-        return setpoints

@@ -21,24 +21,24 @@ from dataclasses import replace
 import sys
 
 from rclpy.node import Node
-from rcl_interfaces.msg import ParameterType
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.ros import (array_msg, declare_parameters, Param, ParameterError, run_node,
-                              topic_qos)
+from tank_msgs_py.contract import Structure
+from tank_msgs_py.param_table import LINE_PARAMETERS, Param
+from tank_msgs_py.ros_main import run_node
+from tank_msgs_py.ros_messages import array_msg
+from tank_msgs_py.ros_params import declare_parameters, ParameterError
+from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams, Q_NOMINAL_KG_MIN
 from tank_plant.scenario import (Conditions, Event, load_scenario, Scenario, ScenarioError,
                                  ScenarioPlayer, FLOW_MAX, LEVEL_SETPOINT, STRUCTURE,
                                  TPM_SETPOINT)
 
-PARAMETERS = (
-    Param('n_tanks', 3, 'Number of tanks N (must match the plant)', (1, 50)),
-    Param('heights_m', [], 'Tank heights [m] for validating level setpoints (empty: default)',
-          (1e-3, 1e3), array_type=ParameterType.PARAMETER_DOUBLE_ARRAY),
-    Param('dt_s', 10.0, 'Sample time [s] (must match the plant)', (0.01, 3600.0)),
-    Param('structure', 'src_bias', 'Control structure at start', choices=contract.STRUCTURES),
-    Param('fallback_structure', 'src_tracking', 'Structure to use when the MPC fails',
+PARAMETERS = LINE_PARAMETERS + (
+    Param('structure', Structure.SRC_BIAS, 'Control structure at start',
+          choices=contract.STRUCTURES),
+    Param('fallback_structure', contract.DEFAULT_FALLBACK, 'Structure to use when the MPC fails',
           choices=contract.SRC_STRUCTURES),
     Param('scenario', '', 'Scenario name or YAML path to play (empty: none)'),
     Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
@@ -51,9 +51,8 @@ class SupervisorNode(Node):
     def __init__(self):
         super().__init__('supervisor')
         p = declare_parameters(self, PARAMETERS)
-        self.params = LineParams(n_tanks=p['n_tanks'], heights_m=tuple(p['heights_m']) or None)
-        self.limits = codec.LineLimits(p['n_tanks'], self.params.q_max_kg_min,
-                                       self.params.heights_m)
+        self.params = LineParams.from_parameters(p)
+        self.limits = codec.LineLimits.of(self.params)
         self.dt_s = p['dt_s']
         self.fallback = p['fallback_structure']
         self.conditions = replace(Conditions.nominal(self.params, p['structure']),
@@ -105,7 +104,7 @@ class SupervisorNode(Node):
         except codec.InvalidMessage as exc:
             self.get_logger().error(f'ignored {contract.CMD_STRUCTURE}: {exc}')
             return
-        self._queue(Event(0.0, STRUCTURE, None, name), f'structure {name}')
+        self._queue(Event(0.0, STRUCTURE, None, name.value), f'structure {name}')
 
     def on_cmd_flow_max(self, msg: Float64MultiArray) -> None:
         try:
@@ -133,7 +132,7 @@ class SupervisorNode(Node):
                     f'tank {tank} level setpoint {value:g} m')
 
     def on_mpc_status(self, msg: String) -> None:
-        if msg.data.startswith('failed') and self.conditions.structure == 'mpc':
+        if msg.data.startswith('failed') and self.conditions.structure == Structure.MPC:
             self.get_logger().error(f'MPC reports "{msg.data}": switching to {self.fallback}')
             self.pending.append(Event(0.0, STRUCTURE, None, self.fallback))
 

@@ -1,17 +1,17 @@
 """Ament index look-ups and the environment that ROS processes need.
 
-The resolution follows ament_index / ros2run: a package is installed in the first prefix of
-``AMENT_PREFIX_PATH`` that holds ``share/ament_index/resource_index/packages/<package>``, and its
-executables are the executable files under ``<prefix>/lib/<package>``.
-
-In the project's venv ``AMENT_PREFIX_PATH`` is not set (the ROS wheels install into the venv, so
-the venv is the one prefix): every function here defaults it to ``sys.prefix``.
+Packages are found by ament_index_python (the first prefix of ``AMENT_PREFIX_PATH`` that marks
+them); executables are the executable files under ``<prefix>/lib/<package>``, as ros2run
+resolves them. The project's venv is one install prefix: ``scripts/bootstrap.sh`` sets
+``AMENT_PREFIX_PATH`` to it in every venv Python (as sourcing a ROS workspace would), and
+:func:`with_ament_prefix_path` defaults it for children started from anywhere else.
 """
 import os
 import sys
 
+from ament_index_python.packages import get_package_prefix, PackageNotFoundError
+
 AMENT_PREFIX_PATH = 'AMENT_PREFIX_PATH'
-_PACKAGES_MARKER_DIR = os.path.join('share', 'ament_index', 'resource_index', 'packages')
 
 # The ros_wheels_bootstrapper .pth re-execs Python once to set LD_LIBRARY_PATH and marks that
 # with this variable; a child must inherit both variables or neither (DESIGN.md).
@@ -19,32 +19,25 @@ _BOOTSTRAP_MARK = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'
 _LIBRARY_PATH = 'LD_LIBRARY_PATH'
 
 
-def prefix_paths(env=None) -> list[str]:
-    """Return the install prefixes to search, in order (``AMENT_PREFIX_PATH`` or sys.prefix)."""
-    value = (os.environ if env is None else env).get(AMENT_PREFIX_PATH, '')
-    paths = [path for path in value.split(os.pathsep) if path]
-    return paths or [sys.prefix]
-
-
-def package_prefix(package: str, env=None) -> str:
-    """Return the prefix in which ``package`` is installed.
+def package_prefix(package: str) -> str:
+    """Return the prefix in which ``package`` is installed (ament_index_python).
 
     :raises LookupError: with ros2cli's message when no prefix marks the package.
     """
-    for prefix in prefix_paths(env):
-        if os.path.isfile(os.path.join(prefix, _PACKAGES_MARKER_DIR, package)):
-            return prefix
-    raise LookupError(f"Package '{package}' not found")
+    try:
+        return get_package_prefix(package)
+    except (PackageNotFoundError, EnvironmentError):
+        raise LookupError(f"Package '{package}' not found") from None
 
 
-def package_share_directory(package: str, env=None) -> str:
+def package_share_directory(package: str) -> str:
     """Return ``<prefix>/share/<package>`` (interface files, package.xml) of a package."""
-    return os.path.join(package_prefix(package, env), 'share', package)
+    return os.path.join(package_prefix(package), 'share', package)
 
 
-def executable_paths(package: str, env=None) -> list[str]:
+def executable_paths(package: str) -> list[str]:
     """Return every executable file under ``<prefix>/lib/<package>`` (ros2pkg's definition)."""
-    lib_dir = os.path.join(package_prefix(package, env), 'lib', package)
+    lib_dir = os.path.join(package_prefix(package), 'lib', package)
     paths = []
     for dirpath, dirnames, filenames in os.walk(lib_dir):
         dirnames[:] = sorted(d for d in dirnames if not d.startswith('.'))
@@ -55,13 +48,13 @@ def executable_paths(package: str, env=None) -> list[str]:
     return paths
 
 
-def resolve_executable(package: str, executable: str, env=None) -> str:
+def resolve_executable(package: str, executable: str) -> str:
     """Return the path of ``executable`` of ``package``, as ``ros2 run`` finds it.
 
     :raises LookupError: "Package 'x' not found", "No executable found" or
         "Multiple executables found: ..." (ros2cli's wording).
     """
-    matches = [p for p in executable_paths(package, env) if os.path.basename(p) == executable]
+    matches = [p for p in executable_paths(package) if os.path.basename(p) == executable]
     if not matches:
         raise LookupError('No executable found')
     if len(matches) > 1:

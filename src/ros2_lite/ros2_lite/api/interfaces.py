@@ -62,9 +62,9 @@ def type_name_of(msg_or_class) -> str:
     return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
 
 
-def _interface_file(type_name: str, extension: str, env=None) -> str:
+def _interface_file(type_name: str, extension: str) -> str:
     package, name = split_type_name(type_name)
-    return os.path.join(ament.package_share_directory(package, env), 'msg', name + extension)
+    return os.path.join(ament.package_share_directory(package), 'msg', name + extension)
 
 
 def _read(path: str) -> str | None:
@@ -75,18 +75,18 @@ def _read(path: str) -> str | None:
         return None
 
 
-def type_description(type_name: str, env=None) -> dict | None:
+def type_description(type_name: str) -> dict | None:
     """Return the installed ``Name.json`` type description (None when not installed)."""
     try:
-        text = _read(_interface_file(type_name, '.json', env))
+        text = _read(_interface_file(type_name, '.json'))
     except LookupError:
         return None
     return None if text is None else json.loads(text)
 
 
-def type_hash(type_name: str, env=None) -> str | None:
+def type_hash(type_name: str) -> str | None:
     """Return the ``RIHS01_...`` hash rosidl computed for the type (None when unknown)."""
-    description = type_description(type_name, env)
+    description = type_description(type_name)
     wanted = full_type_name(type_name)
     for entry in (description or {}).get('type_hashes', []):
         if entry.get('type_name') == wanted:
@@ -94,16 +94,16 @@ def type_hash(type_name: str, env=None) -> str | None:
     return None
 
 
-def referenced_types(type_name: str, env=None) -> list[str]:
+def referenced_types(type_name: str) -> list[str]:
     """Return every type the message refers to, directly or not (``pkg/msg/Name``), sorted."""
-    description = type_description(type_name, env)
+    description = type_description(type_name)
     if description is None:
         return []
     referenced = description['type_description_msg']['referenced_type_descriptions']
     return sorted({entry['type_name'] for entry in referenced})
 
 
-def message_definition(type_name: str, env=None) -> tuple[str, str]:
+def message_definition(type_name: str) -> tuple[str, str]:
     """Return ``(encoding, text)`` of the full definition, as rosbag2 writes it into a bag.
 
     The text is the type's ``.msg`` followed by one ``MSG: pkg/Name`` section per referenced type
@@ -113,15 +113,15 @@ def message_definition(type_name: str, env=None) -> tuple[str, str]:
     :raises LookupError: when neither form is installed.
     """
     wanted = full_type_name(type_name)
-    dependencies = [t for t in referenced_types(wanted, env) if t != wanted]
-    msg_texts = [_read(_interface_file(t, '.msg', env)) for t in [wanted] + dependencies]
+    dependencies = [t for t in referenced_types(wanted) if t != wanted]
+    msg_texts = [_read(_interface_file(t, '.msg')) for t in [wanted] + dependencies]
     if all(text is not None for text in msg_texts):
         sections = [msg_texts[0]]
         for dependency, text in zip(dependencies, msg_texts[1:]):
             package, name = split_type_name(dependency)
             sections.append(f'{_DEFINITION_SEPARATOR}MSG: {package}/{name}\n{text}')
         return 'ros2msg', ''.join(_with_newline(s) for s in sections)
-    idl_texts = [_read(_interface_file(t, '.idl', env)) for t in [wanted] + dependencies]
+    idl_texts = [_read(_interface_file(t, '.idl')) for t in [wanted] + dependencies]
     if all(text is not None for text in idl_texts):
         return 'ros2idl', ''.join(
             f'{_DEFINITION_SEPARATOR}IDL: {t}\n{_with_newline(text)}'

@@ -6,8 +6,6 @@ taking message ``data`` (a list of floats or a string): rclpy is only in the nod
 """
 from __future__ import annotations
 
-import json
-
 from tank_msgs_py import codec, contract
 from tank_sim.assemble import RecordAssembler
 
@@ -32,9 +30,7 @@ def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data)
         c = codec.unpack_conditions(data, limits)
         assembler.add_conditions(c.t_s, c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
     elif topic == contract.EVENTS:
-        event = json.loads(data)
-        assembler.add_event({'t_min': float(event['t_min']), 'tank': int(event['tank']),
-                             'kind': str(event['kind'])})
+        assembler.add_event(codec.unpack_event(data, limits))
     elif topic == contract.MPC_DIAGNOSTICS:
         values = list(data)
         if len(values) == len(contract.MPC_DIAGNOSTIC_FIELDS):

@@ -1,0 +1,55 @@
+"""What the MPC computes at a sample, from what it has received (pure, no rclpy).
+
+The MPC node and the in-process closed loop (tank_sim.closed_loop) feed an
+:class:`MpcProtocol` the levels, applied flows and conditions of each sample; ``poll()``
+returns ``None`` (wait), :class:`~tank_msgs_py.sync.Idle` (an SRC structure is
+active: only listen) or an :class:`MpcReply`. The MPC answers the newest complete sample; a
+plan made before another structure ran is stale, so the first MPC sample after one that the
+MPC did not compute starts from a reset controller (no warm start from an old plan).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+from tank_msgs_py.codec import stamp_key
+from tank_msgs_py.contract import Structure
+from tank_msgs_py.sync import APPLIED, CONDITIONS, Idle, LEVELS, LineInputs
+
+from tank_mpc.controller import LineMpc, MpcResult
+
+
+@dataclass(frozen=True)
+class MpcReply:
+    """The MPC's answer to sample ``t_s``: setpoints of q_0..q_N and the solver's result."""
+
+    t_s: float
+    result: MpcResult
+    #: The controller was reset before this sample (first MPC sample after another structure).
+    reset: bool
+
+
+class MpcProtocol(LineInputs):
+    """The line MPC (LineMpc) behind the per-sample rules above."""
+
+    def __init__(self, mpc: LineMpc, dt_s: float):
+        super().__init__()
+        self.mpc = mpc
+        self.dt_s = dt_s
+        self._last_computed: Optional[int] = None
+
+    def poll(self):
+        t_s = self.inbox.next_sample()
+        if t_s is None:
+            return None
+        c = self.inbox.get(CONDITIONS, t_s)
+        self.inbox.answered(t_s)
+        if Structure(c.structure) is not Structure.MPC:
+            return Idle(t_s)
+        reset = self._last_computed != stamp_key(t_s - self.dt_s)
+        if reset:
+            self.mpc.reset()
+        result = self.mpc.step(self.inbox.get(LEVELS, t_s), self.inbox.get(APPLIED, t_s),
+                               c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
+        self._last_computed = stamp_key(t_s)
+        return MpcReply(t_s, result, reset)

@@ -1,0 +1,82 @@
+"""Declarative parameter tables (generate_parameter_library's spirit), pure Python.
+
+Every node's parameters are one table of :class:`Param` rows: name, default, description and
+range or choices. :mod:`tank_msgs_py.ros_params` turns a table into ROS parameter
+descriptors and validates values on set; here is only the data and the check, so tables and
+validation are testable without rclpy.
+
+The line itself is described once, by :data:`LINE_PARAMETERS`: every node's table starts
+with it, and every node builds its model from those values
+(``tank_plant.model.LineParams.from_parameters``), so a plant, its stations and its MPC
+started with the same arguments model the same line.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Optional, Sequence, Tuple
+
+#: ROS parameter type names for array parameters whose default is empty.
+DOUBLE_ARRAY = 'double_array'
+
+
+@dataclass(frozen=True)
+class Param:
+    """One row of a node's parameter table."""
+
+    name: str
+    default: Any
+    description: str
+    #: Inclusive (low, high) for numbers, or for each element of a number array.
+    range: Optional[Tuple[float, float]] = None
+    #: Allowed values for strings.
+    choices: Optional[Tuple[str, ...]] = None
+    read_only: bool = False
+    #: For array parameters whose default is empty: the element type (DOUBLE_ARRAY).
+    array_type: Optional[str] = None
+
+
+def check_value(p: Param, value: Any) -> Optional[str]:
+    """Why ``value`` is not acceptable for ``p``, or None if it is (None: not set)."""
+    if value is None:
+        return None
+    if p.choices is not None and value not in p.choices:
+        return f"{p.name}: '{value}' is not one of {', '.join(p.choices)}"
+    if p.range is not None and not isinstance(value, (str, bool)):
+        items = value if isinstance(value, (list, tuple)) or hasattr(value, '__len__') \
+            else [value]
+        for x in items:
+            if not (isinstance(x, (int, float)) and math.isfinite(x)
+                    and p.range[0] <= x <= p.range[1]):
+                return f'{p.name}: {x} outside [{p.range[0]}, {p.range[1]}]'
+    return None
+
+
+def find(table: Sequence[Param], name: str) -> Param:
+    """The row called ``name`` of ``table`` (KeyError if there is none)."""
+    for p in table:
+        if p.name == name:
+            return p
+    raise KeyError(name)
+
+
+#: Largest line the parameters allow.
+MAX_TANKS = 50
+#: The report's flow bounds (DESIGN.md): every flow q_0..q_N in 0..9000 kg/min.
+Q_MAX_DEFAULT_KG_MIN = 9000.0
+
+#: The line: the same values on every node (the start script passes them to all).
+LINE_PARAMETERS: Tuple[Param, ...] = (
+    Param('n_tanks', 3, 'Number of tanks N in series (the same on every node)',
+          (1, MAX_TANKS), read_only=True),
+    Param('dt_s', 10.0, 'Sample time [s] of simulated time (the same on every node)',
+          (0.01, 3600.0), read_only=True),
+    Param('areas_m2', [], 'Bottom area of each tank [m^2] (empty: pi*4^2 each)', (1e-3, 1e6),
+          array_type=DOUBLE_ARRAY, read_only=True),
+    Param('heights_m', [], 'Height of each tank [m] (empty: 8 m each)', (1e-3, 1e3),
+          array_type=DOUBLE_ARRAY, read_only=True),
+    Param('q_max_kg_min', Q_MAX_DEFAULT_KG_MIN, 'Upper bound of every flow q_0..q_N [kg/min]',
+          (1.0, 1e7), read_only=True),
+)
+
+LINE_PARAMETER_NAMES = tuple(p.name for p in LINE_PARAMETERS)

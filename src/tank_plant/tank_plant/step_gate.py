@@ -1,0 +1,157 @@
+"""When the plant may integrate a sample, and with which setpoints (pure, no rclpy).
+
+The plant publishes sample ``k`` (levels h(t_k), the flows delivered before it) and then
+integrates ``[t_k, t_k + dt)`` with the conditions and flow setpoints stamped ``t_k``. The
+:class:`StepGate` is fed those messages and the wall clock's ticks and says, on
+:meth:`~StepGate.poll`, what the plant does now:
+
+* ``None``: wait;
+* :class:`Step`: integrate with these conditions and setpoints;
+* :class:`Timeout` (lockstep only): no complete answer within the timeout; it names who
+  is missing.
+
+``lockstep``
+    step as soon as the conditions and a setpoint for every flow of sample k are in: a run
+    is deterministic and as fast as the nodes answer.
+``realtime``
+    step on the wall clock's tick for sample k once its answers are in; at the next tick
+    at the latest, with the newest conditions and, for a flow without a setpoint of sample
+    k, the last one it had (the pace holds whatever a node does).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence, Tuple
+
+from tank_msgs_py.codec import stamp_key
+from tank_msgs_py.contract import Structure
+
+LOCKSTEP, REALTIME = 'lockstep', 'realtime'
+MODES = (LOCKSTEP, REALTIME)
+
+
+@dataclass(frozen=True)
+class Step:
+    """Integrate the current sample with these inputs."""
+
+    #: Conditions stamped at (realtime: at or before) the sample; None: none received yet.
+    conditions: object
+    setpoints: Tuple[float, ...]
+    #: Flows that had no setpoint for this sample (their last one was used).
+    late_flows: Tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class Timeout:
+    """Lockstep: the sample was not answered within the timeout."""
+
+    message: str
+
+
+class StepGate:
+    """The plant's step rule for ``n_flows`` flows (see the module docstring)."""
+
+    def __init__(self, n_flows: int, mode: str, initial_setpoints: Sequence[float],
+                 lockstep_timeout_s: float = 10.0):
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        if len(initial_setpoints) != n_flows:
+            raise ValueError(f'need {n_flows} initial setpoints, got {len(initial_setpoints)}')
+        self.n_flows = n_flows
+        self.mode = mode
+        self.timeout_s = lockstep_timeout_s
+        self.t_s: Optional[float] = None
+        self._published_at_s = 0.0
+        self._setpoints: Dict[int, Dict[int, float]] = {}
+        self._conditions: Dict[int, object] = {}
+        self.last_setpoints: List[float] = [float(q) for q in initial_setpoints]
+        self._due = False       # realtime: the tick of the current sample came
+        self._forced = False    # realtime: the next tick came too
+
+    # --- inputs -------------------------------------------------------------------------
+
+    def sample_published(self, t_s: float, now_s: float) -> None:
+        """The plant published sample ``t_s`` at wall time ``now_s`` [s]."""
+        self.t_s = t_s
+        self._published_at_s = now_s
+
+    def add_conditions(self, t_s: float, conditions) -> None:
+        self._conditions[stamp_key(t_s)] = conditions
+
+    def add_setpoints(self, t_s: float, first: int, flows: Sequence[float]) -> None:
+        """Setpoints of q_first.. for sample ``t_s``; answers to past samples are dropped."""
+        key = stamp_key(t_s)
+        if self.t_s is not None and key < stamp_key(self.t_s):
+            return
+        slot = self._setpoints.setdefault(key, {})
+        for j, q in enumerate(flows, start=first):
+            slot[j] = float(q)
+
+    def tick(self) -> None:
+        """Real time: the wall clock says the current sample is due."""
+        if self._due:
+            self._forced = True
+        self._due = True
+
+    # --- the decision -------------------------------------------------------------------
+
+    def poll(self, now_s: float):
+        """Step, Timeout or None (see the module docstring)."""
+        if self.t_s is None:
+            return None
+        key = stamp_key(self.t_s)
+        conditions = self._conditions.get(key)
+        slot = self._setpoints.get(key, {})
+        complete = conditions is not None and len(slot) == self.n_flows
+        if self.mode == LOCKSTEP:
+            if complete:
+                return self._step(conditions, slot)
+            if now_s - self._published_at_s > self.timeout_s:
+                return Timeout(self.describe_missing())
+            return None
+        if not self._due:
+            return None
+        if complete:
+            return self._step(conditions, slot)
+        if self._forced:
+            return self._step(self.conditions_in_force(), slot)
+        return None
+
+    def conditions_in_force(self):
+        """The newest conditions stamped at or before the current sample (None if none)."""
+        key = stamp_key(self.t_s)
+        stamps = [k for k in self._conditions if k <= key]
+        return self._conditions[max(stamps)] if stamps else None
+
+    def _step(self, conditions, slot) -> Step:
+        late = tuple(j for j in range(self.n_flows) if j not in slot)
+        setpoints = tuple(slot.get(j, self.last_setpoints[j]) for j in range(self.n_flows))
+        self.last_setpoints = list(setpoints)
+        done = stamp_key(self.t_s)
+        self._setpoints = {k: v for k, v in self._setpoints.items() if k > done}
+        newest = max((k for k in self._conditions if k <= done), default=None)
+        self._conditions = {k: v for k, v in self._conditions.items()
+                            if newest is None or k >= newest}
+        # A forced step's tick is also the next sample's tick: it is due at once.
+        self._due, self._forced = self._forced, False
+        self.t_s = None
+        return Step(conditions, setpoints, late)
+
+    def describe_missing(self) -> str:
+        """Which node did not answer the current sample (for the timeout message)."""
+        key = stamp_key(self.t_s)
+        conditions = self._conditions.get(key)
+        have = self._setpoints.get(key, {})
+        missing = [j for j in range(self.n_flows) if j not in have]
+        who = [] if conditions is not None else ['supervisor_node (conditions)']
+        if missing:
+            flows = ', '.join(f'q{j}' for j in missing)
+            if conditions is not None and Structure(conditions.structure) is Structure.MPC:
+                who.append(f'mpc_node (flow setpoints {flows})')
+            else:
+                # Station i owns q_i; station 1 also owns q_0.
+                tanks = sorted({max(j, 1) for j in missing})
+                who.append(', '.join(f'src_node of tank {i}' for i in tanks)
+                           + f' (flow setpoints {flows})')
+        return (f'lockstep timeout: no answer within {self.timeout_s:g} s for the sample at '
+                f't = {self.t_s:g} s from: ' + '; '.join(who))

@@ -1,0 +1,168 @@
+"""What a station computes at a sample, from what it has received (pure, no rclpy).
+
+A :class:`StationProtocol` is fed every message a station receives (levels, applied flows,
+conditions, its neighbours' demands) and :meth:`~StationProtocol.poll` says what to do:
+
+* ``None``: wait, a part of the sample is not in yet;
+* :class:`Idle`: the sample is the MPC's, the station only listens;
+* :class:`StationReply`: the station's demand and flow setpoints for the sample.
+
+The rules, the same in the node (over topics) and in :class:`~.structures.SrcLine` (in
+process, which is how a lockstep run equals the in-process simulator):
+
+1. The sample answered is the newest whose levels came in (tank_msgs_py.sync.SampleInbox):
+   a station that (re)starts joins at the current sample.
+2. It needs the levels and applied flows (plant) and the conditions (supervisor) of the
+   sample; while an SRC structure is active, tank ``i < N`` also needs the inlet demand of
+   station ``i+1`` for the **same** sample (stations answer downstream first).
+3. The upstream outlet offer (bias update) is station ``i-1``'s of the **previous** sample,
+   if this station computed that sample too; otherwise (first sample, back from the MPC,
+   after a restart) it is the applied inlet flow, and the law is seeded from the applied
+   flows (bumpless, :meth:`~.structures.TankStation.reseed`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import List, Optional, Sequence, Tuple, Union
+
+from tank_msgs_py.codec import DemandMsg, stamp_key
+from tank_msgs_py.contract import Structure
+from tank_msgs_py.sync import APPLIED, CONDITIONS, Idle, LEVELS, LineInputs
+
+from tank_plant.model import LineParams
+
+from tank_src_controllers.structures import SRC_BIAS, station_inputs, TankStation
+
+DOWNSTREAM, UPSTREAM = 'downstream', 'upstream'
+
+
+@dataclass(frozen=True)
+class StationReply:
+    """What station ``tank`` publishes for sample ``t_s``."""
+
+    t_s: float
+    #: Demands and telemetry (the demand topic, read by both neighbours).
+    demand: DemandMsg
+    #: Flow setpoints after the min selectors: q_first, q_first+1, ... [kg/min]
+    first_flow_index: int
+    setpoints: Tuple[float, ...]
+    #: The law was (re)seeded from the applied flows at this sample.
+    seeded: bool
+
+
+Decision = Union[None, Idle, StationReply]
+
+
+class StationProtocol(LineInputs):
+    """One tank's station: its control law (TankStation) and the per-sample rules above."""
+
+    def __init__(self, station: TankStation, n_tanks: int, dt_s: float):
+        if not 1 <= station.tank <= n_tanks:
+            raise ValueError(f'tank {station.tank} outside 1..{n_tanks}')
+        super().__init__()
+        self.station = station
+        self.tank = station.tank
+        self.n_tanks = n_tanks
+        self.dt_s = dt_s
+        #: Stamp key of the last sample this station computed (None: none yet).
+        self._last_computed: Optional[int] = None
+
+    def add_demand(self, tank: int, demand: DemandMsg) -> None:
+        """A neighbour's demand message (other tanks' are ignored)."""
+        if tank == self.tank + 1:
+            self.inbox.add(DOWNSTREAM, demand.t_s, demand)
+        elif tank == self.tank - 1:
+            self.inbox.add(UPSTREAM, demand.t_s, demand)
+
+    # --- the decision -------------------------------------------------------------------
+
+    def poll(self) -> Decision:
+        """What to do now (see the module docstring); a reply marks its sample answered."""
+        t_s = self.inbox.next_sample()
+        if t_s is None:
+            return None
+        conditions = self.inbox.get(CONDITIONS, t_s)
+        structure = Structure(conditions.structure)
+        if not structure.is_src:
+            self.inbox.answered(t_s)
+            return Idle(t_s)
+        downstream = None
+        if self.tank < self.n_tanks:
+            downstream = self.inbox.get(DOWNSTREAM, t_s)
+            if downstream is None:
+                return None
+        applied = self.inbox.get(APPLIED, t_s)
+        previous_t = t_s - self.dt_s
+        continuing = self._last_computed == stamp_key(previous_t)
+        if self.tank == 1:
+            offer = math.inf
+        elif continuing:
+            upstream = self.inbox.get(UPSTREAM, previous_t)
+            if upstream is None:
+                return None
+            offer = upstream.outlet_offer
+        else:
+            offer = applied[self.tank - 1]
+        return self._compute(t_s, structure, conditions, applied, downstream, offer,
+                             seed=not continuing)
+
+    def _compute(self, t_s, structure, conditions, applied, downstream, offer, seed
+                 ) -> StationReply:
+        station = self.station
+        if seed:
+            station.reseed()
+        station.switch(structure)
+        inputs = station_inputs(
+            self.tank, self.inbox.get(LEVELS, t_s), conditions.level_setpoints,
+            conditions.flow_maxima, conditions.tpm_setpoint, applied,
+            downstream.inlet_demand if downstream is not None else math.inf, offer)
+        out = station.step(inputs, self.dt_s / 60.0)
+        self.inbox.answered(t_s)
+        self._last_computed = stamp_key(t_s)
+        demand = DemandMsg(t_s, out.outlet_demand, out.inlet_demand, out.outlet_offer, out.v,
+                           out.p_term, out.i_term)
+        if self.tank == 1:
+            return StationReply(t_s, demand, 0, (out.inlet_setpoint, out.outlet_setpoint), seed)
+        return StationReply(t_s, demand, self.tank, (out.outlet_setpoint,), seed)
+
+
+class SrcLine:
+    """All stations of the line in one process, wired as the nodes are over topics.
+
+    Each :meth:`step` feeds every station's protocol the sample's levels, applied flows and
+    conditions, then polls stations N..1 in turn, handing each reply's demand to both
+    neighbours: station ``i`` then has station ``i+1``'s demand of this sample and station
+    ``i-1``'s of the previous one, exactly what the distributed stations receive.
+    """
+
+    def __init__(self, params: LineParams, dt_s: float, structure: str = SRC_BIAS,
+                 **station_kwargs):
+        self.params = params
+        self.protocols = [StationProtocol(TankStation(i, params, structure, **station_kwargs),
+                                          params.n_tanks, dt_s)
+                          for i in range(1, params.n_tanks + 1)]
+
+    @property
+    def stations(self) -> List[TankStation]:
+        return [p.station for p in self.protocols]
+
+    def step(self, t_s: float, levels_m: Sequence[float], conditions,
+             applied_flows: Sequence[float]) -> List[float]:
+        """Flow setpoints q_0..q_N for sample ``t_s`` (conditions with an SRC structure)."""
+        n = self.params.n_tanks
+        for protocol in self.protocols:
+            protocol.add_levels(t_s, levels_m)
+            protocol.add_applied(t_s, applied_flows)
+            protocol.add_conditions(t_s, conditions)
+        setpoints = [0.0] * (n + 1)
+        for i in range(n, 0, -1):
+            reply = self.protocols[i - 1].poll()
+            if not isinstance(reply, StationReply):
+                raise RuntimeError(f'station {i} did not answer t = {t_s:g} s: {reply!r}')
+            for neighbour in (i - 1, i + 1):
+                if 1 <= neighbour <= n:
+                    self.protocols[neighbour - 1].add_demand(i, reply.demand)
+            first = reply.first_flow_index
+            setpoints[first:first + len(reply.setpoints)] = reply.setpoints
+        return setpoints

@@ -1,0 +1,78 @@
+"""One line, one model: every node builds its model from the same line parameters.
+
+The start script gives every node the same LINE_PARAMETERS values; each node turns them into
+its LineParams. A plant started with other tank areas therefore gets stations tuned for, and
+an MPC that predicts with, those areas (before, the MPC node ignored ``areas_m2``).
+"""
+import argparse
+from pathlib import Path
+import runpy
+
+import numpy as np
+from numpy.testing import assert_allclose
+import pytest
+import rclpy
+
+from ros2_lite.api.ament import ros_args
+from tank_msgs_py.contract import Structure
+from tank_msgs_py.param_table import LINE_PARAMETER_NAMES
+from tank_plant.model import LineParams
+
+ROOT = Path(__file__).resolve().parent.parent
+AREAS = [40.0, 55.2655, 70.0]
+RHO = 1000.0
+
+
+def specs_for(structure):
+    node_specs = runpy.run_path(str(ROOT / 'scripts' / 'run_system.py'))['node_specs']
+    args = argparse.Namespace(tanks=3, realtime=False, speed=1.0, duration=10.0,
+                              lockstep_timeout=10.0, mpc_param=[])
+    params = LineParams(n_tanks=3, areas_m2=tuple(AREAS))
+    return {name: p for name, _pkg, _exe, p in
+            node_specs(Structure(structure), args, params, 'q3_plug.yaml', 10.0)}
+
+
+def test_start_script_gives_every_node_the_same_line():
+    specs = specs_for('mpc')
+    assert set(specs) == {'plant', 'supervisor', 'src_tank_1', 'src_tank_2', 'src_tank_3',
+                          'mpc'}
+    for name, p in specs.items():
+        line = {k: p[k] for k in LINE_PARAMETER_NAMES}
+        assert line == {k: specs['plant'][k] for k in LINE_PARAMETER_NAMES}, name
+    assert specs['plant']['areas_m2'] == AREAS
+
+
+def build(node_class, parameters):
+    """A node constructed in-process with ``--ros-args -p`` overrides (default context)."""
+    rclpy.init(args=ros_args(parameters))
+    try:
+        node = node_class()
+        node.destroy_node()
+        return node
+    finally:
+        rclpy.try_shutdown()
+
+
+def test_a_plant_with_other_areas_gets_an_mpc_and_stations_that_model_them():
+    from tank_mpc.mpc_node import MpcNode
+    from tank_plant.plant_node import PlantNode
+    from tank_src_controllers.src_node import SrcNode
+    from tank_src_controllers.structures import TankStation
+    specs = specs_for('mpc')
+    plant = build(PlantNode, dict(specs['plant'], autostart=False))
+    mpc = build(MpcNode, dict(specs['mpc'], horizon_steps=12))
+    station = build(SrcNode, specs['src_tank_2'])
+    assert plant.params.areas_m2 == tuple(AREAS)
+    assert mpc.mpc.params == plant.params, 'the MPC models another line than the plant'
+    # Its prediction is the plant's physics: h_{k+1} - h_k = dt (q_{i-1} - q_i) / (rho A_i).
+    result = mpc.mpc.step([3.5, 4.0, 4.2], [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
+    assert result.success, result.status
+    q, h = result.planned_flows_kg_min, result.planned_levels_m
+    dt_min = 10.0 / 60.0
+    expected = dt_min * (q[:, :-1] - q[:, 1:]) / (RHO * np.array(AREAS))
+    assert_allclose(np.diff(h, axis=0), expected, rtol=1e-9, atol=1e-9,
+                    err_msg='MPC prediction does not use the plant\'s tank areas')
+    assert station.protocol.station.kc == pytest.approx(TankStation(2, plant.params).kc,
+                                                        rel=1e-12)
+    assert station.protocol.station.kc != pytest.approx(TankStation(2, LineParams()).kc), \
+        'station 2 is not tuned for its own area'
