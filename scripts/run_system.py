@@ -20,18 +20,23 @@ import time
 
 from ros2_lite.api.ament import command_for, resolve_executable, ros_args, ros_environment
 from ros2_lite.api.domain import unique_domain_id
-from ros2_lite.api.processes import ManagedProcess, stop_all
+from ros2_lite.api.processes import DEAD, LOST, ManagedProcess, ProcessGroup, RESTARTED
+from ros2_lite.api.respawn import NO_RESPAWN, RespawnPolicy
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.contract import Structure, STRUCTURES
+from tank_msgs_py.contract import ERROR, OK, Structure, STRUCTURES
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
 from tank_sim.closed_loop import DEFAULT_DURATION_MIN
 from tank_sim.assemble import RecordAssembler
+from tank_sim.faults import FaultLog
 from tank_sim.outputs import write_outputs
 from tank_sim.recording import feed, RECORDED_TOPICS
+from tank_supervisor.health import LineHealth, setpoint_owner
 
 READY_TIMEOUT_S = 60.0
+#: Real time: a neighbour's demand is replaced after this fraction of the sample period.
+NEIGHBOUR_TIMEOUT_FRACTION = 0.3
 
 
 class RunFailed(RuntimeError):
@@ -49,12 +54,18 @@ def node_specs(structure, args, params, scenario_path, dt_s):
     plant = dict(common, mode='realtime' if args.realtime else 'lockstep', speed=args.speed,
                  duration_min=args.duration, autostart=False,
                  lockstep_timeout_s=args.lockstep_timeout)
-    supervisor = dict(common, structure=structure, scenario=str(scenario_path))
-    station_law = structure if structure.is_src else contract.DEFAULT_FALLBACK
+    supervisor = dict(common, structure=structure, scenario=str(scenario_path),
+                      with_mpc=structure is Structure.MPC)
+    station = dict(common, structure=structure if structure.is_src else contract.DEFAULT_FALLBACK)
+    if args.realtime:
+        # A neighbour's demand normally comes within a millisecond; after 30 % of the sample
+        # period it is taken as lost and replaced (StationProtocol rule 4), early enough for
+        # the plant's tick.
+        station['neighbour_timeout_s'] = NEIGHBOUR_TIMEOUT_FRACTION * dt_s / args.speed
     specs = [('plant', 'tank_plant', 'plant_node', plant),
              ('supervisor', 'tank_supervisor', 'supervisor_node', supervisor)]
-    specs += [(f'src_tank_{i}', 'tank_src_controllers', 'src_node',
-               dict(common, tank=i, structure=station_law)) for i in range(1, n + 1)]
+    specs += [(f'src_tank_{i}', 'tank_src_controllers', 'src_node', dict(station, tank=i))
+              for i in range(1, n + 1)]
     if structure is Structure.MPC:
         specs.append(('mpc', 'tank_mpc', 'mpc_node', dict(common, **dict(args.mpc_param))))
     return specs
@@ -77,7 +88,8 @@ def recorder_process(structure, args, bag_dir, log_dir, env):
 
 
 def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
-    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from std_msgs.msg import Empty, Float64MultiArray, String
     from tank_msgs_py.ros_qos import topic_qos
@@ -87,18 +99,27 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     limits = codec.LineLimits.of(params)
     assembler = RecordAssembler(params.n_tanks, dt_s)
     specs = node_specs(structure, args, params, scenario_path, dt_s)
-    processes = []
+    policy = NO_RESPAWN if args.no_respawn else RespawnPolicy(
+        restart='on-failure', respawn_delay_s=args.respawn_delay, max_restarts=args.max_restarts)
+    group = ProcessGroup(status_path=args.out / 'processes.json', policy=policy)
     for name, package, executable, parameters in specs:
         cmd = command_for(resolve_executable(package, executable)) + ros_args(parameters)
         if name.startswith('src_tank_'):
             cmd += ['-r', f'__node:={name}']
-        processes.append(ManagedProcess(name, cmd, env, log_dir / f'{structure}_{name}.log'))
+        group.add(ManagedProcess(name, cmd, env, log_dir / f'{structure}_{name}.log'))
+    # The start script watches the line as the supervisor does (same pure LineHealth), so
+    # a lost supervisor is seen too; faults go to metrics.json.
+    node_names = [name for name, *_ in specs]
+    health = LineHealth([n for n in node_names if n != 'bag_record'], params.n_tanks, dt_s)
+    faults = FaultLog(watched_by_health=health.expected)
+    newest = {'t_s': 0.0, 'structure': str(structure)}
 
     node = Node('run_system_recorder')
     for topic, msg_type in ((contract.LEVELS, Float64MultiArray),
                             (contract.APPLIED_FLOWS, Float64MultiArray),
                             (contract.APPLIED_MAXIMA, Float64MultiArray),
                             (contract.CONDITIONS, Float64MultiArray),
+                            (contract.FLOW_SETPOINTS, Float64MultiArray),
                             (contract.MPC_DIAGNOSTICS, Float64MultiArray),
                             (contract.EVENTS, String)):
         def callback(msg, topic=topic):
@@ -107,41 +128,81 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
             except (codec.InvalidMessage, ValueError, KeyError) as exc:
                 node.get_logger().error(f'recorder ignored {topic}: {exc}',
                                         throttle_duration_sec=1.0)
+                return
+            if topic == contract.LEVELS and msg.data[0] > newest['t_s']:
+                health.new_sample(msg.data[0], newest['structure'])
+                newest['t_s'] = msg.data[0]
+            elif topic == contract.CONDITIONS:
+                newest['structure'] = str(codec.unpack_conditions(msg.data, limits).structure)
+            elif topic == contract.FLOW_SETPOINTS:
+                t_s, first, flows = codec.unpack_setpoints(msg.data, limits)
+                owner = setpoint_owner(first, len(flows), params.n_tanks)
+                if owner is not None:
+                    health.answered(owner, t_s)
         node.create_subscription(msg_type, topic, callback, topic_qos(topic))
+
+    def on_diagnostics(msg):
+        now = time.monotonic()
+        for status in msg.status:
+            health.heard(status.name, now, status.level[0], status.message)
+    node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, on_diagnostics,
+                             topic_qos(contract.DIAGNOSTICS))
     start_pub = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+
+    def watch():
+        """Spin once, then follow the processes and the health (RunFailed if one is dead)."""
+        executor.spin_once(timeout_sec=0.02)
+        # spin_once runs one callback: drain what is ready, or heartbeats queue up behind
+        # the data streams and the health sees nodes stale that are not.
+        spin_ready(executor)
+        now = time.monotonic()
+        for event in group.poll():
+            print(f'  {structure}: {event}', flush=True)
+            if event.kind == LOST:
+                faults.lost(event.name, newest['t_s'], event.lost_wall_s)
+            elif event.kind == RESTARTED:
+                faults.restarted(event.name, newest['t_s'])
+            elif event.kind == DEAD:
+                tail = '\n'.join(group[event.name].output().splitlines()[-5:])
+                raise RunFailed(f'{event.name} exited with status {event.exit_code} '
+                                f'({event.reason}):\n{tail}')
+        if started:
+            lost = set(health.lost(now, health.expected))
+            for name in health.expected:
+                faults.health(name, ERROR if name in lost else OK, newest['t_s'], now)
+
+    started = False
     try:
-        for proc in processes:
-            proc.start()
-        expected = {name for name, *_ in specs}
+        group.start()
         deadline = time.monotonic() + READY_TIMEOUT_S
-        while not expected <= set(node.get_node_names()):
-            rclpy.spin_once(node, timeout_sec=0.05)
-            check_processes(processes)
+        while not set(node_names) <= set(node.get_node_names()):
+            watch()
             if time.monotonic() > deadline:
-                missing = expected - set(node.get_node_names())
+                missing = set(node_names) - set(node.get_node_names())
                 raise RunFailed(f'nodes not up within {READY_TIMEOUT_S:g} s: '
                                 f'{", ".join(sorted(missing))}')
         if args.record:
             bag_dir = args.record / structure if len(args.structures) > 1 else args.record
             bag_dir.parent.mkdir(parents=True, exist_ok=True)
             recorder, needed = recorder_process(structure, args, bag_dir, log_dir, env)
-            processes.insert(0, recorder.start())
+            group.add(recorder, start=True)
             deadline = time.monotonic() + READY_TIMEOUT_S
             while not all(f"Subscribed to topic '{t}'" in recorder.output() for t in needed):
-                rclpy.spin_once(node, timeout_sec=0.05)
-                check_processes(processes)
+                watch()
                 if time.monotonic() > deadline:
                     raise RunFailed(f'bag recorder not subscribed within {READY_TIMEOUT_S:g}'
                                     f' s:\n{recorder.output()[-2000:]}')
         start_pub.publish(Empty())
+        started = True
         wall_start = time.monotonic()
         last_report = wall_start
         # Real time: the run's own length; lockstep: far more than it ever takes.
         run_s = args.duration * 60.0 / args.speed if args.realtime else 20.0 * args.duration
         wall_limit = args.timeout or 60.0 + run_s
         while not assembler.complete(steps):
-            rclpy.spin_once(node, timeout_sec=0.05)
-            check_processes(processes)
+            watch()
             now = time.monotonic()
             if now - last_report >= 5.0:
                 done = assembler.last_complete_sample()
@@ -153,19 +214,32 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                                 f'{assembler.missing(steps)}')
         wall = time.monotonic() - wall_start
     finally:
-        # The recorder first (processes[0] when recording), so it finalises a complete bag
-        # while the nodes are still up; then every node.
-        if args.record and processes and processes[0].name == 'bag_record':
-            processes[0].stop(timeout_s=30.0)
-        codes = stop_all(processes)
+        # The recorder first, so it finalises a complete bag while the nodes are still up.
+        if 'bag_record' in group:
+            group.stop('bag_record', timeout_s=30.0)
+        codes = group.stop_all()
+        executor.shutdown()
         node.destroy_node()
-    failed = [(p.name, c) for p, c in zip(processes, codes) if c not in (0, None, -15)]
+    failed = [(name, c) for name, c in codes.items() if c not in (0, None, -15)]
     if failed:
         print(f'warning: exit codes at stop: {failed}', file=sys.stderr)
     record = assembler.build(structure, scenario.name, steps)
+    record.faults = faults.as_list()
+    record.stale_setpoint_samples = assembler.stale_setpoint_samples(steps)
     print(f'  {structure}: {steps} samples in {wall:.1f} s wall '
           f'({args.duration * 60.0 / wall:.0f}x real time)')
     return record
+
+
+def spin_ready(executor, limit=1000) -> None:
+    """Run the callbacks that are ready now, without waiting (at most ``limit``)."""
+    from rclpy.executors import TimeoutException
+    for _ in range(limit):
+        try:
+            handler, _entity, _node = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+        except TimeoutException:
+            return
+        handler()
 
 
 def key_value(text):
@@ -173,15 +247,6 @@ def key_value(text):
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"expected NAME:=VALUE, got '{text}'")
     return name, value
-
-
-def check_processes(processes):
-    """Raise if a node has exited: say which and what it last said."""
-    for proc in processes:
-        code = proc.poll()
-        if code is not None:
-            tail = '\n'.join(line for line in proc.output().splitlines()[-5:] if line.strip())
-            raise RunFailed(f'{proc.name} exited with status {code}:\n{tail}')
 
 
 def main(argv=None):
@@ -207,6 +272,12 @@ def main(argv=None):
     parser.add_argument('--mpc-param', type=key_value, action='append', default=[],
                         metavar='NAME:=VALUE',
                         help='a parameter of the MPC node, e.g. formulation:=ipopt (repeatable)')
+    parser.add_argument('--no-respawn', action='store_true',
+                        help='end the run when a node exits (default: restart it)')
+    parser.add_argument('--respawn-delay', type=float, default=0.5,
+                        help='seconds before the first restart of a node (then doubled)')
+    parser.add_argument('--max-restarts', type=int, default=5,
+                        help='restarts of one node before the run gives up')
     parser.add_argument('--no-plot', action='store_true')
     args = parser.parse_args(argv)
     structures = [args.structure] + [s for s in args.compare.split(',')

@@ -20,6 +20,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param
+from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters
@@ -92,6 +93,8 @@ class MpcNode(Node):
                 (contract.CONDITIONS, lambda d: codec.unpack_conditions(d, limits),
                  lambda c: self.protocol.add_conditions(c.t_s, c))):
             subscribe_validated(self, Float64MultiArray, topic, unpack, store, self.answer)
+        self.last_result = None
+        self.heartbeat = Heartbeat(self, self.state)
         self.publish_status('ok')
         self.get_logger().info(
             f"mpc: {settings.formulation} ({settings.solver or 'default solver'}), horizon "
@@ -102,12 +105,23 @@ class MpcNode(Node):
             self.status = text
             self.pub_status.publish(String(data=text))
 
+    def state(self):
+        """Heartbeat: ERROR once failed, WARN after a failed solve."""
+        r = self.last_result
+        if r is None:
+            return contract.OK, 'idle', {}
+        values = {'solve_time_s': r.solve_time_s, 'consecutive_failures': r.consecutive_failures}
+        if r.failed:
+            return contract.ERROR, self.status, values
+        return (contract.WARN if not r.success else contract.OK), r.status, values
+
     def answer(self) -> None:
         """Solve and publish the newest sample, if it is the MPC's and complete."""
         reply = self.protocol.poll()
         if not isinstance(reply, MpcReply):
             return
         t_s, result = reply.t_s, reply.result
+        self.last_result = result
         if reply.reset:
             self.publish_status('ok')
         self.pub_setpoints.publish(array_msg(codec.pack_setpoints(t_s, 0, result.flows_kg_min)))

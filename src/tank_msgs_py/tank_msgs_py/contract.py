@@ -36,6 +36,7 @@ FLOAT64 = 'std_msgs/msg/Float64'
 STRING = 'std_msgs/msg/String'
 EMPTY = 'std_msgs/msg/Empty'
 CLOCK = 'rosgraph_msgs/msg/Clock'
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 
 #: QoS profile names (see tank_msgs_py.ros_qos.qos_profile).
 LATCHED = 'latched'      # reliable, transient local, keep last 1
@@ -130,6 +131,17 @@ CMD_FLOW_MAX = '/tank_line/cmd/flow_max'
 CMD_TPM_SETPOINT = '/tank_line/cmd/tpm_setpoint'
 CMD_LEVEL_SETPOINT = '/tank_line/cmd/level_setpoint'
 CMD_START = '/tank_line/cmd/start'
+DIAGNOSTICS = '/diagnostics'
+HEALTH = '/tank_line/health'
+
+#: Health levels (diagnostic_msgs/DiagnosticStatus: OK, WARN, ERROR, STALE).
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+LEVEL_NAMES = ('OK', 'WARN', 'ERROR', 'STALE')
+#: Every node's heartbeat on /diagnostics [s of wall time]; a node not heard for
+#: HEARTBEAT_MISSES periods is STALE (3 x 0.1 s: a dead or hung node is seen within 0.3 s at
+#: any simulation speed, inside the 500 ms a redundant DCS pair is specified for).
+HEARTBEAT_PERIOD_S = 0.1
+HEARTBEAT_MISSES = 3
 TANK_DEMAND_PATTERN = '/tank_line/tank_<i>/demand'
 
 
@@ -205,6 +217,13 @@ TOPICS: Tuple[Topic, ...] = (
           '[tank, setpoint]', 'm', 'Level setpoint of tank 1..N.'),
     Topic(CMD_START, EMPTY, LATCHED, 'start script', 'plant', '-', '-',
           'Start a plant that was started with autostart:=false.'),
+    Topic(DIAGNOSTICS, DIAGNOSTIC_ARRAY, STREAM, 'every node', 'supervisor, people',
+          'one status: name = node, level, message, values', '-',
+          'Heartbeat and state of each node every HEARTBEAT_PERIOD_S of wall time (0.1 s).'),
+    Topic(HEALTH, DIAGNOSTIC_ARRAY, LATCHED, 'supervisor', 'start script, people',
+          'one status per expected node: OK / WARN / ERROR / STALE', '-',
+          'The line\'s health: every expected node and its state (stale heartbeat, samples '
+          'not answered); published on every change.'),
 )
 
 

@@ -28,6 +28,7 @@ from std_msgs.msg import Empty, Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.param_table import DOUBLE_ARRAY, LINE_PARAMETERS, Param
+from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import NodeExit, run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
@@ -50,6 +51,10 @@ PARAMETERS = LINE_PARAMETERS + (
     Param('lockstep_timeout_s', 10.0, 'Lockstep: wall seconds to wait for a sample\'s answers',
           (0.1, 3600.0)),
     Param('autostart', True, 'Start at once; if false, wait for /tank_line/cmd/start'),
+    Param('command_timeout_samples', 3, 'Samples a flow may go without a fresh setpoint '
+          'before its fail action', (1, 100000)),
+    Param('fail_flows_kg_min', [], 'Fail action per flow after the command timeout [kg/min] '
+          '(empty: hold the last setpoint)', (0.0, 1e7), array_type=DOUBLE_ARRAY),
 )
 
 
@@ -75,7 +80,9 @@ class PlantNode(Node):
         self.mode = p['mode']
         self.duration_min = p['duration_min']
         self.gate = StepGate(self.params.n_flows, self.mode, self.applied,
-                             p['lockstep_timeout_s'])
+                             p['lockstep_timeout_s'], p['command_timeout_samples'],
+                             p['fail_flows_kg_min'])
+        self.last_step = None
         self.k = 0
         self.started = False
         self.finished = False
@@ -109,8 +116,19 @@ class PlantNode(Node):
             f'plant: {n} tanks, dt {self.dt_s:g} s, {self.mode}'
             + (f' x{p["speed"]:g}' if self.mode == REALTIME else '')
             + (', waiting for start' if not p['autostart'] else ''))
+        self.heartbeat = Heartbeat(self, self.state)
         if p['autostart']:
             self.start()
+
+    def state(self):
+        """Heartbeat: WARN while a flow runs on an old setpoint, ERROR past the timeout."""
+        step = self.last_step
+        values = {'t_s': self.t_s, 'stale_setpoint_samples': list(self.gate.stale_samples)}
+        if step is not None and step.timed_out_flows:
+            return contract.ERROR, f'command timeout on q{list(step.timed_out_flows)}', values
+        if step is not None and step.late_flows:
+            return contract.WARN, f'no fresh setpoint for q{list(step.late_flows)}', values
+        return contract.OK, 'running' if self.started else 'waiting for start', values
 
     @property
     def t_s(self) -> float:
@@ -158,11 +176,19 @@ class PlantNode(Node):
         if isinstance(decision, Timeout):
             raise LockstepTimeout(decision.message)
         if isinstance(decision, Step):
-            if decision.late_flows:
+            if decision.timed_out_flows and (self.last_step is None or set(
+                    decision.timed_out_flows) - set(self.last_step.timed_out_flows)):
+                self.get_logger().error(
+                    f'command timeout at t = {self.t_s:g} s: no setpoint of '
+                    f'q{list(decision.timed_out_flows)} for more than '
+                    f'{self.gate.command_timeout_samples} samples: fail action '
+                    f'{"hold last" if self.gate.fail_flows is None else "safe value"}')
+            elif decision.late_flows:
                 self.get_logger().warning(
                     f'realtime: answers for t = {self.t_s:g} s late by a sample (no setpoint '
                     f'of {list(decision.late_flows)}): stepping with the newest values',
                     throttle_duration_sec=10.0)
+            self.last_step = decision
             self.advance(decision)
 
     def advance(self, decision: Step) -> None:

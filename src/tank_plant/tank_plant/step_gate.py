@@ -17,6 +17,12 @@ integrates ``[t_k, t_k + dt)`` with the conditions and flow setpoints stamped ``
     step on the wall clock's tick for sample k once its answers are in; at the next tick
     at the latest, with the newest conditions and, for a flow without a setpoint of sample
     k, the last one it had (the pace holds whatever a node does).
+
+Stale commands (ros2_control's command timeout): a flow whose newest setpoint is more than
+``command_timeout_samples`` samples old takes its fail action: hold the last setpoint
+(``fail_flows_kg_min`` empty, the default: fail-last), or the configured safe value. Every
+step says which flows were stale and which timed out; :attr:`StepGate.stale_samples` counts,
+per flow, the samples integrated without a fresh setpoint.
 """
 from __future__ import annotations
 
@@ -39,6 +45,8 @@ class Step:
     setpoints: Tuple[float, ...]
     #: Flows that had no setpoint for this sample (their last one was used).
     late_flows: Tuple[int, ...] = ()
+    #: Flows past the command timeout (their fail action was applied).
+    timed_out_flows: Tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -52,13 +60,25 @@ class StepGate:
     """The plant's step rule for ``n_flows`` flows (see the module docstring)."""
 
     def __init__(self, n_flows: int, mode: str, initial_setpoints: Sequence[float],
-                 lockstep_timeout_s: float = 10.0):
+                 lockstep_timeout_s: float = 10.0, command_timeout_samples: int = 3,
+                 fail_flows_kg_min: Sequence[float] = ()):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         if len(initial_setpoints) != n_flows:
             raise ValueError(f'need {n_flows} initial setpoints, got {len(initial_setpoints)}')
+        if fail_flows_kg_min and len(fail_flows_kg_min) != n_flows:
+            raise ValueError(f'fail_flows_kg_min needs {n_flows} values (or none: hold), got '
+                             f'{len(fail_flows_kg_min)}')
+        if command_timeout_samples < 1:
+            raise ValueError(f'command_timeout_samples must be >= 1, got '
+                             f'{command_timeout_samples}')
         self.n_flows = n_flows
         self.mode = mode
+        self.command_timeout_samples = command_timeout_samples
+        self.fail_flows = tuple(float(q) for q in fail_flows_kg_min) or None
+        #: Per flow: samples in a row, and in all, integrated without a fresh setpoint.
+        self.stale_run = [0] * n_flows
+        self.stale_samples = [0] * n_flows
         self.timeout_s = lockstep_timeout_s
         self.t_s: Optional[float] = None
         self._published_at_s = 0.0
@@ -125,8 +145,16 @@ class StepGate:
 
     def _step(self, conditions, slot) -> Step:
         late = tuple(j for j in range(self.n_flows) if j not in slot)
-        setpoints = tuple(slot.get(j, self.last_setpoints[j]) for j in range(self.n_flows))
-        self.last_setpoints = list(setpoints)
+        for j in range(self.n_flows):
+            self.stale_run[j] = self.stale_run[j] + 1 if j in late else 0
+            self.stale_samples[j] += j in late
+        timed_out = tuple(j for j in late if self.stale_run[j] > self.command_timeout_samples)
+        held = [slot.get(j, self.last_setpoints[j]) for j in range(self.n_flows)]
+        # The last fresh setpoints are kept apart from the fail action, so a flow that times
+        # out and comes back resumes from what its controller asked, not the safe value.
+        self.last_setpoints = list(held)
+        setpoints = tuple(self.fail_flows[j] if self.fail_flows is not None and j in timed_out
+                          else q for j, q in enumerate(held))
         done = stamp_key(self.t_s)
         self._setpoints = {k: v for k, v in self._setpoints.items() if k > done}
         newest = max((k for k in self._conditions if k <= done), default=None)
@@ -135,7 +163,7 @@ class StepGate:
         # A forced step's tick is also the next sample's tick: it is due at once.
         self._due, self._forced = self._forced, False
         self.t_s = None
-        return Step(conditions, setpoints, late)
+        return Step(conditions, setpoints, late, timed_out)
 
     def describe_missing(self) -> str:
         """Which node did not answer the current sample (for the timeout message)."""

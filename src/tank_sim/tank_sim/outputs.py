@@ -23,6 +23,9 @@ def write_outputs(records: Sequence[RunRecord], out_dir: Path, plot: bool = True
         name = 'timeseries.csv' if j == 0 else f'timeseries_{record.structure}.csv'
         record.write_csv(out_dir / name)
         metrics[record.structure] = compute_metrics(record)
+        if record.stale_setpoint_samples is not None:
+            metrics[record.structure].update(faults=record.faults,
+                                             stale_setpoint_samples=record.stale_setpoint_samples)
     (out_dir / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     if plot:
         plot_runs(records, out_dir / 'plot.png')

@@ -19,6 +19,15 @@ process, which is how a lockstep run equals the in-process simulator):
    if this station computed that sample too; otherwise (first sample, back from the MPC,
    after a restart) it is the applied inlet flow, and the law is seeded from the applied
    flows (bumpless, :meth:`~.structures.TankStation.reseed`).
+4. Real time only (``neighbour_timeout_s > 0``): a neighbour message that has not come
+   ``neighbour_timeout_s`` of wall time after the sample's own parts did gets a substitute,
+   so a dead or hung neighbour never stalls a healthy station (docs/structures.md §7):
+
+   * no downstream inlet demand: no claim (the outlet is bounded by its maximum only);
+   * no upstream offer: the applied inlet flow (what the upstream actually delivered).
+
+   Lockstep waits (``neighbour_timeout_s = 0``): the plant's lockstep timeout names who is
+   missing, and results stay deterministic.
 """
 from __future__ import annotations
 
@@ -49,6 +58,8 @@ class StationReply:
     setpoints: Tuple[float, ...]
     #: The law was (re)seeded from the applied flows at this sample.
     seeded: bool
+    #: Neighbour messages replaced by their substitutes (rule 4): DOWNSTREAM, UPSTREAM.
+    substituted: Tuple[str, ...] = ()
 
 
 Decision = Union[None, Idle, StationReply]
@@ -57,16 +68,22 @@ Decision = Union[None, Idle, StationReply]
 class StationProtocol(LineInputs):
     """One tank's station: its control law (TankStation) and the per-sample rules above."""
 
-    def __init__(self, station: TankStation, n_tanks: int, dt_s: float):
+    def __init__(self, station: TankStation, n_tanks: int, dt_s: float,
+                 neighbour_timeout_s: float = 0.0):
         if not 1 <= station.tank <= n_tanks:
             raise ValueError(f'tank {station.tank} outside 1..{n_tanks}')
+        if not neighbour_timeout_s >= 0.0:
+            raise ValueError(f'neighbour_timeout_s must be >= 0, got {neighbour_timeout_s}')
         super().__init__()
         self.station = station
         self.tank = station.tank
         self.n_tanks = n_tanks
         self.dt_s = dt_s
+        self.neighbour_timeout_s = neighbour_timeout_s
         #: Stamp key of the last sample this station computed (None: none yet).
         self._last_computed: Optional[int] = None
+        #: (stamp key, wall time [s]) at which the sample's own parts were first complete.
+        self._ready_since: Optional[Tuple[int, float]] = None
 
     def add_demand(self, tank: int, demand: DemandMsg) -> None:
         """A neighbour's demand message (other tanks' are ignored)."""
@@ -77,8 +94,11 @@ class StationProtocol(LineInputs):
 
     # --- the decision -------------------------------------------------------------------
 
-    def poll(self) -> Decision:
-        """What to do now (see the module docstring); a reply marks its sample answered."""
+    def poll(self, now_s: float = 0.0) -> Decision:
+        """What to do at wall time ``now_s`` [s] (module docstring); a reply answers its sample.
+
+        ``now_s`` only matters with a neighbour timeout (rule 4).
+        """
         t_s = self.inbox.next_sample()
         if t_s is None:
             return None
@@ -87,28 +107,37 @@ class StationProtocol(LineInputs):
         if not structure.is_src:
             self.inbox.answered(t_s)
             return Idle(t_s)
-        downstream = None
+        if self._ready_since is None or self._ready_since[0] != stamp_key(t_s):
+            self._ready_since = (stamp_key(t_s), now_s)
+        overdue = (self.neighbour_timeout_s > 0.0
+                   and now_s - self._ready_since[1] >= self.neighbour_timeout_s)
+        substituted = []
+        downstream_demand = math.inf
         if self.tank < self.n_tanks:
             downstream = self.inbox.get(DOWNSTREAM, t_s)
-            if downstream is None:
+            if downstream is not None:
+                downstream_demand = downstream.inlet_demand
+            elif overdue:
+                substituted.append(DOWNSTREAM)
+            else:
                 return None
         applied = self.inbox.get(APPLIED, t_s)
         previous_t = t_s - self.dt_s
         continuing = self._last_computed == stamp_key(previous_t)
-        if self.tank == 1:
-            offer = math.inf
-        elif continuing:
+        offer = math.inf if self.tank == 1 else applied[self.tank - 1]
+        if self.tank > 1 and continuing:
             upstream = self.inbox.get(UPSTREAM, previous_t)
-            if upstream is None:
+            if upstream is not None:
+                offer = upstream.outlet_offer
+            elif overdue:
+                substituted.append(UPSTREAM)
+            else:
                 return None
-            offer = upstream.outlet_offer
-        else:
-            offer = applied[self.tank - 1]
-        return self._compute(t_s, structure, conditions, applied, downstream, offer,
-                             seed=not continuing)
+        return self._compute(t_s, structure, conditions, applied, downstream_demand, offer,
+                             not continuing, tuple(substituted))
 
-    def _compute(self, t_s, structure, conditions, applied, downstream, offer, seed
-                 ) -> StationReply:
+    def _compute(self, t_s, structure, conditions, applied, downstream_demand, offer, seed,
+                 substituted) -> StationReply:
         station = self.station
         if seed:
             station.reseed()
@@ -116,15 +145,16 @@ class StationProtocol(LineInputs):
         inputs = station_inputs(
             self.tank, self.inbox.get(LEVELS, t_s), conditions.level_setpoints,
             conditions.flow_maxima, conditions.tpm_setpoint, applied,
-            downstream.inlet_demand if downstream is not None else math.inf, offer)
+            downstream_demand, offer)
         out = station.step(inputs, self.dt_s / 60.0)
         self.inbox.answered(t_s)
         self._last_computed = stamp_key(t_s)
         demand = DemandMsg(t_s, out.outlet_demand, out.inlet_demand, out.outlet_offer, out.v,
                            out.p_term, out.i_term)
         if self.tank == 1:
-            return StationReply(t_s, demand, 0, (out.inlet_setpoint, out.outlet_setpoint), seed)
-        return StationReply(t_s, demand, self.tank, (out.outlet_setpoint,), seed)
+            return StationReply(t_s, demand, 0, (out.inlet_setpoint, out.outlet_setpoint), seed,
+                                substituted)
+        return StationReply(t_s, demand, self.tank, (out.outlet_setpoint,), seed, substituted)
 
 
 class SrcLine:

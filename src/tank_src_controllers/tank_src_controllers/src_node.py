@@ -19,12 +19,15 @@ from __future__ import annotations
 
 import re
 import sys
+import time
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.param_table import LINE_PARAMETERS, MAX_TANKS, Param
+from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
@@ -40,6 +43,8 @@ PARAMETERS = LINE_PARAMETERS + (
           'Law to start with (the supervisor\'s conditions rule)',
           choices=contract.SRC_STRUCTURES),
     Param('tau_c_min', TAU_C_MIN, 'SIMC closed-loop time constant [min]', (0.01, 1000.0)),
+    Param('neighbour_timeout_s', 0.0, 'Real time: wall seconds to wait for a neighbour\'s '
+          'demand before its substitute (0: wait, as lockstep must)', (0.0, 3600.0)),
 )
 
 
@@ -55,7 +60,14 @@ class SrcNode(Node):
         self.tank = i
         self.limits = codec.LineLimits.of(self.params)
         station = TankStation(i, self.params, p['structure'], tau_c_min=p['tau_c_min'])
-        self.protocol = StationProtocol(station, n, p['dt_s'])
+        self.protocol = StationProtocol(station, n, p['dt_s'], p['neighbour_timeout_s'])
+        self.last_reply = None
+        self.wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        if p['neighbour_timeout_s'] > 0.0:
+            # Nothing arrives from a dead neighbour: look at the deadline on the wall clock.
+            self.create_timer(p['neighbour_timeout_s'] / 4.0, self.answer,
+                              clock=self.wall_clock)
+        self.heartbeat = Heartbeat(self, self.state)
 
         self.pub_demand = self.create_publisher(Float64MultiArray, contract.tank_topic(i),
                                                 topic_qos(contract.tank_topic(i)))
@@ -79,11 +91,23 @@ class SrcNode(Node):
     def _subscribe(self, topic, unpack, store):
         subscribe_validated(self, Float64MultiArray, topic, unpack, store, self.answer)
 
+    def state(self):
+        """Heartbeat: WARN while a neighbour's message is replaced by its substitute."""
+        reply = self.last_reply
+        values = {'last_answer_t_s': None if reply is None else reply.t_s}
+        if reply is not None and reply.substituted:
+            return contract.WARN, f'substitute for {", ".join(reply.substituted)}', values
+        return contract.OK, 'ok', values
+
     def answer(self) -> None:
         """Publish the protocol's reply to the newest sample, if it has one now."""
-        reply = self.protocol.poll()
+        reply = self.protocol.poll(time.monotonic())
         if not isinstance(reply, StationReply):
             return
+        if reply.substituted and (self.last_reply is None or not self.last_reply.substituted):
+            self.get_logger().warning(f'no {" and no ".join(reply.substituted)} message by the '
+                                      f'deadline at t = {reply.t_s:g} s: using substitutes')
+        self.last_reply = reply
         d = reply.demand
         self.pub_demand.publish(array_msg(
             codec.pack_demand(d.t_s, d.outlet_demand, d.inlet_demand, d.outlet_offer, d.v,

@@ -12,20 +12,28 @@ Switch structure from the command line::
 
     ros2 topic pub --once /tank_line/cmd/structure std_msgs/msg/String "{data: src_tracking}"
 
-If the MPC reports itself failed (``/tank_line/mpc/status``), the supervisor switches to
-``fallback_structure`` (bumpless: the stations start from the applied flows).
+If the MPC reports itself failed (``/tank_line/mpc/status``), or is lost (no heartbeat on
+/diagnostics for 0.3 s, or two samples not answered: tank_supervisor.health), the supervisor
+switches to ``fallback_structure`` at the next sample (bumpless: the stations start from the
+applied flows) and stays there until commanded back. It publishes the line's health
+(``/tank_line/health``, latched) on every change: every expected node and its state.
 """
 from __future__ import annotations
 
 from dataclasses import replace
 import sys
 
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.contract import Structure
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param
+from tank_msgs_py.ros_diagnostics import Heartbeat, status_msg
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
@@ -34,6 +42,7 @@ from tank_plant.model import LineParams, Q_NOMINAL_KG_MIN
 from tank_plant.scenario import (Conditions, Event, load_scenario, Scenario, ScenarioError,
                                  ScenarioPlayer, FLOW_MAX, LEVEL_SETPOINT, STRUCTURE,
                                  TPM_SETPOINT)
+from tank_supervisor.health import LineHealth, MPC, PLANT, setpoint_owner, station_name
 
 PARAMETERS = LINE_PARAMETERS + (
     Param('structure', Structure.SRC_BIAS, 'Control structure at start',
@@ -41,6 +50,7 @@ PARAMETERS = LINE_PARAMETERS + (
     Param('fallback_structure', contract.DEFAULT_FALLBACK, 'Structure to use when the MPC fails',
           choices=contract.SRC_STRUCTURES),
     Param('scenario', '', 'Scenario name or YAML path to play (empty: none)'),
+    Param('with_mpc', False, 'An MPC node is part of the line (its health is watched)'),
     Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
           (0.0, 9000.0)),
 )
@@ -61,10 +71,7 @@ class SupervisorNode(Node):
         if p['scenario']:
             try:
                 scenario = load_scenario(p['scenario'], self.params)
-                for event in scenario.events:
-                    if event.kind == STRUCTURE:
-                        codec.parse_structure(event.value)
-            except (ScenarioError, codec.InvalidMessage) as exc:
+            except ScenarioError as exc:
                 raise ParameterError(f'scenario refused: {exc}') from None
         self.player = ScenarioPlayer(scenario)
         self.pending = []          # validated commands, applied at the next sample
@@ -86,6 +93,20 @@ class SupervisorNode(Node):
         sub(Float64MultiArray, contract.CMD_LEVEL_SETPOINT, self.on_cmd_level_setpoint,
             topic_qos(contract.CMD_LEVEL_SETPOINT))
         sub(String, contract.MPC_STATUS, self.on_mpc_status, topic_qos(contract.MPC_STATUS))
+        n = self.params.n_tanks
+        expected = [PLANT] + [station_name(i) for i in range(1, n + 1)]
+        self.health = LineHealth(expected + ([MPC] if p['with_mpc'] else []), n, self.dt_s)
+        self.health_published = None
+        self.pub_health = self.create_publisher(DiagnosticArray, contract.HEALTH,
+                                                topic_qos(contract.HEALTH))
+        sub(DiagnosticArray, contract.DIAGNOSTICS, self.on_diagnostics,
+            topic_qos(contract.DIAGNOSTICS))
+        sub(Float64MultiArray, contract.FLOW_SETPOINTS, self.on_setpoints,
+            topic_qos(contract.FLOW_SETPOINTS))
+        self.create_timer(contract.HEARTBEAT_PERIOD_S, self.check_health,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.heartbeat = Heartbeat(self, lambda: (
+            contract.OK, f'structure {self.conditions.structure}', {'last_t_s': self.last_t_s}))
         self.pub_structure.publish(String(data=p['structure']))
         self.get_logger().info(f"supervisor: structure {p['structure']}, scenario "
                                f"{scenario.name} ({len(scenario.events)} events)")
@@ -132,9 +153,52 @@ class SupervisorNode(Node):
                     f'tank {tank} level setpoint {value:g} m')
 
     def on_mpc_status(self, msg: String) -> None:
-        if msg.data.startswith('failed') and self.conditions.structure == Structure.MPC:
-            self.get_logger().error(f'MPC reports "{msg.data}": switching to {self.fallback}')
-            self.pending.append(Event(0.0, STRUCTURE, None, self.fallback))
+        if msg.data.startswith('failed'):
+            self.fall_back(f'MPC reports "{msg.data}"')
+
+    def fall_back(self, why: str) -> None:
+        """Queue the switch from the MPC to the fallback structure (once)."""
+        fallback = Event(0.0, STRUCTURE, None, self.fallback)
+        if self.conditions.structure == Structure.MPC and fallback not in self.pending:
+            self.get_logger().error(f'{why}: switching to {self.fallback}')
+            self.pending.append(fallback)
+
+    # --- health -----------------------------------------------------------------------
+
+    def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        now = time.monotonic()
+        for status in msg.status:
+            level = status.level[0] if isinstance(status.level, bytes) else int(status.level)
+            self.health.heard(status.name, now, level, status.message)
+
+    def on_setpoints(self, msg: Float64MultiArray) -> None:
+        try:
+            t_s, first, flows = codec.unpack_setpoints(msg.data, self.limits)
+        except codec.InvalidMessage:
+            return  # the plant logs it; here it only counts as no answer
+        owner = setpoint_owner(first, len(flows), self.params.n_tanks)
+        if owner is not None:
+            self.health.answered(owner, t_s)
+
+    def check_health(self) -> None:
+        """Publish the health on change; fall back from a lost MPC."""
+        now = time.monotonic()
+        if self.health.lost(now, [MPC]) and MPC in self.health.expected:
+            self.fall_back('MPC lost (' + self.health.state(MPC, now).message + ')')
+        states = self.health.states(now)
+        summary = {name: (s.level, s.message if s.level else '') for name, s in states.items()}
+        if summary == self.health_published:
+            return
+        self.health_published = summary
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status_msg(name, s.level, s.message,
+                                 {'last_answer_t_s': s.last_answer_t_s})
+                      for name, s in states.items()]
+        self.pub_health.publish(msg)
+        lost = [f'{n} {contract.LEVEL_NAMES[lv]} ({m})' for n, (lv, m) in summary.items() if lv]
+        if lost:
+            self.get_logger().warning('health: ' + '; '.join(lost))
 
     # --- per sample -------------------------------------------------------------------
 
@@ -152,6 +216,9 @@ class SupervisorNode(Node):
         # The scenario's clock is the sample index, as in the in-process simulator.
         t_min = round(t_s / self.dt_s) * (self.dt_s / 60.0)
         before = self.conditions.structure
+        self.health.new_sample(t_s, before)
+        if self.health.lost(time.monotonic(), [MPC]) and MPC in self.health.expected:
+            self.fall_back('MPC lost (' + self.health.state(MPC, time.monotonic()).message + ')')
         self.conditions, fired = self.player.advance(self.conditions, t_min)
         for event in fired:
             self.get_logger().info(f'scenario event at {t_min:g} min: {event.kind} '

@@ -1,0 +1,128 @@
+"""The line's health from heartbeats and per-sample answers (pure, no rclpy).
+
+Two independent signs of a node's loss, whichever comes first:
+
+* **heartbeat** (wall clock): every node beats on /diagnostics every HEARTBEAT_PERIOD_S; one
+  not heard for HEARTBEAT_MISSES periods is STALE. This holds at any simulation speed and
+  catches every node, the plant included (3 x 0.1 s = 0.3 s).
+* **answers** (samples): the controllers that own the flows under the active structure
+  (station i: q_i, station 1 also q_0; the MPC: q_0..q_N) must answer each sample. One that
+  answered neither of the two samples before the current one is ERROR (see
+  :meth:`LineHealth.new_sample`). At high speed this is faster than the heartbeat (two 10 s
+  samples at x600 are 33 ms).
+
+A node's own reported level (WARN, ERROR) is passed through. :meth:`LineHealth.states` gives
+every expected node's state; the supervisor publishes it on every change.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+
+from tank_msgs_py.contract import (ERROR, HEARTBEAT_MISSES, HEARTBEAT_PERIOD_S, OK, STALE,
+                                   Structure)
+
+
+def station_name(tank: int) -> str:
+    return f'src_tank_{tank}'
+
+
+PLANT, MPC = 'plant', 'mpc'
+
+
+def setpoint_owner(first: int, count: int, n_tanks: int) -> Optional[str]:
+    """The node that publishes a flow_setpoints message of this layout (None: unknown)."""
+    if first == 0 and count == n_tanks + 1:
+        return MPC
+    if first == 0 and count == 2:
+        return station_name(1)
+    if count == 1 and 2 <= first <= n_tanks:
+        return station_name(first)
+    return None
+
+
+def answering_nodes(structure: str, n_tanks: int) -> Tuple[str, ...]:
+    """The nodes that must answer every sample under ``structure``."""
+    if Structure(structure) is Structure.MPC:
+        return (MPC,)
+    return tuple(station_name(i) for i in range(1, n_tanks + 1))
+
+
+@dataclass(frozen=True)
+class NodeState:
+    level: int
+    message: str
+    #: Wall time of the last heartbeat [s] (None: never heard).
+    last_heard_s: Optional[float]
+    #: Stamp of the last sample the node answered [s] (None: none, or not a controller).
+    last_answer_t_s: Optional[float]
+
+
+class LineHealth:
+    """Health of the expected nodes (see the module docstring)."""
+
+    def __init__(self, expected: Sequence[str], n_tanks: int, dt_s: float,
+                 missed_samples_error: int = 1,
+                 heartbeat_timeout_s: float = HEARTBEAT_MISSES * HEARTBEAT_PERIOD_S):
+        self.expected = tuple(expected)
+        self.n_tanks = n_tanks
+        self.dt_s = dt_s
+        self.missed_samples_error = missed_samples_error
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self._heard: Dict[str, Tuple[float, int, str]] = {}
+        self._answers: Dict[str, float] = {}
+        self._missed: Dict[str, int] = {}
+        self._first_t_s: Optional[float] = None
+
+    def heard(self, name: str, now_s: float, level: int = OK, message: str = '') -> None:
+        """A heartbeat of ``name`` at wall time ``now_s`` with its own level."""
+        self._heard[name] = (now_s, level, message)
+
+    def answered(self, name: str, t_s: float) -> None:
+        """``name`` published setpoints for sample ``t_s``."""
+        self._answers[name] = max(t_s, self._answers.get(name, t_s))
+        self._missed[name] = 0
+
+    def new_sample(self, t_s: float, structure_of_previous: Optional[str]) -> None:
+        """Sample ``t_s`` starts: count a miss for each answerer of the previous structure.
+
+        An answer to the previous sample may still be in flight (DDS orders messages per
+        writer, not across writers), so only a node that answered neither of the two samples
+        before ``t_s`` has missed one: a node lost at sample k is ERROR at sample k+2.
+        """
+        if self._first_t_s is None:
+            self._first_t_s = t_s
+        if structure_of_previous is None:
+            return
+        for name in answering_nodes(structure_of_previous, self.n_tanks):
+            # Before any answer, count from the first sample seen (as if answered just before).
+            last = self._answers.get(name, self._first_t_s - self.dt_s)
+            if last >= t_s - 2.0 * self.dt_s - 1e-6:
+                self._missed[name] = 0
+            else:
+                self._missed[name] = self._missed.get(name, 0) + 1
+
+    def state(self, name: str, now_s: float) -> NodeState:
+        heard = self._heard.get(name)
+        answer = self._answers.get(name)
+        if heard is None:
+            return NodeState(STALE, 'not heard yet', None, answer)
+        at, level, message = heard
+        if now_s - at > self.heartbeat_timeout_s:
+            return NodeState(STALE, f'no heartbeat for {now_s - at:.2f} s', at, answer)
+        missed = self._missed.get(name, 0)
+        if missed >= self.missed_samples_error:
+            return NodeState(ERROR, f'{missed} samples not answered', at, answer)
+        return NodeState(level, message or 'ok', at, answer)
+
+    def states(self, now_s: float) -> Dict[str, NodeState]:
+        return {name: self.state(name, now_s) for name in self.expected}
+
+    def lost(self, now_s: float, names: Iterable[str]) -> List[str]:
+        """Which of ``names`` are lost now: ERROR, or STALE after having been heard."""
+        out = []
+        for name in names:
+            state = self.state(name, now_s)
+            if state.level == ERROR or (state.level == STALE and state.last_heard_s is not None):
+                out.append(name)
+        return out
