@@ -21,7 +21,7 @@ process, which is how a lockstep run equals the in-process simulator):
    flows (bumpless, :meth:`~.structures.TankStation.reseed`).
 4. Real time only (``neighbour_timeout_s > 0``): a neighbour message that has not come
    ``neighbour_timeout_s`` of wall time after the sample's own parts did gets a substitute,
-   so a dead or hung neighbour never stalls a healthy station (docs/structures.md §7):
+   so a dead or hung neighbour never stalls a healthy station (docs/structures.md §6):
 
    * no downstream inlet demand: no claim (the outlet is bounded by its maximum only);
    * no upstream offer: the applied inlet flow (what the upstream actually delivered).

@@ -1,0 +1,96 @@
+"""The pure fault machinery: the line's health, the fault log and the plant's command timeout."""
+import pytest
+
+from tank_msgs_py.codec import ConditionsMsg
+from tank_msgs_py.contract import ERROR, OK, STALE, Structure, WARN
+from tank_plant.step_gate import StepGate
+from tank_sim.faults import FaultLog
+from tank_supervisor.health import LineHealth, setpoint_owner
+
+DT_S = 10.0
+NODES = ('plant', 'src_tank_1', 'src_tank_2', 'src_tank_3', 'mpc')
+
+
+@pytest.mark.parametrize('first, count, owner', [
+    (0, 4, 'mpc'), (0, 2, 'src_tank_1'), (2, 1, 'src_tank_2'), (3, 1, 'src_tank_3'),
+    (1, 1, None), (0, 3, None)])
+def test_setpoint_messages_name_their_owner_by_layout(first, count, owner):
+    assert setpoint_owner(first, count, 3) == owner
+
+
+def test_a_silent_node_is_stale_after_three_heartbeats():
+    health = LineHealth(NODES, 3, DT_S)
+    assert health.state('plant', 0.0).level == STALE, 'never heard: stale'
+    assert health.lost(0.0, ['plant']) == [], 'a node not yet heard is not lost'
+    health.heard('plant', 10.0, WARN, 'late')
+    assert health.state('plant', 10.29).level == WARN, 'its own level is passed through'
+    assert health.state('plant', 10.31).level == STALE
+    assert health.lost(10.31, ['plant']) == ['plant']
+
+
+def test_a_controller_that_stops_answering_is_an_error_two_samples_later():
+    health = LineHealth(NODES, 3, DT_S)
+    for k in range(5):
+        t = k * DT_S
+        health.new_sample(t, Structure.MPC if k else None)
+        health.heard('mpc', 0.0)
+        if k < 2:
+            health.answered('mpc', t)       # answers samples 0 and 1, then is lost
+        level = health.state('mpc', 0.0).level
+        assert level == (ERROR if k >= 4 else OK), f'sample {k}: {level}'
+
+
+def test_an_answer_still_in_flight_is_not_a_miss():
+    health = LineHealth(NODES, 3, DT_S)
+    health.heard('src_tank_2', 0.0)
+    for k in range(1, 20):
+        health.new_sample(k * DT_S, Structure.SRC_TRACKING)
+        health.answered('src_tank_2', (k - 1) * DT_S)   # always a sample behind
+        assert health.state('src_tank_2', 0.0).level == OK
+
+
+def test_fault_log_separates_exits_from_health_episodes():
+    log = FaultLog(watched_by_health=['src_tank_2'])
+    log.health('src_tank_2', ERROR, 10.0, 1.0)          # seen unwell (slow), not exited
+    log.lost('src_tank_2', 20.0, 2.0)                   # then killed
+    log.health('src_tank_2', ERROR, 30.0, 2.3)
+    log.restarted('src_tank_2', 40.0)
+    log.health('src_tank_2', OK, 50.0, 3.0)
+    faults = log.as_list()
+    assert [f['exited'] for f in faults] == [False, True]
+    killed = faults[1]
+    assert killed['lost_t_min'] == pytest.approx(20 / 60)
+    assert killed['detected_t_min'] == pytest.approx(30 / 60)
+    assert killed['recovered_t_min'] == pytest.approx(50 / 60)
+    assert killed['detection_latency_ms'] == pytest.approx(300.0)
+
+
+def conditions(t_s):
+    return ConditionsMsg(t_s, Structure.SRC_TRACKING, 4500.0, (9000.0,) * 4, (4.0,) * 3)
+
+
+@pytest.mark.parametrize('fail_flows, expected_q2', [((), 4200.0), ((0.0,) * 4, 0.0)])
+def test_a_flow_without_setpoints_takes_its_fail_action_after_the_timeout(fail_flows,
+                                                                          expected_q2):
+    gate = StepGate(4, 'realtime', [4500.0] * 4, command_timeout_samples=3,
+                    fail_flows_kg_min=fail_flows)
+    steps = []
+    for k in range(6):
+        t = k * DT_S
+        gate.sample_published(t, 0.0)
+        gate.add_conditions(t, conditions(t))
+        gate.add_setpoints(t, 0, [4100.0, 4100.0])
+        gate.add_setpoints(t, 3, [4300.0])
+        if k == 0:
+            gate.add_setpoints(t, 2, [4200.0])       # station 2 answers once, then is lost
+        gate.tick()
+        step = gate.poll(0.0)
+        if step is None:
+            gate.tick()
+            step = gate.poll(0.0)
+        steps.append(step)
+    assert [s.late_flows for s in steps] == [()] + [(2,)] * 5
+    assert [s.timed_out_flows for s in steps] == [()] * 4 + [(2,)] * 2
+    assert [s.setpoints[2] for s in steps[:4]] == [4200.0] * 4, 'fail-last before the timeout'
+    assert [s.setpoints[2] for s in steps[4:]] == [expected_q2] * 2
+    assert gate.stale_samples == [0, 0, 5, 0]
