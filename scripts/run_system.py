@@ -15,6 +15,7 @@ localhost-only discovery. Node logs go to DIR/logs/.
 import argparse
 import os
 from pathlib import Path
+import shutil
 import sys
 import time
 
@@ -24,7 +25,7 @@ from ros2_lite.api.processes import DEAD, LOST, ManagedProcess, ProcessGroup, RE
 from ros2_lite.api.respawn import NO_RESPAWN, RespawnPolicy
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.contract import ERROR, OK, Structure, STRUCTURES
+from tank_msgs_py.contract import ERROR, OK, STALE, Structure, STRUCTURES
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
 from tank_sim.closed_loop import DEFAULT_DURATION_MIN
@@ -66,6 +67,10 @@ def node_specs(structure, args, params, scenario_path, dt_s):
              ('supervisor', 'tank_supervisor', 'supervisor_node', supervisor)]
     specs += [(f'src_tank_{i}', 'tank_src_controllers', 'src_node', dict(station, tank=i))
               for i in range(1, n + 1)]
+    if args.state_dir is not None:
+        # Each node continues from its own checkpoint when it is respawned.
+        for name, _package, _executable, parameters in specs:
+            parameters['state_file'] = str(args.state_dir / f'{name}.json')
     if structure is Structure.MPC:
         specs.append(('mpc', 'tank_mpc', 'mpc_node', dict(common, **dict(args.mpc_param))))
     return specs
@@ -102,6 +107,10 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     policy = NO_RESPAWN if args.no_respawn else RespawnPolicy(
         restart='on-failure', respawn_delay_s=args.respawn_delay, max_restarts=args.max_restarts)
     group = ProcessGroup(status_path=args.out / 'processes.json', policy=policy)
+    if args.state_dir is not None:
+        # Checkpoints of another run must not be continued from.
+        shutil.rmtree(args.state_dir, ignore_errors=True)
+        args.state_dir.mkdir(parents=True)
     for name, package, executable, parameters in specs:
         cmd = command_for(resolve_executable(package, executable)) + ros_args(parameters)
         if name.startswith('src_tank_'):
@@ -176,11 +185,13 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     started = False
     try:
         group.start()
+        # Ready means beating: a node's heartbeat starts when it spins, after its
+        # constructor (the MPC builds its solver there) and its subscriptions are made.
         deadline = time.monotonic() + READY_TIMEOUT_S
-        while not set(node_names) <= set(node.get_node_names()):
+        while missing := [n for n in node_names if health.state(n, time.monotonic()).level
+                          == STALE]:
             watch()
             if time.monotonic() > deadline:
-                missing = set(node_names) - set(node.get_node_names())
                 raise RunFailed(f'nodes not up within {READY_TIMEOUT_S:g} s: '
                                 f'{", ".join(sorted(missing))}')
         if args.record:
@@ -280,6 +291,8 @@ def main(argv=None):
                         help='restarts of one node before the run gives up')
     parser.add_argument('--no-plot', action='store_true')
     args = parser.parse_args(argv)
+    args.state_dir = None if args.no_respawn else args.out / 'state'
+
     structures = [args.structure] + [s for s in args.compare.split(',')
                                      if s and s != args.structure]
     try:

@@ -51,7 +51,9 @@ def test_lockstep_bag_has_every_sample_and_analyses_to_the_same_metrics(tmp_path
     live = json.loads((tmp_path / 'run' / 'metrics.json').read_text())['src_bias']
     from_bag = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())['src_bias']
     for key, value in live.items():
-        if key == 'scenario':  # the bag knows its directory, not the scenario's name
+        # The bag knows its directory, not the scenario's name; faults are what the start
+        # script saw of its processes, which no topic carries.
+        if key in ('scenario', 'faults'):
             continue
         assert from_bag[key] == pytest.approx(value, abs=1e-9), key
     assert (tmp_path / 'analysis' / 'timeseries.csv').read_text() == \
@@ -75,7 +77,8 @@ def test_plug_from_ros2_topic_pub_shows_in_bag_and_plot(tmp_path):
         # Publish during the run: after 60 s of simulated time.
         assert watcher.wait_until(60.0, timeout_s=60, proc=system), console.read_text()
         pub = subprocess.run(
-            [ros2, 'topic', 'pub', '--once', '--max-wait-time-secs', '20', contract.CMD_FLOW_MAX,
+            [ros2, 'topic', 'pub', '--once', '-w', '2', '--max-wait-time-secs', '20',
+             contract.CMD_FLOW_MAX,
              'std_msgs/msg/Float64MultiArray', '{data: [2, 2500]}'],
             env=env(), capture_output=True, text=True, timeout=60)
         assert pub.returncode == 0, pub.stderr

@@ -14,10 +14,11 @@ import sys
 import time
 
 import numpy as np
+import pytest
 from std_msgs.msg import Float64MultiArray
 
 from ros2_lite.api.domain import unique_domain_id
-from system_helpers import env, LevelsWatcher, read_record, SCRIPTS
+from system_helpers import assert_records_equal, env, LevelsWatcher, read_record, SCRIPTS
 from tank_msgs_py import codec, contract
 from tank_msgs_py.contract import Structure
 from tank_msgs_py.ros_qos import topic_qos
@@ -97,7 +98,7 @@ def test_killed_station_is_respawned_and_its_neighbours_never_stall(tmp_path):
     # and the levels stay near their setpoints.
     plug = int(round(10.0 / dt_min))
     assert flows[plug, 0] <= 3500.0 + 1.0, f'q0 {flows[plug, 0]} did not move to the plug'
-    assert not [e for e in metrics['overflow_events']], metrics['overflow_events']
+    assert not metrics['overflow_events'], metrics['overflow_events']
     assert max(metrics['max_abs_level_dev_m']) < 0.5, metrics['max_abs_level_dev_m']
 
 
@@ -128,3 +129,39 @@ def test_killed_mpc_falls_back_within_two_samples_and_stays(tmp_path):
     assert switched - kill_t_s <= 3 * DT_S + 1e-6, (kill_t_s, switched)
     assert all(s == contract.DEFAULT_FALLBACK for t, s in codes.items() if t >= switched), \
         'the line went back to the MPC without a command'
+
+
+@pytest.mark.parametrize('node', ['src_tank_2', 'plant', 'supervisor'])
+def test_lockstep_node_killed_is_respawned_and_the_run_equals_the_fault_free_one(tmp_path,
+                                                                                 node):
+    """Lockstep stays deterministic: the node continues from its checkpoint at the sample
+    it stopped at, and the record equals the in-process simulation (no fault) to 1e-9.
+
+    src_bias keeps an integrator (unlike src_tracking, which re-tracks the applied flows),
+    so a station that lost its state would show here.
+    """
+    watcher = LevelsWatcher()
+    out = tmp_path / 'run'
+    console = open(tmp_path / 'console.txt', 'w')
+    args = ['--structure', 'src_bias', '--scenario', 'q3_plug', '--duration', '120',
+            '--no-plot']
+    proc = subprocess.Popen(
+        [sys.executable, str(SCRIPTS / 'run_system.py'), *args, '--out', str(out),
+         '--lockstep-timeout', '30', '--domain-id', str(unique_domain_id())],
+        env=env(), stdout=console, stderr=subprocess.STDOUT)
+    try:
+        pid = pid_of(out, node)
+        assert watcher.wait_until(30 * 60.0, timeout_s=120, proc=proc), 'no levels'
+        os.kill(pid, signal.SIGKILL)
+        code, console_text = finish(proc, console, tmp_path, timeout_s=300)
+    finally:
+        watcher.close()
+    assert code == 0, console_text
+    processes = json.loads((out / 'processes.json').read_text())
+    assert processes[node]['restarts'] == 1, f'{node} was not killed mid-run:\n{console_text}'
+    reference = tmp_path / 'sim'
+    subprocess.run([sys.executable, str(SCRIPTS / 'simulate.py'), *args, '--out',
+                    str(reference)], env=env(), check=True, capture_output=True)
+    assert_records_equal(read_record(out / 'timeseries.csv'),
+                         read_record(reference / 'timeseries.csv'), atol=1e-9,
+                         what=f'{node} killed in lockstep')

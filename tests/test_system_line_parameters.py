@@ -26,7 +26,7 @@ RHO = 1000.0
 def specs_for(structure):
     node_specs = runpy.run_path(str(ROOT / 'scripts' / 'run_system.py'))['node_specs']
     args = argparse.Namespace(tanks=3, realtime=False, speed=1.0, duration=10.0,
-                              lockstep_timeout=10.0, mpc_param=[])
+                              lockstep_timeout=10.0, mpc_param=[], state_dir=None)
     params = LineParams(n_tanks=3, areas_m2=tuple(AREAS))
     return {name: p for name, _pkg, _exe, p in
             node_specs(Structure(structure), args, params, 'q3_plug.yaml', 10.0)}

@@ -21,8 +21,9 @@ Conventions
 * QoS: everything reliable. The active structure, the MPC status and the start command
   are transient-local with depth 1, so a late joiner gets the value in force. Sample streams
   keep the last 1000 samples (so that a recorder that lags never loses one); the stamped
-  streams the controllers need (levels, applied flows, conditions, demands) are
-  transient-local too, so that a node that (re)starts gets the current sample.
+  streams the controllers and the plant need (levels, applied flows, conditions, demands,
+  flow setpoints) are transient-local too, so that a node that (re)starts gets the current
+  sample: a restarted plant gets the setpoints of the sample it stopped at.
 """
 from __future__ import annotations
 
@@ -197,7 +198,8 @@ TOPICS: Tuple[Topic, ...] = (
           '[t_s, outlet_demand, inlet_demand, outlet_offer, v, p_term, i_term]', 'kg/min',
           'Station i\'s demands: MV1 on q_i, MV2 on q_{i-1} (q_max = no claim), the outlet '
           'flow offered to the downstream bias update, and PI telemetry.'),
-    Topic(FLOW_SETPOINTS, FLOAT64_MULTI_ARRAY, STREAM, 'active stations or mpc', 'plant',
+    Topic(FLOW_SETPOINTS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'active stations or mpc',
+          'plant, supervisor',
           '[t_s, first_flow_index, q_first, ...]', 'kg/min',
           'Flow setpoints after the min selectors for flows first..first+n-1 (station 1: '
           'q0, q1; station i: q_i; mpc: q0..qN).'),

@@ -80,3 +80,8 @@ LINE_PARAMETERS: Tuple[Param, ...] = (
 )
 
 LINE_PARAMETER_NAMES = tuple(p.name for p in LINE_PARAMETERS)
+
+#: A node's checkpoint (tank_msgs_py.checkpoint): saved after every sample, continued from
+#: at start. The start script gives each node its own file, new for each run.
+STATE_FILE = Param('state_file', '', 'Save the state here after every sample and continue from '
+                   'it when started again (empty: none)', read_only=True)

@@ -211,6 +211,25 @@ class TankLine:
         self._full = [False] * params.n_tanks
         self.total_overflow_kg = [0.0] * params.n_tanks
 
+    def state(self) -> dict:
+        """The plant's state as plain data (a checkpoint: levels, limits, events, overflow)."""
+        return {'levels_m': list(self.levels_m), 't_min': self.t_min,
+                'flow_maxima_kg_min': list(self.flow_maxima_kg_min), 'dry': list(self._dry),
+                'full': list(self._full), 'total_overflow_kg': list(self.total_overflow_kg)}
+
+    def restore(self, state: dict) -> None:
+        """Continue from :meth:`state` of a line with the same parameters."""
+        n = self.params.n_tanks
+        if len(state['levels_m']) != n or len(state['flow_maxima_kg_min']) != n + 1:
+            raise ValueError(f'a saved state of another line (not {n} tanks)')
+        self.levels_m = [float(h) for h in state['levels_m']]
+        self.t_min = float(state['t_min'])
+        for j, q_max in enumerate(state['flow_maxima_kg_min']):
+            self.set_flow_maximum(j, q_max)
+        self._dry = [bool(x) for x in state['dry']]
+        self._full = [bool(x) for x in state['full']]
+        self.total_overflow_kg = [float(x) for x in state['total_overflow_kg']]
+
     def set_flow_maximum(self, index: int, value_kg_min: float) -> None:
         """Lower (plug) or restore the maximum of flow q_index [kg/min]."""
         if not 0 <= index < self.params.n_flows:

@@ -27,7 +27,8 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Empty, Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.param_table import DOUBLE_ARRAY, LINE_PARAMETERS, Param
+from tank_msgs_py import checkpoint
+from tank_msgs_py.param_table import DOUBLE_ARRAY, LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import NodeExit, run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
@@ -55,6 +56,7 @@ PARAMETERS = LINE_PARAMETERS + (
           'before its fail action', (1, 100000)),
     Param('fail_flows_kg_min', [], 'Fail action per flow after the command timeout [kg/min] '
           '(empty: hold the last setpoint)', (0.0, 1e7), array_type=DOUBLE_ARRAY),
+    STATE_FILE,
 )
 
 
@@ -86,6 +88,19 @@ class PlantNode(Node):
         self.k = 0
         self.started = False
         self.finished = False
+        self.state_file = p['state_file']
+        saved = checkpoint.load(self.state_file)
+        if saved is not None:
+            # The tanks are the physical process: a restarted plant continues from the state
+            # it last published, it does not jump back to nominal.
+            self.plant.restore(saved['line'])
+            self.k = int(saved['k'])
+            self.applied = [float(q) for q in saved['applied']]
+            self.applied_maxima = [float(q) for q in saved['applied_maxima']]
+            self.gate.last_setpoints = [float(q) for q in saved['last_setpoints']]
+            self.gate.stale_samples = [int(x) for x in saved['stale_samples']]
+            self.get_logger().warning(f'plant: continuing from {self.state_file} at '
+                                      f't = {self.t_s:g} s')
 
         self.pub_clock = self.create_publisher(Clock, contract.CLOCK_TOPIC,
                                                topic_qos(contract.CLOCK_TOPIC))
@@ -159,6 +174,12 @@ class PlantNode(Node):
                                            contract.flows_fields(n)))
         self.pub_maxima.publish(array_msg(codec.pack_flows(t_s, self.applied_maxima),
                                           contract.maxima_fields(n)))
+        if self.state_file:
+            checkpoint.save(self.state_file, {
+                'k': self.k, 'line': self.plant.state(), 'applied': self.applied,
+                'applied_maxima': self.applied_maxima,
+                'last_setpoints': self.gate.last_setpoints,
+                'stale_samples': self.gate.stale_samples})
         if self.duration_min and self.k * self.dt_min >= self.duration_min - 1e-9:
             self.finished = True
             self.get_logger().info(f'plant: reached {self.duration_min:g} min, holding')

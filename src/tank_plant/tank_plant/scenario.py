@@ -238,6 +238,18 @@ class ScenarioPlayer:
         return conditions, fired
 
     @property
+    def fired(self) -> int:
+        """How many of the scenario's events have fired."""
+        return self._next
+
+    def skip(self, fired: int) -> None:
+        """Continue a player that had fired ``fired`` events (a restarted supervisor)."""
+        if not 0 <= fired <= len(self.scenario.events):
+            raise ValueError(f'{fired} fired events: the scenario has '
+                             f'{len(self.scenario.events)}')
+        self._next = fired
+
+    @property
     def first_event_min(self) -> Optional[float]:
         return self.scenario.events[0].t_min if self.scenario.events else None
 

@@ -24,8 +24,9 @@ def write_outputs(records: Sequence[RunRecord], out_dir: Path, plot: bool = True
         record.write_csv(out_dir / name)
         metrics[record.structure] = compute_metrics(record)
         if record.stale_setpoint_samples is not None:
-            metrics[record.structure].update(faults=record.faults,
-                                             stale_setpoint_samples=record.stale_setpoint_samples)
+            metrics[record.structure]['stale_setpoint_samples'] = record.stale_setpoint_samples
+        if record.faults is not None:
+            metrics[record.structure]['faults'] = record.faults
     (out_dir / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     if plot:
         plot_runs(records, out_dir / 'plot.png')

@@ -65,9 +65,9 @@ class RunRecord:
     setpoints: List[List[float]] = field(default_factory=list)
     mpc_results: List[Any] = field(default_factory=list)
     overflow_kg: List[float] = field(default_factory=list)
-    #: Distributed runs only: the faults seen (tank_sim.faults) and, per flow, the samples
-    #: integrated without a fresh setpoint (None: not a distributed run).
-    faults: List[Dict] = field(default_factory=list)
+    #: Distributed runs only: the faults the start script saw (tank_sim.faults) and, per
+    #: flow, the samples without a fresh setpoint (None: not known for this record).
+    faults: Optional[List[Dict]] = None
     stale_setpoint_samples: Optional[List[int]] = None
 
     def append(self, t_min: float, levels: Sequence[float], flows: Sequence[float],

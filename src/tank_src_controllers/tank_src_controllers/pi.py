@@ -114,6 +114,20 @@ class PIController:
         self.last_error = 0.0 if measurement is None else self.setpoint - measurement
         self.track(output)
 
+    def state(self) -> dict:
+        """What changes from sample to sample (the tuning is rebuilt from parameters)."""
+        return {'setpoint': self.setpoint, 'output_limits': list(self._limits),
+                'integral': self.integral, 'last_error': self.last_error,
+                'last_output': self.last_output}
+
+    def restore(self, state: dict) -> None:
+        """Continue from :meth:`state` (a checkpoint of the same controller)."""
+        self.setpoint = float(state['setpoint'])
+        self.output_limits = tuple(state['output_limits'])
+        self.integral = float(state['integral'])
+        self.last_error = float(state['last_error'])
+        self.last_output = float(state['last_output'])
+
     def __repr__(self) -> str:
         return (f'PIController(kc={self.kc!r}, tau_i_min={self.tau_i_min!r}, '
                 f'setpoint={self.setpoint!r}, output_limits={self._limits!r}, '

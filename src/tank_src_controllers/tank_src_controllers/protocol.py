@@ -85,6 +85,35 @@ class StationProtocol(LineInputs):
         #: (stamp key, wall time [s]) at which the sample's own parts were first complete.
         self._ready_since: Optional[Tuple[int, float]] = None
 
+    def state(self, reply: Optional[StationReply] = None) -> dict:
+        """A checkpoint: the law's state, the last sample computed and its reply."""
+        saved = {'tank': self.tank, 'last_computed_key': self._last_computed,
+                 'station': self.station.state(), 'reply': None}
+        if reply is not None:
+            saved['reply'] = {'t_s': reply.t_s, 'demand': list(vars(reply.demand).values()),
+                              'first': reply.first_flow_index,
+                              'setpoints': list(reply.setpoints)}
+        return saved
+
+    def restore(self, state: dict) -> Optional[StationReply]:
+        """Continue from :meth:`state`; return its last reply, to publish again.
+
+        The sample of that reply counts as answered (its messages may have been lost with
+        the old process, so the node sends them again: the same values, harmless twice). A
+        restart at the next sample is then exact (rule 3 sees a continuing station); a
+        later one seeds from the applied flows as usual.
+        """
+        if state.get('tank') != self.tank:
+            raise ValueError(f'a checkpoint of tank {state.get("tank")}, not {self.tank}')
+        self.station.restore(state['station'])
+        self._last_computed = state['last_computed_key']
+        r = state.get('reply')
+        if r is None:
+            return None
+        self.inbox.answered(r['t_s'])
+        return StationReply(r['t_s'], DemandMsg(*r['demand']), int(r['first']),
+                            tuple(r['setpoints']), False)
+
     def add_demand(self, tank: int, demand: DemandMsg) -> None:
         """A neighbour's demand message (other tanks' are ignored)."""
         if tank == self.tank + 1:

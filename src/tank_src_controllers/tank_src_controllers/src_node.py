@@ -26,7 +26,8 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.param_table import LINE_PARAMETERS, MAX_TANKS, Param
+from tank_msgs_py import checkpoint
+from tank_msgs_py.param_table import LINE_PARAMETERS, MAX_TANKS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
@@ -45,6 +46,7 @@ PARAMETERS = LINE_PARAMETERS + (
     Param('tau_c_min', TAU_C_MIN, 'SIMC closed-loop time constant [min]', (0.01, 1000.0)),
     Param('neighbour_timeout_s', 0.0, 'Real time: wall seconds to wait for a neighbour\'s '
           'demand before its substitute (0: wait, as lockstep must)', (0.0, 3600.0)),
+    STATE_FILE,
 )
 
 
@@ -61,6 +63,9 @@ class SrcNode(Node):
         self.limits = codec.LineLimits.of(self.params)
         station = TankStation(i, self.params, p['structure'], tau_c_min=p['tau_c_min'])
         self.protocol = StationProtocol(station, n, p['dt_s'], p['neighbour_timeout_s'])
+        self.state_file = p['state_file']
+        saved = checkpoint.load(self.state_file)
+        resent = self.protocol.restore(saved) if saved is not None else None
         self.last_reply = None
         self.wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         if p['neighbour_timeout_s'] > 0.0:
@@ -85,6 +90,10 @@ class SrcNode(Node):
                 sub(contract.tank_topic(neighbour),
                     lambda d, tank=neighbour: codec.unpack_demand(d, limits, tank),
                     lambda d, tank=neighbour: self.protocol.add_demand(tank, d))
+        if saved is not None:
+            self.get_logger().warning(f'station {i}: continuing from {self.state_file}')
+        if resent is not None:
+            self.publish(resent)
         self.get_logger().info(f'station of tank {i}/{n}: {p["structure"]}, Kc '
                                f'{station.kc:.5g} (kg/min)/m, tau_I {station.tau_i_min:g} min')
 
@@ -108,6 +117,11 @@ class SrcNode(Node):
             self.get_logger().warning(f'no {" and no ".join(reply.substituted)} message by the '
                                       f'deadline at t = {reply.t_s:g} s: using substitutes')
         self.last_reply = reply
+        self.publish(reply)
+        if self.state_file:
+            checkpoint.save(self.state_file, self.protocol.state(reply))
+
+    def publish(self, reply: StationReply) -> None:
         d = reply.demand
         self.pub_demand.publish(array_msg(
             codec.pack_demand(d.t_s, d.outlet_demand, d.inlet_demand, d.outlet_offer, d.v,

@@ -168,6 +168,12 @@ class _Law:
         """Outlet flow offered to the downstream bias update: the outlet demand."""
         return mv1
 
+    def state(self) -> dict:
+        return {'pi': self.pi.state()}
+
+    def restore(self, state: dict) -> None:
+        self.pi.restore(state['pi'])
+
 
 class _PiOutletLaw(_Law):
     name = PI_OUTLET
@@ -236,6 +242,16 @@ class _SplitRangeLaw(_Law):
             mv2 = INF
         return mv1, mv2, v
 
+    def state(self) -> dict:
+        return dict(super().state(), applied_limits=self._applied_limits,
+                    inlet_claimed=self._inlet_claimed)
+
+    def restore(self, state: dict) -> None:
+        super().restore(state)
+        self._applied_limits = tuple(None if x is None else tuple(x)
+                                     for x in state['applied_limits'])
+        self._inlet_claimed = bool(state['inlet_claimed'])
+
     def offer(self, inputs, mv1, v):
         if self.name == SRC_TRACKING:
             _, split_max = self._limits(inputs)
@@ -287,6 +303,18 @@ class TankStation:
     def reseed(self) -> None:
         """Seed the active law from the applied flows at the next step (after the MPC)."""
         self._seed_samples = SEED_SAMPLES
+
+    def state(self) -> dict:
+        """Everything that changes per sample, as plain data (JSON: a checkpoint)."""
+        return {'active': str(self.active), 'seed_samples': self._seed_samples,
+                'laws': {name: law.state() for name, law in self.laws.items()}}
+
+    def restore(self, state: dict) -> None:
+        """Continue exactly from :meth:`state` of a station with the same parameters."""
+        self.active = Structure.parse(state['active'], src_only=True)
+        self._seed_samples = int(state['seed_samples'])
+        for name, law_state in state['laws'].items():
+            self.laws[name].restore(law_state)
 
     def step(self, inputs: StationInputs, dt_min: float) -> StationOutput:
         """One sample of the active law: demands, selected setpoints, telemetry."""

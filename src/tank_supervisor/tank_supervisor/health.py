@@ -104,15 +104,16 @@ class LineHealth:
 
     def state(self, name: str, now_s: float) -> NodeState:
         heard = self._heard.get(name)
+        at = None if heard is None else heard[0]
         answer = self._answers.get(name)
-        if heard is None:
-            return NodeState(STALE, 'not heard yet', None, answer)
-        at, level, message = heard
-        if now_s - at > self.heartbeat_timeout_s:
-            return NodeState(STALE, f'no heartbeat for {now_s - at:.2f} s', at, answer)
         missed = self._missed.get(name, 0)
         if missed >= self.missed_samples_error:
             return NodeState(ERROR, f'{missed} samples not answered', at, answer)
+        if heard is None:
+            return NodeState(STALE, 'not heard yet', None, answer)
+        _at, level, message = heard
+        if now_s - at > self.heartbeat_timeout_s:
+            return NodeState(STALE, f'no heartbeat for {now_s - at:.2f} s', at, answer)
         return NodeState(level, message or 'ok', at, answer)
 
     def states(self, now_s: float) -> Dict[str, NodeState]:

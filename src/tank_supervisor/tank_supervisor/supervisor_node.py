@@ -32,7 +32,8 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.contract import Structure
-from tank_msgs_py.param_table import LINE_PARAMETERS, Param
+from tank_msgs_py import checkpoint
+from tank_msgs_py.param_table import LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat, status_msg
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg
@@ -51,6 +52,7 @@ PARAMETERS = LINE_PARAMETERS + (
           choices=contract.SRC_STRUCTURES),
     Param('scenario', '', 'Scenario name or YAML path to play (empty: none)'),
     Param('with_mpc', False, 'An MPC node is part of the line (its health is watched)'),
+    STATE_FILE,
     Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
           (0.0, 9000.0)),
 )
@@ -77,6 +79,13 @@ class SupervisorNode(Node):
         self.pending = []          # validated commands, applied at the next sample
         self.last_key = None
         self.last_t_s = None
+        self.state_file = p['state_file']
+        saved = checkpoint.load(self.state_file)
+        if saved is not None:
+            self.restore(saved)
+            self.get_logger().warning(
+                f'supervisor: continuing from {self.state_file} after t = {self.last_t_s:g} s '
+                f'({self.conditions.structure}, {self.player.fired} scenario events fired)')
 
         self.pub_conditions = self.create_publisher(Float64MultiArray, contract.CONDITIONS,
                                                     topic_qos(contract.CONDITIONS))
@@ -107,7 +116,11 @@ class SupervisorNode(Node):
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.heartbeat = Heartbeat(self, lambda: (
             contract.OK, f'structure {self.conditions.structure}', {'last_t_s': self.last_t_s}))
-        self.pub_structure.publish(String(data=p['structure']))
+        self.pub_structure.publish(String(data=self.conditions.structure))
+        if saved is not None and self.last_t_s is not None:
+            # The conditions of the last sample may have been lost with the old process:
+            # send them again (the same values; a second copy changes nothing).
+            self.publish_conditions(self.last_t_s)
         self.get_logger().info(f"supervisor: structure {p['structure']}, scenario "
                                f"{scenario.name} ({len(scenario.events)} events)")
 
@@ -230,13 +243,42 @@ class SupervisorNode(Node):
             self.get_logger().info(f'applied {len(self.pending)} command(s) at t = {t_s:g} s')
         self.pending = []
         c = self.conditions
+        self.publish_conditions(t_s)
+        if c.structure != before:
+            self.get_logger().info(f'structure {before} -> {c.structure} at {t_min:g} min')
+            self.pub_structure.publish(String(data=c.structure))
+        if self.state_file:
+            checkpoint.save(self.state_file, self.state())
+
+    def publish_conditions(self, t_s: float) -> None:
+        c = self.conditions
         self.pub_conditions.publish(array_msg(
             codec.pack_conditions(t_s, c.structure, c.tpm_setpoint, c.flow_maxima,
                                   c.level_setpoints),
             contract.conditions_fields(self.params.n_tanks)))
-        if c.structure != before:
-            self.get_logger().info(f'structure {before} -> {c.structure} at {t_min:g} min')
-            self.pub_structure.publish(String(data=c.structure))
+
+    # --- checkpoint -------------------------------------------------------------------
+
+    def state(self) -> dict:
+        """The conditions in force, the scenario's progress and the queued commands."""
+        c = self.conditions
+        return {'last_key': self.last_key, 'last_t_s': self.last_t_s,
+                'conditions': {'flow_maxima': list(c.flow_maxima),
+                               'tpm_setpoint': c.tpm_setpoint,
+                               'level_setpoints': list(c.level_setpoints),
+                               'structure': str(c.structure)},
+                'fired': self.player.fired,
+                'pending': [[e.t_min, e.kind, e.target, e.value] for e in self.pending]}
+
+    def restore(self, state: dict) -> None:
+        """Continue from :meth:`state`: a plug stays, fired events do not fire again."""
+        c = state['conditions']
+        self.conditions = Conditions(tuple(c['flow_maxima']), float(c['tpm_setpoint']),
+                                     tuple(c['level_setpoints']),
+                                     Structure.parse(c['structure']))
+        self.player.skip(int(state['fired']))
+        self.pending = [Event(*e) for e in state['pending']]
+        self.last_key, self.last_t_s = state['last_key'], state['last_t_s']
 
 
 def main(args=None):
