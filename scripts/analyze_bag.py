@@ -20,7 +20,7 @@ from tank_sim.outputs import write_outputs
 from tank_sim.recording import feed
 
 USED = (contract.LEVELS, contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.CONDITIONS,
-        contract.EVENTS, contract.STRUCTURE, contract.FLOW_SETPOINTS, contract.MPC_DIAGNOSTICS)
+        contract.EVENTS, contract.STRUCTURE, contract.MPC_DIAGNOSTICS)
 
 
 class BagError(RuntimeError):
@@ -58,7 +58,6 @@ def read_bag(path: Path):
             feed(assembler, limits, topic, data)
     structure = structures[0] if structures else 'unknown'
     record = assembler.build(structure, path.name)
-    record.stale_setpoint_samples = assembler.stale_setpoint_samples(len(record))
     if len(record) == 0:
         raise BagError(f'{path}: no complete sample (levels, conditions and flows)')
     return structure, record

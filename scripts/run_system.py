@@ -13,6 +13,7 @@ SIGTERM and writes DIR/timeseries.csv, DIR/metrics.json and DIR/plot.png, as
 localhost-only discovery. Node logs go to DIR/logs/.
 """
 import argparse
+import json
 import os
 from pathlib import Path
 import shutil
@@ -37,7 +38,7 @@ from tank_supervisor.health import LineHealth, setpoint_owner
 
 READY_TIMEOUT_S = 60.0
 #: Real time: a neighbour's demand is replaced after this fraction of the sample period.
-NEIGHBOUR_TIMEOUT_FRACTION = 0.3
+NEIGHBOUR_TIMEOUT_FRACTION = 0.5
 
 
 class RunFailed(RuntimeError):
@@ -59,7 +60,7 @@ def node_specs(structure, args, params, scenario_path, dt_s):
                       with_mpc=structure is Structure.MPC)
     station = dict(common, structure=structure if structure.is_src else contract.DEFAULT_FALLBACK)
     if args.realtime:
-        # A neighbour's demand normally comes within a millisecond; after 30 % of the sample
+        # A neighbour's demand normally comes within a millisecond; after 50 % of the sample
         # period it is taken as lost and replaced (StationProtocol rule 4), early enough for
         # the plant's tick.
         station['neighbour_timeout_s'] = NEIGHBOUR_TIMEOUT_FRACTION * dt_s / args.speed
@@ -72,7 +73,10 @@ def node_specs(structure, args, params, scenario_path, dt_s):
         for name, _package, _executable, parameters in specs:
             parameters['state_file'] = str(args.state_dir / f'{name}.json')
     if structure is Structure.MPC:
-        specs.append(('mpc', 'tank_mpc', 'mpc_node', dict(common, **dict(args.mpc_param))))
+        mpc = dict(common, **dict(args.mpc_param))
+        if args.realtime:
+            mpc['conditions_timeout_s'] = station['neighbour_timeout_s']
+        specs.append(('mpc', 'tank_mpc', 'mpc_node', mpc))
     return specs
 
 
@@ -150,10 +154,15 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                     health.answered(owner, t_s)
         node.create_subscription(msg_type, topic, callback, topic_qos(topic))
 
+    plant_report = {}
+
     def on_diagnostics(msg):
         now = time.monotonic()
         for status in msg.status:
             health.heard(status.name, now, status.level[0], status.message)
+            if status.name == 'plant':
+                # The plant counts the samples it integrated without a fresh setpoint.
+                plant_report.update((kv.key, kv.value) for kv in status.values)
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, on_diagnostics,
                              topic_qos(contract.DIAGNOSTICS))
     start_pub = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
@@ -224,6 +233,12 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                 raise RunFailed(f'run not complete after {wall_limit:g} s: missing '
                                 f'{assembler.missing(steps)}')
         wall = time.monotonic() - wall_start
+        # The plant's count of stale samples, from a heartbeat sent after the last sample.
+        deadline = time.monotonic() + 5.0
+        while float(plant_report.get('t_s', -1.0)) < steps * dt_s - 1e-6:
+            watch()
+            if time.monotonic() > deadline:
+                raise RunFailed('no heartbeat of the plant after the last sample')
     finally:
         # The recorder first, so it finalises a complete bag while the nodes are still up.
         if 'bag_record' in group:
@@ -236,7 +251,7 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
         print(f'warning: exit codes at stop: {failed}', file=sys.stderr)
     record = assembler.build(structure, scenario.name, steps)
     record.faults = faults.as_list()
-    record.stale_setpoint_samples = assembler.stale_setpoint_samples(steps)
+    record.stale_setpoint_samples = json.loads(plant_report['stale_setpoint_samples'])
     print(f'  {structure}: {steps} samples in {wall:.1f} s wall '
           f'({args.duration * 60.0 / wall:.0f}x real time)')
     return record

@@ -223,3 +223,48 @@ def test_realtime_without_any_conditions_steps_with_none():
     step = g.poll(100.0)
     assert step.conditions is None and step.late_flows == (0, 1, 2, 3)
     assert all(math.isclose(q, 4500.0) for q in step.setpoints)
+
+
+# --- real time: substitutes for lost neighbours and a lost supervisor (rule 4) ----------
+
+def timed_station(tank, timeout_s=0.05):
+    return StationProtocol(TankStation(tank, PARAMS, 'src_tracking'), N, DT_S, timeout_s)
+
+
+def test_missing_downstream_demand_is_substituted_after_the_deadline():
+    p = timed_station(2)
+    feed_line(p, 0.0)
+    assert p.poll(now_s=100.0) is None
+    assert p.poll(now_s=100.049) is None, 'substituted before the deadline'
+    reply = p.poll(now_s=100.06)
+    assert reply.substituted == ('downstream',)
+    assert reply.demand.outlet_demand == pytest.approx(reply.setpoints[0]), \
+        'no downstream claim: the outlet is limited by its own demand and maximum only'
+
+
+def test_missing_upstream_offer_is_the_applied_inlet_flow():
+    p = timed_station(3)
+    feed_line(p, 0.0)
+    assert isinstance(p.poll(now_s=0.0), StationReply)
+    feed_line(p, 10.0)
+    assert p.poll(now_s=1.0) is None, 'waits for station 2\'s offer of the previous sample'
+    reply = p.poll(now_s=1.06)
+    assert reply.substituted == ('upstream',) and not reply.seeded
+
+
+def test_lost_supervisor_conditions_in_force_are_used_after_the_deadline():
+    p = timed_station(N)
+    feed_line(p, 0.0)
+    assert isinstance(p.poll(now_s=0.0), StationReply)
+    p.add_levels(10.0, LEVELS)
+    p.add_applied(10.0, FLOWS)
+    assert p.poll(now_s=1.0) is None
+    reply = p.poll(now_s=1.06)
+    assert reply.t_s == 10.0 and 'conditions' in reply.substituted
+
+
+def test_lockstep_never_substitutes():
+    p = station(2)
+    feed_line(p, 0.0)
+    assert p.poll(now_s=0.0) is None
+    assert p.poll(now_s=1e9) is None, 'lockstep (no timeout) must wait'

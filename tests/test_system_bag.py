@@ -51,9 +51,10 @@ def test_lockstep_bag_has_every_sample_and_analyses_to_the_same_metrics(tmp_path
     live = json.loads((tmp_path / 'run' / 'metrics.json').read_text())['src_bias']
     from_bag = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())['src_bias']
     for key, value in live.items():
-        # The bag knows its directory, not the scenario's name; faults are what the start
-        # script saw of its processes, which no topic carries.
-        if key in ('scenario', 'faults'):
+        # The bag knows its directory, not the scenario's name; faults and stale setpoints
+        # are what the start script saw of its processes and heard from the plant's
+        # heartbeat, which the bag does not hold.
+        if key in ('scenario', 'faults', 'stale_setpoint_samples'):
             continue
         assert from_bag[key] == pytest.approx(value, abs=1e-9), key
     assert (tmp_path / 'analysis' / 'timeseries.csv').read_text() == \

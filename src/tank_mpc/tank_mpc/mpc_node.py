@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
@@ -49,6 +51,8 @@ PARAMETERS = LINE_PARAMETERS + (
           (1e-4, 3600.0)),
     Param('failures_until_failed', DEFAULTS.failures_until_failed,
           'Failed solves in a row before the MPC reports itself failed', (1, 100000)),
+    Param('conditions_timeout_s', 0.0, 'Real time: wall seconds to wait for a sample\'s '
+          'conditions before using those in force (0: wait, as lockstep must)', (0.0, 3600.0)),
 )
 
 
@@ -73,7 +77,11 @@ class MpcNode(Node):
             solver=p['solver'] or None, max_iterations=p['max_iterations'] or None,
             time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'])
         self.mpc = LineMpc(self.params, settings)
-        self.protocol = MpcProtocol(self.mpc, p['dt_s'])
+        self.protocol = MpcProtocol(self.mpc, p['dt_s'], p['conditions_timeout_s'])
+        if p['conditions_timeout_s'] > 0.0:
+            # Nothing arrives from a lost supervisor: look at the deadline on the wall clock.
+            self.create_timer(p['conditions_timeout_s'] / 4.0, self.answer,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.samples = 0
         self.status = None
         self.rss_start_mb = rss_mb()
@@ -117,7 +125,7 @@ class MpcNode(Node):
 
     def answer(self) -> None:
         """Solve and publish the newest sample, if it is the MPC's and complete."""
-        reply = self.protocol.poll()
+        reply = self.protocol.poll(time.monotonic())
         if not isinstance(reply, MpcReply):
             return
         t_s, result = reply.t_s, reply.result

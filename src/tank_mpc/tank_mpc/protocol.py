@@ -14,7 +14,7 @@ from typing import Optional
 
 from tank_msgs_py.codec import stamp_key
 from tank_msgs_py.contract import Structure
-from tank_msgs_py.sync import APPLIED, CONDITIONS, Idle, LEVELS, LineInputs
+from tank_msgs_py.sync import APPLIED, Idle, LEVELS, LineInputs
 
 from tank_mpc.controller import LineMpc, MpcResult
 
@@ -32,17 +32,18 @@ class MpcReply:
 class MpcProtocol(LineInputs):
     """The line MPC (LineMpc) behind the per-sample rules above."""
 
-    def __init__(self, mpc: LineMpc, dt_s: float):
-        super().__init__()
+    def __init__(self, mpc: LineMpc, dt_s: float, conditions_timeout_s: float = 0.0):
+        super().__init__(conditions_timeout_s)
         self.mpc = mpc
         self.dt_s = dt_s
         self._last_computed: Optional[int] = None
 
-    def poll(self):
-        t_s = self.inbox.next_sample()
-        if t_s is None:
+    def poll(self, now_s: float = 0.0):
+        """What to do at wall time ``now_s`` [s] (only matters with a conditions timeout)."""
+        sample = self.line_sample(now_s)
+        if sample is None:
             return None
-        c = self.inbox.get(CONDITIONS, t_s)
+        t_s, c, _substituted = sample
         self.inbox.answered(t_s)
         if Structure(c.structure) is not Structure.MPC:
             return Idle(t_s)

@@ -60,10 +60,20 @@ class SampleInbox:
 
     def next_sample(self) -> Optional[float]:
         """Stamp [s] of the newest unanswered sample with all required parts, else None."""
-        if self._target is None:
-            return None
-        t_s = self._target / 1e6
-        return t_s if not self.missing(t_s) else None
+        t_s = self.target()
+        return t_s if t_s is not None and not self.missing(t_s) else None
+
+    def target(self) -> Optional[float]:
+        """Stamp [s] of the newest unanswered sample whose levels came in (complete or not)."""
+        return None if self._target is None else self._target / 1e6
+
+    def latest(self, part: str, t_s: float) -> Optional[Any]:
+        """The newest ``part`` stamped at or before ``t_s`` (None: none kept)."""
+        limit = stamp_key(t_s)
+        for key in sorted(self._parts, reverse=True):
+            if key <= limit and part in self._parts[key]:
+                return self._parts[key][part]
+        return None
 
     def answered(self, t_s: float) -> None:
         """Sample ``t_s`` is dealt with: wait for a newer one."""
@@ -80,11 +90,41 @@ class SampleInbox:
 class LineInputs:
     """Base of a controller's protocol: the plant's and supervisor's parts of each sample.
 
-    Subclasses (a station, the MPC) decide in ``poll()`` what to do with a complete sample.
+    Subclasses (a station, the MPC) decide in ``poll()`` what to do with a sample. With a
+    ``timeout_s`` > 0 (real time), a sample whose levels and applied flows are in but whose
+    conditions have not come ``timeout_s`` of wall time later (a dead or hung supervisor)
+    goes on with the conditions in force: the newest received before it.
     """
 
-    def __init__(self):
+    def __init__(self, timeout_s: float = 0.0):
+        if not timeout_s >= 0.0:
+            raise ValueError(f'timeout_s must be >= 0, got {timeout_s}')
         self.inbox = SampleInbox()
+        self.timeout_s = timeout_s
+        self._ready_since: Optional[tuple] = None
+
+    def line_sample(self, now_s: float):
+        """(t_s, conditions, conditions_substituted) of the sample to answer, or None."""
+        t_s = self.inbox.target()
+        if t_s is None or self.inbox.get(LEVELS, t_s) is None \
+                or self.inbox.get(APPLIED, t_s) is None:
+            return None
+        key = stamp_key(t_s)
+        if self._ready_since is None or self._ready_since[0] != key:
+            self._ready_since = (key, now_s)
+        conditions = self.inbox.get(CONDITIONS, t_s)
+        if conditions is not None:
+            return t_s, conditions, False
+        if self.overdue(now_s):
+            conditions = self.inbox.latest(CONDITIONS, t_s)
+            if conditions is not None:
+                return t_s, conditions, True
+        return None
+
+    def overdue(self, now_s: float) -> bool:
+        """Real time: the current sample's own parts came ``timeout_s`` ago or more."""
+        return (self.timeout_s > 0.0 and self._ready_since is not None
+                and now_s - self._ready_since[1] >= self.timeout_s)
 
     def add_levels(self, t_s: float, levels_m) -> None:
         self.inbox.add(LEVELS, t_s, tuple(levels_m))

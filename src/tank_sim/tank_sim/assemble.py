@@ -26,8 +26,6 @@ class RecordAssembler:
         self.conditions: Dict[int, tuple] = {}
         self.events: List[Dict] = []
         self.diagnostics: Dict[str, Dict[int, float]] = {}
-        #: Flow indices that got a setpoint, by sample.
-        self.answered: Dict[int, set] = {}
 
     def index(self, t_s: float) -> int:
         return int(round(t_s / self.dt_s))
@@ -45,15 +43,6 @@ class RecordAssembler:
                        level_setpoints: Sequence[float]) -> None:
         self.conditions[self.index(t_s)] = (list(flow_maxima), float(tpm_setpoint),
                                             list(level_setpoints))
-
-    def add_setpoints(self, t_s: float, first: int, flows: Sequence[float]) -> None:
-        self.answered.setdefault(self.index(t_s), set()).update(
-            range(first, first + len(flows)))
-
-    def stale_setpoint_samples(self, steps: int) -> List[int]:
-        """Per flow q_0..q_N: samples 0..steps-1 without a fresh setpoint for it."""
-        return [sum(1 for k in range(steps) if j not in self.answered.get(k, ()))
-                for j in range(self.n_tanks + 1)]
 
     def add_event(self, event: Dict) -> None:
         self.events.append(dict(event))

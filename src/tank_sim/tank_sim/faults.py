@@ -22,7 +22,8 @@ class Fault:
     detected_t_s: Optional[float] = None
     restarted_t_s: Optional[float] = None
     recovered_t_s: Optional[float] = None
-    #: Wall time [s] of the loss and of its detection (detection latency in ms).
+    #: Wall time [s] of the loss and of its detection (time.monotonic(): the same clock in
+    #: every process of the machine, so a fault injector can measure the latency).
     lost_wall_s: Optional[float] = None
     detected_wall_s: Optional[float] = None
     #: Its process exited (else the health saw it unwell: hung, or too slow).
@@ -87,5 +88,6 @@ class FaultLog:
                         'detected_t_min': minutes(f.detected_t_s),
                         'recovered_t_min': minutes(f.recovered_t_s),
                         'restarted_t_min': minutes(f.restarted_t_s),
-                        'detection_latency_ms': latency})
+                        'detection_latency_ms': latency,
+                        'detected_monotonic_s': f.detected_wall_s})
         return out

@@ -31,8 +31,6 @@ def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data)
         assembler.add_conditions(c.t_s, c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
     elif topic == contract.EVENTS:
         assembler.add_event(codec.unpack_event(data, limits))
-    elif topic == contract.FLOW_SETPOINTS:
-        assembler.add_setpoints(*codec.unpack_setpoints(data, limits))
     elif topic == contract.MPC_DIAGNOSTICS:
         values = list(data)
         if len(values) == len(contract.MPC_DIAGNOSTIC_FIELDS):

@@ -24,7 +24,8 @@ process, which is how a lockstep run equals the in-process simulator):
    so a dead or hung neighbour never stalls a healthy station (docs/structures.md §6):
 
    * no downstream inlet demand: no claim (the outlet is bounded by its maximum only);
-   * no upstream offer: the applied inlet flow (what the upstream actually delivered).
+   * no upstream offer: the applied inlet flow (what the upstream actually delivered);
+   * no conditions (a lost supervisor): the conditions in force, the newest received.
 
    Lockstep waits (``neighbour_timeout_s = 0``): the plant's lockstep timeout names who is
    missing, and results stay deterministic.
@@ -58,7 +59,7 @@ class StationReply:
     setpoints: Tuple[float, ...]
     #: The law was (re)seeded from the applied flows at this sample.
     seeded: bool
-    #: Neighbour messages replaced by their substitutes (rule 4): DOWNSTREAM, UPSTREAM.
+    #: Messages replaced by their substitutes (rule 4): DOWNSTREAM, UPSTREAM, CONDITIONS.
     substituted: Tuple[str, ...] = ()
 
 
@@ -72,18 +73,13 @@ class StationProtocol(LineInputs):
                  neighbour_timeout_s: float = 0.0):
         if not 1 <= station.tank <= n_tanks:
             raise ValueError(f'tank {station.tank} outside 1..{n_tanks}')
-        if not neighbour_timeout_s >= 0.0:
-            raise ValueError(f'neighbour_timeout_s must be >= 0, got {neighbour_timeout_s}')
-        super().__init__()
+        super().__init__(neighbour_timeout_s)
         self.station = station
         self.tank = station.tank
         self.n_tanks = n_tanks
         self.dt_s = dt_s
-        self.neighbour_timeout_s = neighbour_timeout_s
         #: Stamp key of the last sample this station computed (None: none yet).
         self._last_computed: Optional[int] = None
-        #: (stamp key, wall time [s]) at which the sample's own parts were first complete.
-        self._ready_since: Optional[Tuple[int, float]] = None
 
     def state(self, reply: Optional[StationReply] = None) -> dict:
         """A checkpoint: the law's state, the last sample computed and its reply."""
@@ -128,19 +124,16 @@ class StationProtocol(LineInputs):
 
         ``now_s`` only matters with a neighbour timeout (rule 4).
         """
-        t_s = self.inbox.next_sample()
-        if t_s is None:
+        sample = self.line_sample(now_s)
+        if sample is None:
             return None
-        conditions = self.inbox.get(CONDITIONS, t_s)
+        t_s, conditions, conditions_substituted = sample
         structure = Structure(conditions.structure)
         if not structure.is_src:
             self.inbox.answered(t_s)
             return Idle(t_s)
-        if self._ready_since is None or self._ready_since[0] != stamp_key(t_s):
-            self._ready_since = (stamp_key(t_s), now_s)
-        overdue = (self.neighbour_timeout_s > 0.0
-                   and now_s - self._ready_since[1] >= self.neighbour_timeout_s)
-        substituted = []
+        overdue = self.overdue(now_s)
+        substituted = [CONDITIONS] if conditions_substituted else []
         downstream_demand = math.inf
         if self.tank < self.n_tanks:
             downstream = self.inbox.get(DOWNSTREAM, t_s)

@@ -73,15 +73,21 @@ class LineHealth:
         self._answers: Dict[str, float] = {}
         self._missed: Dict[str, int] = {}
         self._first_t_s: Optional[float] = None
+        self._current_t_s: Optional[float] = None
 
     def heard(self, name: str, now_s: float, level: int = OK, message: str = '') -> None:
         """A heartbeat of ``name`` at wall time ``now_s`` with its own level."""
         self._heard[name] = (now_s, level, message)
 
     def answered(self, name: str, t_s: float) -> None:
-        """``name`` published setpoints for sample ``t_s``."""
+        """``name`` published setpoints for sample ``t_s``.
+
+        Only an answer to one of the two newest samples clears a miss: a restarted node
+        that sends its last reply again (an old sample) has not caught up yet.
+        """
         self._answers[name] = max(t_s, self._answers.get(name, t_s))
-        self._missed[name] = 0
+        if self._current_t_s is None or t_s >= self._current_t_s - 2.0 * self.dt_s - 1e-6:
+            self._missed[name] = 0
 
     def new_sample(self, t_s: float, structure_of_previous: Optional[str]) -> None:
         """Sample ``t_s`` starts: count a miss for each answerer of the previous structure.
@@ -92,6 +98,7 @@ class LineHealth:
         """
         if self._first_t_s is None:
             self._first_t_s = t_s
+        self._current_t_s = t_s
         if structure_of_previous is None:
             return
         for name in answering_nodes(structure_of_previous, self.n_tanks):

@@ -1,0 +1,295 @@
+#!/usr/bin/env python3
+"""The fault matrix: every node kind killed or hung while the line runs in real time.
+
+    scripts/fault_matrix.py                       # every case, writes docs/reliability.md
+    scripts/fault_matrix.py --case src_tank_2:stop --out out/faults
+
+Each case runs scripts/run_system.py in real time (x60, 10 s samples) on a q3 plug that
+comes after the fault (at PLUG_T_MIN), recorded to a bag. At FAULT_T_MIN the case either
+kills the node (SIGKILL, by the PID in processes.json; run_system respawns it) or stops it
+(SIGSTOP for STOP_SAMPLES samples of wall time, then SIGCONT). A fault-free run of the same
+structure is the reference. Per case it measures:
+
+* detection: the first report of the node's loss by the line's health (tank_supervisor.health,
+  as run_system computes it), in samples and in wall-clock ms after the fault;
+* samples without a fresh setpoint, per flow (metrics.json ``stale_setpoint_samples``);
+* the largest level deviation from the fault-free run [m];
+* the largest flow move in the samples around the node's return, against the largest move of
+  the fault-free run in the same samples [kg/min];
+* samples missing from the bag (levels of samples 0..N-1 not recorded).
+
+The MPC cases run structure ``mpc`` (the supervisor falls back to ``src_tracking``); all others
+``src_tracking``.
+"""
+import argparse
+import json
+import os
+from pathlib import Path
+import signal
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTS = ROOT / 'scripts'
+DT_S = 10.0
+SPEED = 60.0
+DURATION_MIN = 8.0
+FAULT_T_MIN = 1.5
+PLUG_T_MIN = 5.0
+STOP_SAMPLES = 6
+NODES = ('src_tank_1', 'src_tank_2', 'src_tank_3', 'supervisor', 'mpc', 'plant', 'bag_record')
+FAULTS = ('kill', 'stop')
+CASES = tuple(f'{node}:{fault}' for node in NODES for fault in FAULTS)
+#: Samples after a node's return in which its first moves are looked at.
+RESUME_WINDOW = 3
+
+SCENARIO = f"""name: fault_plug
+description: A q3 plug at {PLUG_T_MIN:g} min, after the fault of the fault matrix.
+events:
+  - {{t_min: {PLUG_T_MIN:g}, kind: flow_max, target: 3, value: 3500}}
+"""
+
+
+def structure_of(node):
+    return 'mpc' if node == 'mpc' else 'src_tracking'
+
+
+class Watcher:
+    """The newest levels stamp of the run, seen from this process (its own ROS context)."""
+
+    def __init__(self, domain_id):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import Float64MultiArray
+
+        from tank_msgs_py import contract
+        from tank_msgs_py.ros_qos import topic_qos
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node('fault_matrix_watcher', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.t_s = -1.0
+
+        def on_levels(msg):
+            self.t_s = max(self.t_s, msg.data[0])
+        self.node.create_subscription(Float64MultiArray, contract.LEVELS, on_levels,
+                                      topic_qos(contract.LEVELS))
+
+    def wait_until(self, t_s, timeout_s, proc):
+        deadline = time.monotonic() + timeout_s
+        while self.t_s < t_s and time.monotonic() < deadline and proc.poll() is None:
+            self.executor.spin_once(timeout_sec=0.02)
+        return self.t_s >= t_s
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+
+
+def ros_env(domain_id):
+    from ros2_lite.api.ament import ros_environment
+    return ros_environment(domain_id)
+
+
+def pid_of(out, name, timeout_s=60.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            return json.loads((out / 'processes.json').read_text())[name]['pid']
+        except (FileNotFoundError, KeyError, json.JSONDecodeError):
+            time.sleep(0.05)   # another process writes the file; bounded by the deadline
+    raise RuntimeError(f'{name} not in {out}/processes.json within {timeout_s:g} s')
+
+
+def run_case(node, fault, work, domain_id):
+    """Run one case (fault None: the reference); return its output directory and timings."""
+    from ros2_lite.api.processes import ManagedProcess
+    name = f'{node}_{fault}' if fault else f'reference_{structure_of(node)}'
+    out = work / name
+    work.mkdir(parents=True, exist_ok=True)
+    scenario = work / 'fault_plug.yaml'
+    scenario.write_text(SCENARIO)
+    cmd = [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', structure_of(node),
+           '--scenario', str(scenario), '--duration', str(DURATION_MIN), '--realtime',
+           '--speed', str(SPEED), '--out', str(out), '--record', str(out / 'bag'),
+           '--no-plot', '--domain-id', str(domain_id)]
+    timing = {}
+    watcher = Watcher(domain_id)
+    proc = ManagedProcess(name, cmd, ros_env(domain_id), work / f'{name}.console.txt')
+    try:
+        proc.start()
+        if fault:
+            pid = pid_of(out, node)
+            if not watcher.wait_until(FAULT_T_MIN * 60.0, 120.0, proc):
+                raise RuntimeError(f'{name}: the run did not reach {FAULT_T_MIN:g} min')
+            timing['fault_t_s'] = watcher.t_s
+            # CLOCK_MONOTONIC is one clock for every process of the machine: run_system's
+            # detection times (faults[].detected_monotonic_s) compare with it.
+            timing['fault_monotonic_s'] = time.monotonic()
+            if fault == 'kill':
+                os.kill(pid, signal.SIGKILL)
+            else:
+                os.kill(pid, signal.SIGSTOP)
+                try:
+                    # Hung for STOP_SAMPLES samples of wall time (the plant's own samples
+                    # stop too when the plant is the one hung).
+                    end = time.monotonic() + STOP_SAMPLES * DT_S / SPEED
+                    while time.monotonic() < end:
+                        watcher.executor.spin_once(timeout_sec=0.01)
+                finally:
+                    os.kill(pid, signal.SIGCONT)
+        code = proc.wait(DURATION_MIN * 60.0 / SPEED + 180.0)
+    finally:
+        watcher.close()
+        proc.stop()
+    if code != 0:
+        raise RuntimeError(f'{name}: run_system exited with {code}:\n{proc.output()[-3000:]}')
+    return out, timing
+
+
+def bag_levels_samples(bag):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import get_typestore, Stores
+    from tank_msgs_py import contract
+    stamps = set()
+    with AnyReader([Path(bag)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        connections = [c for c in reader.connections if c.topic == contract.LEVELS]
+        for connection, _t, raw in reader.messages(connections=connections):
+            stamps.add(round(reader.deserialize(raw, connection.msgtype).data[0] / DT_S))
+    return stamps
+
+
+def measure(node, fault, out, timing, reference):
+    """The matrix row of one case, from its outputs and the reference run's."""
+    from tank_sim.record import RunRecord
+    metrics = json.loads((out / 'metrics.json').read_text())[structure_of(node)]
+    record = RunRecord.read_csv(out / 'timeseries.csv')
+    ref = RunRecord.read_csv(reference / 'timeseries.csv')
+    steps = len(record)
+    levels, ref_levels = np.array(record.levels), np.array(ref.levels)
+    flows, ref_flows = np.array(record.flows), np.array(ref.flows)
+    fault_k = int(round(timing['fault_t_s'] / DT_S))
+    faults = [f for f in metrics['faults'] if f['node'] == node
+              and f['lost_t_min'] * 60.0 >= timing['fault_t_s'] - 1e-6]
+    first = faults[0] if faults else None
+    row = {'case': f'{node}:{fault}', 'node': node, 'fault': fault, 'samples': steps,
+           'faults': faults}
+    dt_min = DT_S / 60.0
+    if first is not None and first['detected_t_min'] is not None:
+        row['detected_samples'] = round((first['detected_t_min'] * 60.0 - timing['fault_t_s'])
+                                        / DT_S)
+        row['detection_ms'] = 1000.0 * (first['detected_monotonic_s']
+                                        - timing['fault_monotonic_s'])
+    else:
+        row['detected_samples'] = None
+        row['detection_ms'] = None
+    row['stale_setpoint_samples'] = metrics['stale_setpoint_samples']
+    row['max_level_dev_vs_fault_free_m'] = float(np.abs(levels - ref_levels).max())
+    recovered = None if first is None else first['recovered_t_min']
+    if recovered is not None:
+        k = int(round(recovered / dt_min))
+        window = slice(max(k - 1, 1), min(k + RESUME_WINDOW, steps))
+        jumps = np.abs(np.diff(flows, axis=0))[window.start - 1:window.stop - 1]
+        ref_jumps = np.abs(np.diff(ref_flows, axis=0))[window.start - 1:window.stop - 1]
+        row['resume_flow_jump_kg_min'] = float(jumps.max()) if jumps.size else 0.0
+        row['resume_flow_jump_fault_free_kg_min'] = float(ref_jumps.max()) if ref_jumps.size \
+            else 0.0
+        row['recovered_samples'] = k - fault_k
+    else:
+        row['resume_flow_jump_kg_min'] = None
+        row['resume_flow_jump_fault_free_kg_min'] = None
+        row['recovered_samples'] = None
+    recorded = bag_levels_samples(out / 'bag')
+    row['bag_missing_samples'] = len([k for k in range(steps) if k not in recorded])
+    row['tpm_response_min'] = metrics['tpm_response_min']
+    row['final_flows_kg_min'] = [float(q) for q in flows[-1]]
+    row['overflow_events'] = metrics['overflow_events']
+    return row
+
+
+def markdown(rows, load):
+    def cell(x, fmt='{:g}'):
+        return '-' if x is None else fmt.format(x)
+    lines = [
+        '# Reliability: the fault matrix',
+        '',
+        'Generated by `scripts/fault_matrix.py` (do not edit). Each row is one real-time run',
+        f'(x{SPEED:g}, {DT_S:g} s samples, {DURATION_MIN:g} simulated min, recorded to a bag):',
+        f'at {FAULT_T_MIN:g} min the node is killed (SIGKILL; run_system respawns it) or hung',
+        f'(SIGSTOP for {STOP_SAMPLES} samples of wall time, then SIGCONT); a q3 plug follows at',
+        f'{PLUG_T_MIN:g} min. The MPC rows run structure `mpc`, the others `src_tracking`;',
+        'each is compared with a fault-free run of the same structure.',
+        '',
+        '* **detected**: samples (and wall ms) from the fault to the health\'s first report',
+        '  of the node (heartbeat 0.1 s, stale after 0.3 s; or two samples unanswered);',
+        '* **stale q0..qN**: samples integrated without a fresh setpoint for each flow;',
+        '* **max |h - h_ref|**: largest level difference from the fault-free run [m];',
+        '* **resume jump**: largest flow move in the samples around the node\'s return, and the',
+        '  fault-free run\'s in the same samples [kg/min];',
+        '* **bag gaps**: samples whose levels are missing from the bag.',
+        '',
+        f'Machine: {load}.',
+        '',
+        '| case | detected (samples / ms) | recovered after (samples) | stale q0..qN | '
+        'max \\|h - h_ref\\| [m] | resume jump [kg/min] (fault-free) | bag gaps | '
+        'final flows [kg/min] |',
+        '|---|---|---|---|---|---|---|---|',
+    ]
+    for r in rows:
+        lines.append(
+            f"| `{r['case']}` | {cell(r['detected_samples'])} / "
+            f"{cell(r['detection_ms'], '{:.0f}')} | {cell(r['recovered_samples'])} | "
+            f"{', '.join(str(x) for x in r['stale_setpoint_samples'])} | "
+            f"{r['max_level_dev_vs_fault_free_m']:.4f} | "
+            f"{cell(r['resume_flow_jump_kg_min'], '{:.0f}')} "
+            f"({cell(r['resume_flow_jump_fault_free_kg_min'], '{:.0f}')}) | "
+            f"{r['bag_missing_samples']} | "
+            f"{', '.join(f'{q:.0f}' for q in r['final_flows_kg_min'])} |")
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--case', action='append', choices=CASES,
+                        help='run only these cases (repeatable; default: all)')
+    parser.add_argument('--out', type=Path, default=None, help='keep the runs here')
+    parser.add_argument('--doc', type=Path, default=ROOT / 'docs' / 'reliability.md',
+                        help='the table to write (only when every case ran)')
+    parser.add_argument('--json', type=Path, default=None, help='also write the rows as JSON')
+    args = parser.parse_args(argv)
+    cases = [c.split(':') for c in (args.case or CASES)]
+    from ros2_lite.api.domain import unique_domain_id
+    domain_id = unique_domain_id()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = args.out or Path(tmp)
+        references = {}
+        rows = []
+        for node, fault in cases:
+            structure = structure_of(node)
+            if structure not in references:
+                references[structure], _ = run_case(node, None, work, domain_id)
+            out, timing = run_case(node, fault, work, domain_id)
+            row = measure(node, fault, out, timing, references[structure])
+            rows.append(row)
+            print(f"{row['case']:>18}: detected {row['detected_samples']} samples "
+                  f"({row['detection_ms']} ms), stale {row['stale_setpoint_samples']}, "
+                  f"max |h - h_ref| {row['max_level_dev_vs_fault_free_m']:.4f} m, "
+                  f"bag gaps {row['bag_missing_samples']}", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2) + '\n')
+    if not args.case:
+        load = f'{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end'
+        args.doc.write_text(markdown(rows, load))
+        print(f'wrote {args.doc}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""Every row of the fault matrix (scripts/fault_matrix.py), run as a real-time subprocess case.
+
+Each node kind (first, middle and last station, supervisor, MPC, plant, recorder) is killed
+or hung while the line runs at x60 with a plug after the fault. What must hold, per row:
+
+* the run goes on to the end with every sample (run_system exits 0);
+* a killed node is respawned once; the loss of a node with a heartbeat is reported within 2
+  samples and within 500 ms of wall time;
+* the plug after the fault is handled: the TPM moves, the line ends at the plug's capacity,
+  no tank overflows, the levels stay where the fault-free run has them;
+* the node's return moves no flow by more than the fault-free run does in the same samples
+  plus one PI integral increment for a 5 cm error;
+* the bag misses no sample, except when the recorder itself dies (then at most its last
+  flush interval).
+"""
+import json
+import runpy
+from pathlib import Path
+
+import pytest
+
+from tank_src_controllers.structures import TankStation
+from tank_plant.model import LineParams
+
+ROOT = Path(__file__).resolve().parent.parent
+MATRIX = runpy.run_path(str(ROOT / 'scripts' / 'fault_matrix.py'))
+DT_S = MATRIX['DT_S']
+SPEED = MATRIX['SPEED']
+STATION = TankStation(1, LineParams())
+#: One PI integral increment for a 5 cm level error [kg/min]: |Kc| dt / tau_I |e|.
+PI_INCREMENT = abs(STATION.kc) * DT_S / 60.0 / STATION.tau_i_min * 0.05
+#: Samples a recorder may lose when it is killed: its flush interval at this speed.
+RECORDER_FLUSH_S = 1.0
+
+
+@pytest.fixture(scope='module')
+def work(tmp_path_factory):
+    return tmp_path_factory.mktemp('fault_matrix')
+
+
+@pytest.fixture(scope='module')
+def domain_id():
+    from ros2_lite.api.domain import unique_domain_id
+    return unique_domain_id()
+
+
+@pytest.fixture(scope='module')
+def references(work, domain_id):
+    return {}
+
+
+def reference_for(node, references, work, domain_id):
+    structure = MATRIX['structure_of'](node)
+    if structure not in references:
+        references[structure], _ = MATRIX['run_case'](node, None, work, domain_id)
+    return references[structure]
+
+
+@pytest.mark.parametrize('case', MATRIX['CASES'])
+def test_fault_matrix_row(case, work, domain_id, references):
+    node, fault = case.split(':')
+    reference = reference_for(node, references, work, domain_id)
+    out, timing = MATRIX['run_case'](node, fault, work, domain_id)
+    row = MATRIX['measure'](node, fault, out, timing, reference)
+    print(json.dumps(row))
+    assert row['samples'] == int(round(MATRIX['DURATION_MIN'] * 60.0 / DT_S)), row
+    processes = json.loads((out / 'processes.json').read_text())
+    assert processes[node]['restarts'] == (1 if fault == 'kill' else 0), processes
+
+    if node != 'bag_record':
+        assert row['detected_samples'] is not None, f'{case}: the loss was never reported'
+        assert row['detected_samples'] <= 2, row
+        assert row['detection_ms'] <= 500.0, row
+        assert row['recovered_samples'] is not None, f'{case}: never seen healthy again'
+        assert row['resume_flow_jump_kg_min'] <= \
+            row['resume_flow_jump_fault_free_kg_min'] + PI_INCREMENT, row
+
+    assert not row['overflow_events'], row
+    assert row['tpm_response_min'] is not None, f'{case}: the TPM did not move to the plug'
+    final = row['final_flows_kg_min']
+    assert final[-1] == pytest.approx(3500.0, abs=1e-6), row
+    assert max(abs(q - 3500.0) for q in final) <= 100.0, f'{case}: not at capacity: {final}'
+    assert row['max_level_dev_vs_fault_free_m'] <= 0.1, row
+
+    if node == 'bag_record' and fault == 'kill':
+        assert row['bag_missing_samples'] <= RECORDER_FLUSH_S * SPEED / DT_S + 1, row
+    else:
+        assert row['bag_missing_samples'] == 0, row
