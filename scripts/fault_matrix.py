@@ -99,13 +99,8 @@ def ros_env(domain_id):
 
 
 def pid_of(out, name, timeout_s=60.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            return json.loads((out / 'processes.json').read_text())[name]['pid']
-        except (FileNotFoundError, KeyError, json.JSONDecodeError):
-            time.sleep(0.05)   # another process writes the file; bounded by the deadline
-    raise RuntimeError(f'{name} not in {out}/processes.json within {timeout_s:g} s')
+    from ros2_lite.api.processes import wait_for_pid
+    return wait_for_pid(out / 'processes.json', name, timeout_s)
 
 
 def run_case(node, fault, work, domain_id):

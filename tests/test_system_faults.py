@@ -11,7 +11,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -41,13 +40,8 @@ def start_system(tmp_path, structure, duration_min, *extra):
 
 
 def pid_of(out, name, timeout_s=60.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            return json.loads((out / 'processes.json').read_text())[name]['pid']
-        except (FileNotFoundError, KeyError, json.JSONDecodeError):
-            time.sleep(0.05)   # polling a file another process writes (deadline above)
-    raise AssertionError(f'{name} not in processes.json within {timeout_s} s')
+    from ros2_lite.api.processes import wait_for_pid
+    return wait_for_pid(out / 'processes.json', name, timeout_s)
 
 
 def finish(proc, console, tmp_path, timeout_s):

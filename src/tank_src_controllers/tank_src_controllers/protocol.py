@@ -45,6 +45,8 @@ from tank_plant.model import LineParams
 from tank_src_controllers.structures import SRC_BIAS, station_inputs, TankStation
 
 DOWNSTREAM, UPSTREAM = 'downstream', 'upstream'
+#: A neighbour message not in yet and not overdue: the station waits.
+_WAIT = object()
 
 
 @dataclass(frozen=True)
@@ -136,27 +138,33 @@ class StationProtocol(LineInputs):
         substituted = [CONDITIONS] if conditions_substituted else []
         downstream_demand = math.inf
         if self.tank < self.n_tanks:
-            downstream = self.inbox.get(DOWNSTREAM, t_s)
+            downstream = self._neighbour(DOWNSTREAM, t_s, overdue, substituted)
+            if downstream is _WAIT:
+                return None
             if downstream is not None:
                 downstream_demand = downstream.inlet_demand
-            elif overdue:
-                substituted.append(DOWNSTREAM)
-            else:
-                return None
         applied = self.inbox.get(APPLIED, t_s)
         previous_t = t_s - self.dt_s
         continuing = self._last_computed == stamp_key(previous_t)
         offer = math.inf if self.tank == 1 else applied[self.tank - 1]
         if self.tank > 1 and continuing:
-            upstream = self.inbox.get(UPSTREAM, previous_t)
+            upstream = self._neighbour(UPSTREAM, previous_t, overdue, substituted)
+            if upstream is _WAIT:
+                return None
             if upstream is not None:
                 offer = upstream.outlet_offer
-            elif overdue:
-                substituted.append(UPSTREAM)
-            else:
-                return None
         return self._compute(t_s, structure, conditions, applied, downstream_demand, offer,
                              not continuing, tuple(substituted))
+
+    def _neighbour(self, part: str, t_s: float, overdue: bool, substituted: List[str]):
+        """A neighbour's message of ``t_s``; None past the deadline (its substitute); _WAIT."""
+        message = self.inbox.get(part, t_s)
+        if message is not None:
+            return message
+        if overdue:
+            substituted.append(part)
+            return None
+        return _WAIT
 
     def _compute(self, t_s, structure, conditions, applied, downstream_demand, offer, seed,
                  substituted) -> StationReply:

@@ -461,3 +461,20 @@ class ProcessGroup:
         """Stop every child, whatever happened in the block."""
         self.stop_all()
         return False
+
+
+def wait_for_pid(status_path, name: str, timeout_s: float) -> int:
+    """The PID of child ``name`` from a ProcessGroup's status file, once it is there.
+
+    For tools and tests that signal a node of a run they did not start themselves.
+    :raises TimeoutError: if the file does not list ``name`` within ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with open(status_path) as status:
+                return int(json.load(status)[name]['pid'])
+        except (FileNotFoundError, KeyError, json.JSONDecodeError):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f'{name} not in {status_path} within {timeout_s:g} s')
+            time.sleep(0.05)   # the file is written by another process: poll it
