@@ -42,7 +42,9 @@ PLUG_T_MIN = 5.0
 STOP_SAMPLES = 6
 NODES = ('src_tank_1', 'src_tank_2', 'src_tank_3', 'supervisor', 'mpc', 'plant', 'bag_record')
 FAULTS = ('kill', 'stop')
-CASES = tuple(f'{node}:{fault}' for node in NODES for fault in FAULTS)
+#: Two at once: a station with the supervisor, a station with the plant.
+PAIRS = ('src_tank_2+supervisor', 'src_tank_3+plant')
+CASES = tuple(f'{node}:{fault}' for node in NODES + PAIRS for fault in FAULTS)
 #: Samples after a node's return in which its first moves are looked at.
 RESUME_WINDOW = 3
 
@@ -54,7 +56,7 @@ events:
 
 
 def structure_of(node):
-    return 'mpc' if node == 'mpc' else 'src_tracking'
+    return 'mpc' if 'mpc' in node.split('+') else 'src_tracking'
 
 
 class Watcher:
@@ -121,7 +123,7 @@ def run_case(node, fault, work, domain_id):
     try:
         proc.start()
         if fault:
-            pid = pid_of(out, node)
+            pids = [pid_of(out, n) for n in node.split('+')]
             if not watcher.wait_until(FAULT_T_MIN * 60.0, 120.0, proc):
                 raise RuntimeError(f'{name}: the run did not reach {FAULT_T_MIN:g} min')
             timing['fault_t_s'] = watcher.t_s
@@ -129,9 +131,11 @@ def run_case(node, fault, work, domain_id):
             # detection times (faults[].detected_monotonic_s) compare with it.
             timing['fault_monotonic_s'] = time.monotonic()
             if fault == 'kill':
-                os.kill(pid, signal.SIGKILL)
+                for pid in pids:
+                    os.kill(pid, signal.SIGKILL)
             else:
-                os.kill(pid, signal.SIGSTOP)
+                for pid in pids:
+                    os.kill(pid, signal.SIGSTOP)
                 try:
                     # Hung for STOP_SAMPLES samples of wall time (the plant's own samples
                     # stop too when the plant is the one hung).
@@ -139,7 +143,8 @@ def run_case(node, fault, work, domain_id):
                     while time.monotonic() < end:
                         watcher.executor.spin_once(timeout_sec=0.01)
                 finally:
-                    os.kill(pid, signal.SIGCONT)
+                    for pid in pids:
+                        os.kill(pid, signal.SIGCONT)
         code = proc.wait(DURATION_MIN * 60.0 / SPEED + 180.0)
     finally:
         watcher.close()
@@ -171,23 +176,26 @@ def measure(node, fault, out, timing, reference):
     levels, ref_levels = np.array(record.levels), np.array(ref.levels)
     flows, ref_flows = np.array(record.flows), np.array(ref.flows)
     fault_k = int(round(timing['fault_t_s'] / DT_S))
-    faults = [f for f in metrics['faults'] if f['node'] == node
+    faults = [f for f in metrics['faults'] if f['node'] in node.split('+')
               and f['lost_t_min'] * 60.0 >= timing['fault_t_s'] - 1e-6]
-    first = faults[0] if faults else None
+    # Each faulty node's first fault after the injection; a row takes the slowest of them.
+    firsts = [next((f for f in faults if f['node'] == n), None) for n in node.split('+')]
     row = {'case': f'{node}:{fault}', 'node': node, 'fault': fault, 'samples': steps,
            'faults': faults}
     dt_min = DT_S / 60.0
-    if first is not None and first['detected_t_min'] is not None:
-        row['detected_samples'] = round((first['detected_t_min'] * 60.0 - timing['fault_t_s'])
-                                        / DT_S)
-        row['detection_ms'] = 1000.0 * (first['detected_monotonic_s']
-                                        - timing['fault_monotonic_s'])
+    if all(f is not None and f['detected_t_min'] is not None for f in firsts):
+        row['detected_samples'] = max(
+            round((f['detected_t_min'] * 60.0 - timing['fault_t_s']) / DT_S) for f in firsts)
+        row['detection_ms'] = max(1000.0 * (f['detected_monotonic_s']
+                                            - timing['fault_monotonic_s']) for f in firsts)
     else:
         row['detected_samples'] = None
         row['detection_ms'] = None
     row['stale_setpoint_samples'] = metrics['stale_setpoint_samples']
     row['max_level_dev_vs_fault_free_m'] = float(np.abs(levels - ref_levels).max())
-    recovered = None if first is None else first['recovered_t_min']
+    recovered = None
+    if all(f is not None and f['recovered_t_min'] is not None for f in firsts):
+        recovered = max(f['recovered_t_min'] for f in firsts)
     if recovered is not None:
         k = int(round(recovered / dt_min))
         window = slice(max(k - 1, 1), min(k + RESUME_WINDOW, steps))
@@ -219,7 +227,8 @@ def markdown(rows, load):
         f'(x{SPEED:g}, {DT_S:g} s samples, {DURATION_MIN:g} simulated min, recorded to a bag):',
         f'at {FAULT_T_MIN:g} min the node is killed (SIGKILL; run_system respawns it) or hung',
         f'(SIGSTOP for {STOP_SAMPLES} samples of wall time, then SIGCONT); a q3 plug follows at',
-        f'{PLUG_T_MIN:g} min. The MPC rows run structure `mpc`, the others `src_tracking`;',
+        f'{PLUG_T_MIN:g} min; the last rows fault two nodes at once. The MPC rows run structure',
+        '`mpc` (the supervisor falls back to `src_tracking`), the others `src_tracking`;',
         'each is compared with a fault-free run of the same structure.',
         '',
         '* **detected**: samples (and wall ms) from the fault to the health\'s first report',

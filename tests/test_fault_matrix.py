@@ -1,7 +1,8 @@
 """Every row of the fault matrix (scripts/fault_matrix.py), run as a real-time subprocess case.
 
-Each node kind (first, middle and last station, supervisor, MPC, plant, recorder) is killed
-or hung while the line runs at x60 with a plug after the fault. What must hold, per row:
+Each node kind (first, middle and last station, supervisor, MPC, plant, recorder), and two
+pairs at once, is killed or hung while the line runs at x60 with a plug after the fault. What
+must hold, per row:
 
 * the run goes on to the end with every sample (run_system exits 0);
 * a killed node is respawned once; the loss of a node with a heartbeat is reported within 2
@@ -65,7 +66,8 @@ def test_fault_matrix_row(case, work, domain_id, references):
     print(json.dumps(row))
     assert row['samples'] == int(round(MATRIX['DURATION_MIN'] * 60.0 / DT_S)), row
     processes = json.loads((out / 'processes.json').read_text())
-    assert processes[node]['restarts'] == (1 if fault == 'kill' else 0), processes
+    for name in node.split('+'):
+        assert processes[name]['restarts'] == (1 if fault == 'kill' else 0), processes
 
     if node != 'bag_record':
         assert row['detected_samples'] is not None, f'{case}: the loss was never reported'
