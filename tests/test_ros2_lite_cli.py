@@ -341,8 +341,9 @@ def test_bag_record_writes_a_genuine_rosbag2_bag(ros_env, spawn, tmp_path, stora
     assert info['message_count'] == 6
     assert info['duration']['nanoseconds'] >= 0
     assert info['starting_time']['nanoseconds_since_epoch'] > 0
-    assert info['relative_file_paths'] == ['recorded' + extension]
-    assert info['files'][0]['path'] == 'recorded' + extension
+    # rosbag2's split naming, <name>_<index>, also for a bag of one file.
+    assert info['relative_file_paths'] == ['recorded_0' + extension]
+    assert info['files'][0]['path'] == 'recorded_0' + extension
     assert info['files'][0]['message_count'] == 6
     topics = {t['topic_metadata']['name']: t for t in info['topics_with_message_count']}
     assert {name: t['message_count'] for name, t in topics.items()} == {

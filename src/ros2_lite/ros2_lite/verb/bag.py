@@ -1,9 +1,13 @@
-"""``ros2 bag record | info | play`` (ros2bag / rosbag2), on rosbags.
+"""``ros2 bag record | info | play | reindex`` (ros2bag / rosbag2), on rosbags.
 
 The recorder subscribes with ``raw=True`` and stores the CDR bytes exactly as received, stamped
 with the recorder's ROS time; the player publishes those bytes again. Both use the QoS that the
 original publishers offered (recorded in the metadata), so a latched (transient local) message
 is recorded even if it was published before the recorder started, and is latched again on replay.
+
+The recorder may be killed at any time: it puts what it received on disk, with metadata, at
+least every ``--max-cache-duration`` seconds (see :class:`ros2_lite.api.bag.BagWriter`), and
+``record --append`` continues a bag that a dead recorder left.
 """
 from functools import partial
 import time
@@ -40,12 +44,29 @@ ACK_TIMEOUT_S = 2.0
 # but for DRAIN_MAX_S at most, since a fast publisher would never leave it idle.
 DRAIN_IDLE_S = 0.05
 DRAIN_MAX_S = 1.0
+# The recording loop wakes at least this often to flush what is due, so a message reaches the
+# disk at most --max-cache-duration plus this after it arrived.
+SPIN_PERIOD_S = 0.1
 
 
 def _positive_float(text: str) -> float:
     value = float(text)
     if value <= 0:
         raise ValueError('must be positive')
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    value = float(text)
+    if not value >= 0:
+        raise ValueError('must be 0 or more')
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise ValueError('must be 0 or more')
     return value
 
 
@@ -70,9 +91,39 @@ def add_arguments(parser):
     sub.add_argument('-s', '--storage', default=bag.DEFAULT_STORAGE_ID, choices=bag.STORAGE_IDS,
                      help=f'Storage identifier to be used, defaults to '
                           f'{bag.DEFAULT_STORAGE_ID!r}.')
+    sub.add_argument('-b', '--max-bag-size', type=_non_negative_int, default=0, metavar='BYTES',
+                     help='Maximum size in bytes before the bagfile will be split. Default: '
+                          '%(default)d, recording written in single bagfile and splitting is '
+                          'disabled.')
+    sub.add_argument('-d', '--max-bag-duration', type=_non_negative_float, default=0.0,
+                     metavar='SECONDS',
+                     help='Maximum duration in seconds (of message time) before the bagfile '
+                          'will be split. Default: %(default)g, recording written in single '
+                          'bagfile and splitting is disabled. If both splitting by size and '
+                          'duration are enabled, the bag will split at whichever threshold is '
+                          'reached first.')
+    sub.add_argument('--max-cache-duration', type=_non_negative_float,
+                     default=bag.DEFAULT_MAX_CACHE_DURATION_S, metavar='SECONDS',
+                     help='Longest time in seconds a received message is held in memory before '
+                          'it is written to disk (with metadata.yaml updated): a recorder that '
+                          f'is killed loses at most the messages of its last SECONDS (+ '
+                          f'{SPIN_PERIOD_S:g} s). 0 writes every message at once (slow). '
+                          'Default: %(default)g. (Not in rosbag2, whose --max-cache-size is in '
+                          'bytes.)')
+    sub.add_argument('--append', action='store_true',
+                     help='If the output bag exists, continue it: repair and reindex it (as '
+                          '`ros2 bag reindex` does), then record into new split files listed '
+                          'in the same metadata.yaml. (Not in rosbag2, which refuses an '
+                          'existing output folder.)')
 
     sub = add_verb(verbs, 'info', info_main, 'Print information about a bag to the screen')
     sub.add_argument('bag_path', help='Bag to open')
+
+    sub = add_verb(verbs, 'reindex', reindex_main, 'Reconstruct metadata file for a bag')
+    sub.add_argument('bag_path', help='Bag to open')
+    sub.add_argument('-s', '--storage', default=None, choices=bag.STORAGE_IDS,
+                     help='Storage implementation of bag. By default attempts to detect '
+                          'automatically - use this argument to override.')
 
     sub = add_verb(verbs, 'play', play_main, 'Play back ROS data from a bag')
     add_node_arguments(sub)
@@ -161,6 +212,13 @@ class Recorder:
         self.writer.write(connection, self.node.get_clock().now().nanoseconds, data)
         self.message_count += 1
 
+    def run(self, executor, stop):
+        """Record until ``stop`` is set, flushing what is due after every callback."""
+        period = min(SPIN_PERIOD_S, self.writer.max_cache_duration) or SPIN_PERIOD_S
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=period)
+            self.writer.flush_if_due()
+
     def drain(self, executor):
         """Write what has already arrived (acknowledged to its publisher) before stopping."""
         if self.timer is not None:
@@ -184,14 +242,22 @@ def record_main(args) -> int:
     output = args.output or bag.default_bag_name()
     with cli_node(args, name='rosbag2_recorder', signal_handlers=False) as node, \
             stop_on_signals() as stop:
-        writer = bag.open_writer(output, args.storage)
+        writer = bag.open_writer(
+            output, args.storage, max_cache_duration=args.max_cache_duration,
+            max_bag_duration=args.max_bag_duration, max_bag_size=args.max_bag_size,
+            append=args.append)
+        for note in writer.notes:
+            node.get_logger().warn(note)
+        if args.append:
+            node.get_logger().info(
+                f"Recording to '{writer.file_name}' in bag '{output}' (messages there before: "
+                f"{writer.metadata()['message_count']})")
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
             recorder = Recorder(node, writer, args)
             recorder.start()
-            while not stop.is_set():
-                executor.spin_once(timeout_sec=0.1)
+            recorder.run(executor, stop)
             recorder.drain(executor)
         finally:
             executor.remove_node(node)
@@ -205,6 +271,16 @@ def info_main(args) -> int:
     """Print the bag's metadata the way ``ros2 bag info`` does."""
     information = bag.read_metadata(args.bag_path)
     print(bag.format_bag_info(information, bag.bag_size(args.bag_path)))
+    return 0
+
+
+def reindex_main(args) -> int:
+    """Repair the storage files and rebuild metadata.yaml (``ros2 bag reindex``)."""
+    information, notes = bag.reindex(args.bag_path, args.storage)
+    for note in notes:
+        print(note)
+    print(f"Reindexed '{args.bag_path}': {information['message_count']} messages in "
+          f"{len(information['files'])} file(s)")
     return 0
 
 
