@@ -179,7 +179,8 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
         for event in group.poll():
             print(f'  {structure}: {event}', flush=True)
             if event.kind == LOST:
-                faults.lost(event.name, newest['t_s'], event.lost_wall_s)
+                # Fault times are on time.monotonic(), one clock for all processes here.
+                faults.lost(event.name, newest['t_s'], now)
             elif event.kind == RESTARTED:
                 faults.restarted(event.name, newest['t_s'])
             elif event.kind == DEAD:
@@ -208,6 +209,9 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
             bag_dir.parent.mkdir(parents=True, exist_ok=True)
             recorder, needed = recorder_process(structure, args, bag_dir, log_dir, env)
             group.add(recorder, start=True)
+            # A respawned recorder continues the same bag (the next split file, one
+            # metadata.yaml): from now on its command appends.
+            recorder.cmd.append('--append')
             deadline = time.monotonic() + READY_TIMEOUT_S
             while not all(f"Subscribed to topic '{t}'" in recorder.output() for t in needed):
                 watch()

@@ -30,8 +30,8 @@ SPEED = MATRIX['SPEED']
 STATION = TankStation(1, LineParams())
 #: One PI integral increment for a 5 cm level error [kg/min]: |Kc| dt / tau_I |e|.
 PI_INCREMENT = abs(STATION.kc) * DT_S / 60.0 / STATION.tau_i_min * 0.05
-#: Samples a recorder may lose when it is killed: its flush interval at this speed.
-RECORDER_FLUSH_S = 1.0
+#: What a killed recorder may lose: its --max-cache-duration (2 s) and one wake-up (0.1 s).
+RECORDER_FLUSH_S = 2.1
 
 
 @pytest.fixture(scope='module')
