@@ -5,7 +5,6 @@ of the last good plan i samples after it (clipped to the current bounds), counts
 failures and reports ``failed`` once ``failures_until_failed`` are reached in a row.
 """
 import math
-import time
 
 import numpy as np
 from numpy.testing import assert_allclose
@@ -19,13 +18,30 @@ NOMINAL = ([4.0] * 3, [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
 PLUG_Q3 = ([4.0] * 3, [4500.0] * 4, [9000.0] * 3 + [3500.0], 4500.0, [4.0] * 3)
 
 
-class ScriptedFormulation:
-    """Returns plans from a script: True = success, False = failure; rows encode the plan."""
+class FakeClock:
+    """A clock in seconds that moves only when told to (``advance``)."""
 
-    def __init__(self, outcomes, delay_s=0.0, horizon=6):
+    def __init__(self):
+        self.now_s = 100.0
+
+    def __call__(self):
+        return self.now_s
+
+    def advance(self, seconds):
+        self.now_s += seconds
+
+
+class ScriptedFormulation:
+    """Returns plans from a script: True = success, False = failure; rows encode the plan.
+
+    With a ``clock``, each solve advances it by ``duration_s`` (a solve that "takes" that long).
+    """
+
+    def __init__(self, outcomes, horizon=6, clock=None, duration_s=0.0):
         self.outcomes = list(outcomes)
-        self.delay_s = delay_s
         self.horizon = horizon
+        self.clock = clock
+        self.duration_s = duration_s
         self.calls = 0
         self.resets = 0
 
@@ -37,8 +53,8 @@ class ScriptedFormulation:
         # Plan of call c: row j has the flows 1000*c + j (kg/min), easy to recognise.
         flows = np.array([[1000.0 * (self.calls + 1) + j] * 4 for j in range(self.horizon)])
         self.calls += 1
-        if self.delay_s:
-            time.sleep(self.delay_s)
+        if self.clock is not None:
+            self.clock.advance(self.duration_s)
         levels = np.full((self.horizon + 1, 3), 4.0)
         return Plan(ok, 'ok' if ok else 'scripted failure', 7, 1.0, flows, levels)
 
@@ -90,13 +106,28 @@ def test_without_a_good_plan_the_previous_flows_are_held():
 
 
 def test_a_solve_over_its_time_budget_counts_as_failed():
-    script = ScriptedFormulation([True, True, True], delay_s=0.05)
+    # Solves that succeed but take 50 ms on the MPC's clock, against a 10 ms budget.
+    clock = FakeClock()
+    script = ScriptedFormulation([True, True, True], clock=clock, duration_s=0.05)
     mpc = LineMpc(LineParams(), MpcSettings(horizon_steps=6, time_budget_s=0.01,
-                                            failures_until_failed=2), formulation=script)
+                                            failures_until_failed=2), formulation=script,
+                  clock=clock)
     results = [mpc.step(*NOMINAL) for _ in range(3)]
     assert all(not r.success and r.fallback_used for r in results)
-    assert 'over time budget' in results[0].status
+    assert 'over time budget 0.050 s > 0.010 s' in results[0].status, results[0].status
+    for r in results:
+        assert_allclose(r.solve_time_s, 0.05, rtol=1e-12, atol=0,
+                        err_msg='solve time is not the difference of two clock readings')
     assert [r.failed for r in results] == [False, True, True]
+
+
+def test_a_solve_within_its_time_budget_is_used():
+    clock = FakeClock()
+    script = ScriptedFormulation([True], clock=clock, duration_s=0.009)
+    mpc = LineMpc(LineParams(), MpcSettings(horizon_steps=6, time_budget_s=0.01),
+                  formulation=script, clock=clock)
+    r = mpc.step(*NOMINAL)
+    assert r.success and not r.fallback_used and r.status == 'ok', r.status
 
 
 def test_reset_forgets_plan_and_count():

@@ -19,7 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import math
 import time
-from typing import List, Optional, Sequence
+from typing import Callable, List, Optional, Sequence
 
 import numpy as np
 
@@ -45,7 +45,7 @@ class MpcResult:
     """Solver iterations of this sample's solve (-1 where the plugin does not report them:
     piqp, osqp)."""
     solve_time_s: float
-    """Wall-clock time of this sample's solve [s]."""
+    """Time of this sample's solve [s], read on the MPC's clock (wall clock by default)."""
     cost: float
     """Objective of this sample's plan (eq. 32 + slack penalty); nan when not successful."""
     fallback_used: bool
@@ -66,13 +66,16 @@ class LineMpc:
     """MPC of ``params.n_tanks`` tanks in series (report section 3.5), one call per sample."""
 
     def __init__(self, params: LineParams, settings: Optional[MpcSettings] = None, *,
-                 formulation=None):
-        """Build the formulation chosen by ``settings`` once (about 0.5 s for N = 360).
+                 formulation=None, clock: Callable[[], float] = time.perf_counter):
+        """Build the formulation chosen by ``settings`` once (build times: docs/mpc_benchmark.md).
 
         ``formulation`` replaces it with any object with ``solve(ProblemData) -> Plan`` and
-        ``reset()`` (used by the tests of the failure policy).
+        ``reset()`` (used by the tests of the failure policy). ``clock`` returns a time in
+        seconds; the solve time checked against ``settings.time_budget_s`` is the difference
+        of two readings (tests pass a fake clock instead of waiting).
         """
         self.params = params
+        self.clock = clock
         self.settings = settings if settings is not None else MpcSettings()
         self.settings.weights(params.n_tanks)   # validates the weight sizes
         if formulation is not None:
@@ -143,13 +146,13 @@ class LineMpc:
         data = self.problem_data(levels_m, prev_flows_kg_min, flow_maxima_kg_min,
                                  tpm_setpoint_kg_min, level_setpoints_m)
         budget = self.settings.time_budget_s
-        start = time.perf_counter()
+        start = self.clock()
         try:
             plan = self.formulation.solve(data)
         except RuntimeError as exc:   # CasADi raises RuntimeError on evaluation errors
             plan = Plan(False, f'exception: {exc}', -1, math.nan,
                         np.zeros((0, self.params.n_flows)), np.zeros((0, self.params.n_tanks)))
-        elapsed = time.perf_counter() - start
+        elapsed = self.clock() - start
         status = plan.status
         ok = plan.success
         if ok and elapsed > budget:
