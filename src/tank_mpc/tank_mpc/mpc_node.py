@@ -131,7 +131,20 @@ class MpcNode(Node):
 
 
 def main(args=None):
-    return run_node(MpcNode, args, 'mpc_node')
+    from tank_mpc.qp import keep_freed_solver_memory
+
+    def make_node() -> MpcNode:
+        node = MpcNode()
+        # glibc's malloc tuning is process-wide, so the library never does it on its own:
+        # the node owns its process and opts in. Without it, each hpipm call page-faults
+        # its freshly allocated workspace in again (see keep_freed_solver_memory).
+        if node.mpc.settings.formulation == 'qp':
+            tuned = keep_freed_solver_memory()
+            node.get_logger().info('malloc keeps freed solver memory: '
+                                   + ('yes' if tuned else 'no (not glibc)'))
+        return node
+
+    return run_node(make_node, args, 'mpc_node')
 
 
 if __name__ == '__main__':

@@ -1,4 +1,4 @@
-r"""The report's MPC as a structured QP, solved with a Riccati-based interior-point solver.
+r"""The report's MPC as an OCP-structured QP, solved with a Riccati-based interior-point solver.
 
 Why this is the same problem as tank_mpc.formulation
 ----------------------------------------------------
@@ -12,41 +12,50 @@ act on the element ends, see tank_mpc.problem), so eliminating them leaves exact
 discrete model with the same quadratic cost and linear bounds: a convex QP with the same
 minimiser. The tests check it: the closed loops of both agree to 1e-3 m and 1 kg/min.
 
-OCP structure
--------------
-Stage ``k`` has the state ``x_k = (h_k, p_k)`` with ``p_k = u_{k-1}`` (the flows of the
-previous interval, so that the move penalty ``(u_k - u_{k-1})^T R (u_k - u_{k-1})`` is a stage
-cost with a state-control cross term) and the control ``u_k``:
+OCP layout
+----------
+Interval ``k = 0..N-1`` is stage ``k``: its state is ``x_k = (h_k, p_k)`` with
+``p_k = u_{k-1}`` (the flows of the previous interval, so that the move penalty
+``(u_k - u_{k-1})^T R (u_k - u_{k-1})`` is a stage cost with a state-control cross term), its
+control ``v_k = (u_k, s_k)`` (flows [kg/min], level slacks [m] when there are any):
 
 .. math::
 
     h_{k+1} = h_k + dt B u_k, \qquad p_{k+1} = u_k, \qquad 0 \le u_k \le u_{max},
     \qquad 0 \le h_{k+1} \le h_{max}.
 
-Stage 0 has no state: ``h_0`` and ``u_prev`` are data, folded into the gap constant and the
-gradient; the last stage has only ``h_N``. So ``nx = (0, n+m, ..., n+m, n)``, ``nu = n+1``,
-``ng = 0``, variables ordered ``[u_0 x_1 u_1 ... x_N]`` and constraints ``[gap_0 gap_1 ...]``,
-the layout of CasADi's hpipm interface (``N``, ``nx``, ``nu``, ``ng`` given, no detection).
-H and A are constant; a sample changes only the gradient and the bounds, which an SX function
-computes from the ~20 numbers of the sample's data.
+Stage 0 has no state (``h_0`` and ``u_prev`` are data, folded into the constraint constants
+and the gradient), the last stage only ``h_N`` (``p_N`` carries no cost). So
+``nx = (0, n+m, ..., n+m, n)``, ``nu = (m+ns, ..., m+ns, 0)``, ``ng = (2 ns, ..., 2 ns, 0)``,
+variables ordered ``[v_0 x_1 v_1 ... x_N]`` and constraints ``[gap_0 con_0 gap_1 ...]``: the
+layout of CasADi's hpipm interface, which is given ``N``, ``nx``, ``nu``, ``ng`` instead of
+detecting them (:func:`ocp_layout`). H and A are constant (:func:`hessian`,
+:func:`constraint_matrix`); a sample changes only the gradient and the bounds, computed from
+the sample's data by :func:`qp_data_function`.
 
-Conditioning and per-call cost (each measured on the q3 plug closed loop, 60 min):
+What the solver sees, and why
+-----------------------------
+* Scaled, centred variables ``u~ = (u - u_max/2) / q_max``, ``p~`` likewise,
+  ``h~ = h - h_max/2``, and the cost times ``COST_SCALE``. hpipm starts at ``x = 0``; centred,
+  that is the middle of the box, and it needs about half the iterations it needs from the
+  corner ``u = 0, h = 0``.
+* Every variable is bounded: CasADi's interface declares all of them as box constraints and
+  replaces an infinite bound by 1e8, from which hpipm does not converge at the nominal point.
+  Bounds without meaning (``p``, and the levels without level bounds) get a finite bound that
+  no value can reach within the horizon (:func:`qp_data_function`).
+* ``h_0`` is data, not a variable pinned by ``lbx = ubx``: a pinned ``x_0`` costs iterations.
+* No initial guess for hpipm: its warm start takes the primal point only and pushes it 0.1
+  (scaled) away from every bound it is close to, which in this QP needs more iterations than
+  the centred cold start (measured: docs/mpc_benchmark.md). osqp, or hpipm told to warm start
+  through ``solver_options``, gets the previous plan shifted by one sample.
+* One CasADi Function per QP maps the sample's data (the 2n+2m+1 numbers of ProblemData) to
+  the plan (:func:`plan_function`) and is evaluated through a FunctionBuffer on numpy arrays
+  allocated once: no conversion of the ~4000-number vectors of the QP per sample.
 
-* flows scaled by ``q_max`` and centred at the middle of their bounds, levels centred at half
-  the tank height, cost scaled by 1e-3: without the centring x = 0 (where an interior-point
-  method starts) is an empty line and hpipm needs twice the iterations (20 instead of 10);
-* infinite bounds replaced by a finite bound no level or flow can reach in the horizon: with
-  CasADi's stand-in for infinity (1e8) hpipm does not converge at all at the nominal point;
-* no fixed initial state: an ``x_0`` pinned by ``lbx = ubx`` costs the IPM iterations
-  (mean 6.0 -> 3.8 per sample once removed);
-* ``mu0 = 1e-2`` (mean 3.8 iterations; 5.2 at 1e-3 or 1e-1, 6.8 at 1);
-* glibc keeps the solver's per-call workspace (:func:`keep_freed_solver_memory`, -2 ms);
-* the QP data from an SX function instead of numpy arrays (-0.9 ms of conversions).
-
-hpipm's own warm start (``warm_start = 1`` with the shifted plan) was measured and does not
-help an interior-point method here (mean 4.35 iterations against 3.78 cold), so the default
-passes no initial guess; osqp (or hpipm told to warm start through ``solver_options``)
-receives the shifted previous plan.
+Per solve, CasADi's interface allocates hpipm's workspace and frees it on return; glibc hands
+blocks that large back to the kernel, and every solve page-faults them in again.
+:func:`keep_freed_solver_memory` prevents it, process-wide: the MPC node calls it in its
+``main`` (a library must not retune the allocator of the process it is imported in).
 
 Soft level bounds, exactly and cheaply
 --------------------------------------
@@ -57,47 +66,25 @@ solution with ``s = 0`` satisfies the KKT conditions of the soft problem (the mu
 ``s >= 0`` is ``rho_1 - |lambda| >= 0``) and, the problem being convex, is its minimiser.
 The hard problem is feasible whenever the measured levels lie within 0..h_max (all flows
 zero keep every level where it is). So each sample first solves the hard-bounded QP, in which
-the level bounds are plain state bounds (free: the interface bounds every variable anyway),
-checks the multipliers when a planned level touches a bound, and only when a measured level
-is out of range or a multiplier exceeds ``rho_1`` solves the soft QP, whose slacks are extra
-controls (``nu = 2n+1``) and whose bounds are general constraints (``ng = 2n``), about twice
-the cost per iteration. Either way the answer is the soft problem's (tests/test_mpc_soft_bounds.py
-compares both paths with the slack NLP), and the QP is always feasible.
+the level bounds are plain state bounds, checks its largest level-bound multiplier, and only
+when a measured level is out of range or that multiplier exceeds ``rho_1`` solves the soft
+QP, whose slacks are extra controls (``nu = 2n+1``) and whose bounds are general constraints
+(``ng = 2n``), about twice the cost per iteration. Either way the answer is the soft
+problem's (tests/test_mpc_soft_bounds.py compares both paths with the slack NLP), and the QP
+is always feasible.
 
-Solver choice
--------------
-Measured with scripts/bench_mpc.py on this machine (2 cores, shared with other work: load
-0.3-5 during the runs), q3 plug case, 3 tanks, N = 360, 720 samples of each formulation;
-per-sample solve time over the warm samples, median / p95 / max::
-
-    hpipm  Riccati IPM, speed_abs, tol 1e-8        2.6-3.1 / 3.1-3.8 / 5-8 ms    <- chosen
-           (4 iterations median, 9 at the plug; closed loop = IPOPT's to 0.27 kg/min;
-           3.4 / 5.4 / 14 ms at load 5)
-    piqp   sparse proximal IPM, no OCP structure   11.3 / 14-16 / 27-40 ms
-    osqp   ADMM with polishing, tol 1e-8 (CasADi re-factorises on every call)
-                                                   17 / 25 / 59 ms (on the first layout,
-           with x_0 and 1e8 bounds: 373 ms, 165 of 240 solves at its iteration limit)
-    fatrop conic plugin with the manual OCP structure: flows hundreds of kg/min off on the
-           first layout, aborts (free(): invalid size) on this one: rejected
-    daqp   dense active set: one solve 70 s (exact); qpOASES: one solve did not finish in
-           10 min. Dense methods on ~4000 variables are out of the question.
-    IPOPT  on the collocation NLP (tank_mpc.formulation), warm started: 51-58 ms median
-           (7 iterations); with IPOPT's default start (mu_init 0.1, no warm-start point)
-           96 ms (15 iterations)
-
-Ratio of medians IPOPT / hpipm: 18-20x on a quiet machine (18.8x in the last run), 16x at
-load 5; against IPOPT's default start 28x. Where the QP's ~3 ms go: ~0.53 ms per hpipm
-iteration (N = 360, nx = 7, nu = 4; the wheel's BLASFEO is its generic C target, and the
-4 states of ``p`` double the cost of a stage: nx = 3 alone would halve it), ~0.25 ms of
-per-call set-up inside CasADi's interface, ~0.4 ms in Python (data, conversions, cost).
-Tried and rejected: hpipm's warm start, centring on the previous flows (4.35 iterations
-against 3.78), blocking 2-3 intervals per stage (partial condensing: -10 % per iteration,
-not worth its complexity), other modes and mu0 (speed: 9.8, balance: 5.7 iterations).
+Solver choice: hpipm (Riccati recursion over the stages, so its cost grows linearly with N)
+in its ``speed_abs`` mode, ``mu0 = 1e-2``. The measurements behind it, and those of piqp,
+osqp and IPOPT on the same closed loop, are in docs/mpc_benchmark.md
+(``scripts/bench_mpc.py --write-doc``); fatrop's conic plugin aborts on this QP and the dense
+solvers (daqp, qpOASES) are hopeless at ~4000 variables, so QP_SOLVERS leaves them out.
 """
 from __future__ import annotations
 
 import ctypes
+from dataclasses import dataclass
 import sys
+import time
 from typing import Dict, List, Optional, Tuple
 
 import casadi as ca
@@ -108,10 +95,16 @@ from tank_plant.model import LineParams
 from .problem import Plan, ProblemData, discrete_model, plan_cost, shift
 from .settings import MpcSettings
 
-#: Cost scaling inside the QP (divides the objective); the reported cost is unscaled.
+#: Cost scaling inside the QP (multiplies eq. 32); the reported cost is unscaled.
 COST_SCALE = 1e-3
 #: Safety factor on the exact-penalty test ``|lambda| <= rho_1`` (solver tolerances).
 EXACTNESS_MARGIN = 0.9
+#: hpipm's options besides the limits taken from the settings (tolerance, iterations);
+#: ``settings.solver_options['hpipm']`` overrides them. ``speed_abs`` computes no residuals
+#: and stops when the mean complementarity falls below ``res_m_max`` (= tolerance, in the
+#: scaled cost). Chosen by iteration counts on the q3 plug closed loop (mean per sample):
+#: mu0 = 1e-2: 3.9; 3e-3: 4.2; 3e-2: 4.7; modes speed 8.9, balance 5.9 (both check residuals).
+HPIPM_OPTIONS = {'mode': 'speed_abs', 'mu0': 1e-2, 'warm_start': 0}
 
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
@@ -123,10 +116,10 @@ def keep_freed_solver_memory() -> bool:
 
     CasADi's hpipm interface allocates the solver's workspace (about 5 MB for N = 360) on
     every call and frees it on return. glibc hands blocks that large back to the kernel
-    (mmap/munmap, heap trimming), so each call page-faults them in again: about 1200 minor
-    page faults and 2 ms per solve, as much as the Riccati iterations themselves. Raising
-    glibc's mmap and trim thresholds (``mallopt``) keeps those pages in the heap.
-    Process-wide and idempotent; a no-op (returns False) where glibc is not available.
+    (mmap/munmap, heap trimming), so each call page-faults them in again (about 1200 minor
+    page faults per solve). Raising glibc's mmap and trim thresholds (``mallopt``) keeps those
+    pages in the heap. Process-wide and idempotent, hence for a process's ``main`` to call
+    (the MPC node does), never for a library; a no-op (returns False) without glibc.
     """
     global _malloc_tuned
     if _malloc_tuned:
@@ -146,264 +139,399 @@ def keep_freed_solver_memory() -> bool:
     return ok
 
 
+# --- where things sit ------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class OcpLayout:
+    """Positions of the line's quantities in one QP in CasADi's hpipm OCP layout.
+
+    Index arrays have one row per interval ``k`` (``k = 0..N-1``) and hold positions in the
+    variable vector (``h``, ``p``, ``u``, ``s``) or in the constraint vector (``*_rows``).
+    """
+
+    nx: Tuple[int, ...]
+    """States per stage 0..N."""
+    nu: Tuple[int, ...]
+    """Controls per stage 0..N."""
+    ng: Tuple[int, ...]
+    """General constraints per stage 0..N."""
+    h: np.ndarray
+    """N x n: ``h_{k+1}``, the levels at the end of interval k."""
+    p: np.ndarray
+    """(N-1) x m: ``p_{k+1} = u_k`` (k = 0..N-2), the state copy of the flows."""
+    u: np.ndarray
+    """N x m: ``u_k``, the flows over interval k."""
+    s: np.ndarray
+    """N x ns: ``s_{k+1}``, the slacks of the levels at the end of interval k (ns = 0 or n)."""
+    level_rows: np.ndarray
+    """N x n: rows of ``h_{k+1} = h_k + dt B u_k``."""
+    move_rows: np.ndarray
+    """(N-1) x m: rows of ``p_{k+1} = u_k``."""
+    soft_rows: np.ndarray
+    """N x ns: rows of ``h_{k+1} + s_{k+1} >= 0``; the rows ``+ ns`` hold
+    ``h_{k+1} - s_{k+1} <= h_max``."""
+
+    @property
+    def n_variables(self) -> int:
+        return sum(self.nx) + sum(self.nu)
+
+    @property
+    def n_constraints(self) -> int:
+        return sum(self.nx[1:]) + sum(self.ng)
+
+
+def ocp_layout(n_tanks: int, n_flows: int, horizon_steps: int, n_slacks: int) -> OcpLayout:
+    """The stage dimensions and index maps of the module docstring's OCP layout."""
+    n, m, big_n, ns = n_tanks, n_flows, horizon_steps, n_slacks
+    nx = [0] + [n + m] * (big_n - 1) + [n]
+    nu = [m + ns] * big_n + [0]
+    ng = [2 * ns] * big_n + [0]
+    stage_start = np.concatenate([[0], np.cumsum(np.add(nx, nu))])   # [x_k v_k] of stage k
+    control_start = stage_start[:-1] + nx                            # v_k
+    row_start = np.concatenate([[0], np.cumsum(np.add(nx[1:], ng[:-1]))])  # [gap_k con_k]
+    k = np.arange(big_n)
+    return OcpLayout(
+        nx=tuple(nx), nu=tuple(nu), ng=tuple(ng),
+        h=stage_start[k + 1, None] + np.arange(n),
+        p=stage_start[k[1:], None] + n + np.arange(m),
+        u=control_start[k, None] + np.arange(m),
+        s=control_start[k, None] + m + np.arange(ns),
+        level_rows=row_start[k, None] + np.arange(n),
+        move_rows=row_start[k[:-1], None] + n + np.arange(m),
+        soft_rows=row_start[k, None] + np.asarray(nx[1:])[:, None] + np.arange(ns))
+
+
+def _data_slices(n: int, m: int) -> Dict[str, slice]:
+    """Where each field of ProblemData sits in the data vector of the QP's functions."""
+    sizes = (('levels_m', n), ('prev_flows_kg_min', m), ('flow_upper_kg_min', m),
+             ('flow_setpoint_kg_min', 1), ('level_setpoints_m', n))
+    ends = np.cumsum([size for _, size in sizes])
+    return {name: slice(int(end - size), int(end)) for (name, size), end in zip(sizes, ends)}
+
+
+# --- assembly --------------------------------------------------------------------------------
+
+class _Triplets:
+    """Nonzeros (row, column, value) of a sparse matrix, added as broadcastable arrays."""
+
+    def __init__(self):
+        self._parts: List[Tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def add(self, rows, cols, values) -> None:
+        self._parts.append(tuple(np.ravel(a) for a in np.broadcast_arrays(rows, cols, values)))
+
+    def matrix(self, n_rows: int, n_cols: int) -> ca.DM:
+        rows, cols, values = (np.concatenate(a) for a in zip(*self._parts))
+        return ca.DM.triplet(rows.astype(int).tolist(), cols.astype(int).tolist(),
+                             ca.DM(values.astype(float)), n_rows, n_cols)
+
+
+def hessian(layout: OcpLayout, settings: MpcSettings, weights, flow_scale: float) -> ca.DM:
+    r"""H of the scaled objective ``0.5 w^T H w + g^T w`` (eq. 32 times ``c = COST_SCALE``).
+
+    With ``u = u_c + \sigma u~`` (``\sigma = q_max``) the cost's quadratic part is, per interval,
+    ``c [h~^T Q h~ + \sigma^2 u~^T W u~ + \sigma^2 (u~ - p~)^T R (u~ - p~) + \rho_2 s^T s]``
+    (for ``k = 0`` the move's ``p~_0`` is data), so H holds ``2cQ`` on each ``h``,
+    ``2c\sigma^2 (W + R)`` on each ``u``, ``2c\sigma^2 R`` on each ``p``, ``-2c\sigma^2 R``
+    between ``u_k`` and ``p_k`` and ``2c\rho_2`` on each slack.
+    """
+    q_w, w_w, r_w = weights
+    c, sigma2 = COST_SCALE, flow_scale ** 2
+    t = _Triplets()
+    t.add(layout.h, layout.h, 2 * c * q_w)
+    t.add(layout.u, layout.u, 2 * c * sigma2 * (w_w + r_w))
+    t.add(layout.p, layout.p, 2 * c * sigma2 * r_w)
+    t.add(layout.u[1:], layout.p, -2 * c * sigma2 * r_w)
+    t.add(layout.p, layout.u[1:], -2 * c * sigma2 * r_w)
+    t.add(layout.s, layout.s, 2 * c * settings.level_slack_quadratic_weight)
+    return t.matrix(layout.n_variables, layout.n_variables)
+
+
+def constraint_matrix(layout: OcpLayout, bd_scaled: np.ndarray) -> ca.DM:
+    r"""A of the scaled constraints, one row block per interval ``k``:
+
+    * level rows: ``h~_k + \sigma B_d u~_k - h~_{k+1}`` (``= -B_d u_c``; for ``k = 0``, where
+      ``h~_0`` is data, ``= -B_d u_c - h~_0``);
+    * move rows: ``u~_k - p~_{k+1}`` (``= 0``);
+    * soft rows: ``h~_k + \sigma B_d u~_k + s_{k+1}`` and ``h~_k + \sigma B_d u~_k - s_{k+1}``,
+      the level at the end of interval k with its slack (bounds in :func:`qp_data_function`).
+
+    ``bd_scaled`` is ``\sigma B_d`` (n x m); only its nonzeros enter A.
+    """
+    t = _Triplets()
+    tank, flow = np.nonzero(bd_scaled)
+
+    def level_at_end_of_interval(rows: np.ndarray) -> None:
+        t.add(rows[1:], layout.h[:-1], 1.0)       # h~_k, k >= 1
+        t.add(rows[:, tank], layout.u[:, flow], bd_scaled[tank, flow])
+
+    level_at_end_of_interval(layout.level_rows)
+    t.add(layout.level_rows, layout.h, -1.0)
+    t.add(layout.move_rows, layout.u[:-1], 1.0)
+    t.add(layout.move_rows, layout.p, -1.0)
+    ns = layout.s.shape[1]
+    if ns:
+        for sign, rows in ((1.0, layout.soft_rows), (-1.0, layout.soft_rows + ns)):
+            level_at_end_of_interval(rows)
+            t.add(rows, layout.s, sign)
+    return t.matrix(layout.n_constraints, layout.n_variables)
+
+
+def _put(vector: ca.SX, index: np.ndarray, values) -> None:
+    """``vector[index] = values``; ``values`` holds one row of ``index`` (repeated) or all."""
+    index = np.ravel(index)
+    if index.size == 0:
+        return
+    values = ca.vec(ca.SX(values))
+    if values.numel() != index.size:
+        values = ca.repmat(values, index.size // values.numel(), 1)
+    vector[index.tolist()] = values
+
+
+def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSettings,
+                     weights, level_bounds: bool) -> ca.Function:
+    r"""SX function from a sample's data (ProblemData packed) to ``g, lbx, ubx, lba, uba``.
+
+    With ``u_c = u_max / 2``, ``h_c = h_max / 2``, ``h~_0 = h_0 - h_c``,
+    ``p~_0 = (u_prev - u_c) / \sigma`` and ``o = B_d u_c`` (level change per interval at
+    ``u_c``):
+
+    * ``g``: ``-2cQ (h_s - h_c)`` on each ``h``, ``-2c\sigma W (u_s - u_c)`` on each ``u``,
+      plus ``-2c\sigma^2 R p~_0`` on ``u_0``, ``c \rho_1`` on each slack;
+    * flows ``-u_c/\sigma <= u~ <= u_c/\sigma``; levels ``-h_c <= h~ <= h_max - h_c`` with
+      ``level_bounds``; slacks ``>= 0``;
+    * level rows ``= -o`` (``-o - h~_0`` for k = 0), move rows ``= 0``; soft rows
+      ``>= -h_c - o`` and ``<= h_max - h_c - o`` (``- h~_0`` for k = 0).
+
+    Bounds without meaning are ``\pm b``, ``b = 10 (\max|h~_0| + \max h_max + r + 1)`` with
+    ``r = q_max T / \min(\rho A)``, ten times what any level can move within the horizon: a
+    finite bound that is never reached (see the module docstring for why not infinity).
+    """
+    n, m = params.n_tanks, params.n_flows
+    sigma = params.q_max_kg_min
+    c = COST_SCALE
+    q_w, w_w, r_w = (ca.DM(w) for w in weights)
+    _, bd = discrete_model(params, settings.dt_min)
+    heights = ca.DM(params.heights_m)
+    h_c = heights / 2.0
+    reach = params.q_max_kg_min * settings.horizon_min / min(params.capacities_kg_per_m)
+
+    where = _data_slices(n, m)
+    data = ca.SX.sym('data', where['level_setpoints_m'].stop)
+    h0, u_prev = data[where['levels_m']], data[where['prev_flows_kg_min']]
+    u_max, u_s = data[where['flow_upper_kg_min']], data[where['flow_setpoint_kg_min']]
+    h_s = data[where['level_setpoints_m']]
+    u_c = u_max / 2.0
+    h0_c = h0 - h_c
+    p0 = (u_prev - u_c) / sigma
+    offset = ca.mtimes(ca.DM(bd), u_c)
+    big = 10.0 * (ca.mmax(ca.fabs(h0_c)) + float(max(params.heights_m)) + reach + 1.0)
+
+    nv, na = layout.n_variables, layout.n_constraints
+    g = ca.SX.zeros(nv)
+    _put(g, layout.h, -2 * c * q_w * (h_s - h_c))
+    _put(g, layout.u, -2 * c * sigma * w_w * (u_s - u_c))
+    _put(g, layout.u[:1], -2 * c * sigma * w_w * (u_s - u_c) - 2 * c * sigma ** 2 * r_w * p0)
+    _put(g, layout.s, c * settings.level_slack_linear_weight * ca.DM.ones(layout.s.shape[1]))
+
+    lbx, ubx = -big * ca.SX.ones(nv), big * ca.SX.ones(nv)
+    _put(lbx, layout.u, -u_c / sigma)
+    _put(ubx, layout.u, u_c / sigma)
+    if level_bounds:
+        _put(lbx, layout.h, -h_c)
+        _put(ubx, layout.h, heights - h_c)
+    _put(lbx, layout.s, ca.DM.zeros(layout.s.shape[1]))
+
+    lba, uba = ca.SX.zeros(na), ca.SX.zeros(na)
+    for bound in (lba, uba):
+        _put(bound, layout.level_rows, -offset)
+        _put(bound, layout.level_rows[:1], -offset - h0_c)
+    ns = layout.s.shape[1]
+    if ns:
+        lower, upper = layout.soft_rows, layout.soft_rows + ns
+        _put(lba, lower, -h_c - offset)
+        _put(lba, lower[:1], -h_c - offset - h0_c)
+        _put(uba, lower, big * ca.DM.ones(ns))
+        _put(lba, upper, -big * ca.DM.ones(ns))
+        _put(uba, upper, heights - h_c - offset)
+        _put(uba, upper[:1], heights - h_c - offset - h0_c)
+    return ca.Function('line_mpc_qp_data', [data], [g, lbx, ubx, lba, uba],
+                       ['data'], ['g', 'lbx', 'ubx', 'lba', 'uba'])
+
+
+def solver_options(settings: MpcSettings, layout: OcpLayout) -> Dict:
+    """CasADi conic options of ``settings.solver_name``, ``settings.solver_options`` merged in.
+
+    hpipm gets the OCP structure, HPIPM_OPTIONS and ``tolerance`` as its residual limits
+    (which its other modes use); piqp and osqp ``tolerance`` as ``eps_abs`` and ``eps_rel``.
+    CasADi's names of hpipm's options: casadi/interfaces/hpipm/hpipm_interface.cpp.
+    """
+    name, tol = settings.solver_name, settings.tolerance
+    if name == 'hpipm':
+        opts = {'N': len(layout.nx) - 1, 'nx': list(layout.nx), 'nu': list(layout.nu),
+                'ng': list(layout.ng),
+                'hpipm': dict(HPIPM_OPTIONS, iter_max=settings.iteration_limit,
+                              res_g_max=tol, res_b_max=tol, res_d_max=tol, res_m_max=tol)}
+    elif name == 'piqp':
+        opts = {'piqp': {'max_iter': settings.iteration_limit, 'eps_abs': tol,
+                         'eps_rel': tol, 'verbose': False}}
+    elif name == 'osqp':
+        opts = {'warm_start_primal': True, 'warm_start_dual': False,
+                'osqp': {'max_iter': 50 * settings.iteration_limit, 'eps_abs': tol,
+                         'eps_rel': tol, 'verbose': False, 'polish': True}}
+    else:  # pragma: no cover - MpcSettings validates the name
+        raise ValueError(f'unknown QP solver {name!r}')
+    opts['error_on_fail'] = False
+    opts['print_time'] = False
+    for key, value in settings.solver_options.items():
+        if isinstance(value, dict) and isinstance(opts.get(key), dict):
+            opts[key] = {**opts[key], **value}
+        else:
+            opts[key] = value
+    return opts
+
+
+def plan_function(name: str, solver: ca.Function, data_fn: ca.Function, hess: ca.DM,
+                  amat: ca.DM, layout: OcpLayout, params: LineParams,
+                  level_bounds: bool) -> ca.Function:
+    """Function ``(data, x0) -> (flows, levels, slacks, level_multiplier, lam_a)``: one QP.
+
+    ``flows`` are ``u_0..u_{N-1}`` [kg/min] and ``levels`` ``h_1..h_N`` [m], interval by
+    interval (reshape to N x m and N x n); ``slacks`` ``s_1..s_N`` (empty without slacks);
+    ``level_multiplier`` the largest ``|lambda|`` of the level bounds (0 without them), in
+    the scaled cost per metre; ``x0`` the initial guess in the solver's variables.
+    """
+    sigma = params.q_max_kg_min
+    where = _data_slices(params.n_tanks, params.n_flows)
+    data = ca.MX.sym('data', data_fn.size1_in(0))
+    x0 = ca.MX.sym('x0', layout.n_variables)
+    g, lbx, ubx, lba, uba = data_fn(data)
+    sol = solver(h=hess, a=amat, g=g, lbx=lbx, ubx=ubx, lba=lba, uba=uba, x0=x0)
+    x = sol['x']
+    big_n = layout.u.shape[0]
+    u_c = data[where['flow_upper_kg_min']] / 2.0
+    flows = ca.repmat(u_c, big_n, 1) + sigma * x[layout.u.ravel().tolist()]
+    h_c = ca.DM(params.heights_m) / 2.0
+    levels = ca.repmat(h_c, big_n, 1) + x[layout.h.ravel().tolist()]
+    slacks = x[layout.s.ravel().tolist()]
+    multiplier = (ca.mmax(ca.fabs(sol['lam_x'][layout.h.ravel().tolist()])) if level_bounds
+                  else ca.MX(0.0))
+    # lam_a is an output although nothing reads it: CasADi's hpipm interface writes the
+    # dynamics multipliers without checking for a null output and crashes without it.
+    return ca.Function(name, [data, x0], [flows, levels, slacks, multiplier, sol['lam_a']],
+                       ['data', 'x0'], ['flows', 'levels', 'slacks', 'level_multiplier',
+                                        'lam_a'])
+
+
+# --- solving ---------------------------------------------------------------------------------
+
 _HPIPM_STATUS = {0: 'success', 1: 'maximum iterations', 2: 'minimum step length',
                  3: 'NaN in solution', 4: 'inconsistent equality constraints'}
 
 
-class _OcpQp:
-    """One QP of the line in OCP layout, with or without level slacks; built once.
+@dataclass
+class QpSolution:
+    """One solve of a line QP, in the plant's units."""
 
-    Stage dimensions: stage 0 has no state (``h_0`` and ``u_prev`` are data, moved into the
-    gap constant and the gradient), stages 1..N-1 have ``x_k = (h_k, p_k)``, the last stage
-    only ``h_N`` (``p_N`` would carry no cost); stages 0..N-1 have the control
-    ``v_k = (u_k, s_k)``. Variables (scaled and centred): ``h~ = h - h_c``,
-    ``u~ = (u - u_c) / q_max``, ``p~`` like ``u~``.
-    """
+    success: bool
+    """The solver reports success and the plan is finite."""
+    status: str
+    """The solver's return status."""
+    iterations: int
+    """Solver iterations (-1 where the plugin does not report them)."""
+    flows_kg_min: np.ndarray
+    """N x (n+1): ``u_0..u_{N-1}``."""
+    levels_m: np.ndarray
+    """(N+1) x n: ``h_0`` (measured) .. ``h_N``."""
+    slacks_m: Optional[np.ndarray]
+    """N x n: ``s_1..s_N`` (None for the QP without slacks)."""
+    level_multiplier: float
+    """Largest ``|lambda|`` of the level bounds (0 without them), scaled cost per metre."""
+
+
+class LineQp:
+    """One QP of the line in OCP layout, with or without level slacks; built once."""
 
     def __init__(self, params: LineParams, settings: MpcSettings, with_slacks: bool):
+        n, m = params.n_tanks, params.n_flows
         self.params = params
-        self.settings = settings
-        n, m, big_n = params.n_tanks, params.n_flows, settings.horizon_steps
-        ns = n if with_slacks else 0
-        self.n, self.m, self.ns, self.big_n = n, m, ns, big_n
-        self.nxs = [0] + [n + m] * (big_n - 1) + [n]
-        self.nus = [m + ns] * big_n + [0]
-        self.ngs = [2 * ns] * big_n + [0]
-        if big_n == 1:
-            self.nxs = [0, n]
-        self.scale = params.q_max_kg_min
-        sigma = self.scale
-        self.n_variables = sum(self.nxs) + sum(self.nus)
-        self.n_constraints = sum(self.nxs[1:]) + sum(self.ngs)
-        _, self.bd = discrete_model(params, settings.dt_min)
-        bd_scaled = self.bd * sigma
-        q_w, w_w, r_w = settings.weights(n)
-        c = COST_SCALE
-
-        # Index maps: ih[k-1] = h_k (k = 1..N), ip[k-1] = p_k (k = 1..N-1), iu[k] = u_k,
-        # i_s[k] = s_k (k = 0..N-1).
-        ih, ip, iu, i_s = [], [], [], []
-        offset = 0
-        for k in range(big_n + 1):
-            if k >= 1:
-                ih.append(offset + np.arange(n))
-                if self.nxs[k] > n:
-                    ip.append(offset + n + np.arange(m))
-            offset += self.nxs[k]
-            if k < big_n:
-                iu.append(offset + np.arange(m))
-                i_s.append(offset + m + np.arange(ns))
-            offset += self.nus[k]
-        self.ih, self.iu = np.array(ih), np.array(iu)
-        self.ip = np.array(ip).reshape(-1, m)
-        self.i_s = np.array(i_s).reshape(big_n, ns)
-        ih, ip, iu, i_s = self.ih, self.ip, self.iu, self.i_s
-
-        trip: Tuple[List, List, List] = ([], [], [])
-
-        def add(r, cc, v):
-            r = np.asarray(r)
-            trip[0].append(r.reshape(-1))
-            trip[1].append(np.broadcast_to(cc, r.shape).reshape(-1))
-            trip[2].append(np.broadcast_to(v, r.shape).reshape(-1))
-
-        def matrix(rows, cols):
-            r, cc, v = (np.concatenate(a) for a in trip)
-            for a in trip:
-                a.clear()
-            return ca.DM.triplet(r.astype(int).tolist(), cc.astype(int).tolist(),
-                                 ca.DM(v.astype(float)), rows, cols)
-
-        # Hessian of 0.5 w'Hw + g'w (the report's cost, scaled).
-        n_p = ip.shape[0]                                    # = N - 1
-        add(ih, ih, 2 * c * q_w)                             # Q on h_1..h_N
-        add(iu, iu, 2 * c * sigma ** 2 * (w_w + r_w))        # W and R on u_k
-        if n_p:
-            add(ip, ip, 2 * c * sigma ** 2 * r_w)            # R on p_k = u_{k-1}, k >= 1
-            add(iu[1:], ip, -2 * c * sigma ** 2 * r_w)       # cross terms of R
-            add(ip, iu[1:], -2 * c * sigma ** 2 * r_w)
-        if ns:
-            add(i_s, i_s, 2 * c * settings.level_slack_quadratic_weight)
-        self.hess = matrix(self.n_variables, self.n_variables)
-
-        # Rows: gap_k = [h_k + Bd u_k - h_{k+1}; u_k - p_{k+1}], then the stage constraints
-        # [h_k + Bd u_k + s_k; h_k + Bd u_k - s_k] on the levels at the end of interval k.
-        nz = [(i, j, bd_scaled[i, j]) for i in range(n) for j in range(m) if bd_scaled[i, j]]
-        gap_rows, con_rows = [], []
-        row = 0
-        for k in range(big_n):
-            gap_rows.append(row)
-            if k >= 1:
-                add(row + np.arange(n), ih[k - 1], 1.0)
-            for i, j, v in nz:
-                add([row + i], [iu[k, j]], v)
-            add(row + np.arange(n), ih[k], -1.0)
-            if self.nxs[k + 1] > n:
-                add(row + n + np.arange(m), iu[k], 1.0)
-                add(row + n + np.arange(m), ip[k], -1.0)
-            row += self.nxs[k + 1]
-            con_rows.append(row)
-            for sign in ((1.0, -1.0) if ns else ()):
-                if k >= 1:
-                    add(row + np.arange(n), ih[k - 1], 1.0)
-                for i, j, v in nz:
-                    add([row + i], [iu[k, j]], v)
-                add(row + np.arange(n), i_s[k], sign)
-                row += n
-        self.amat = matrix(self.n_constraints, self.n_variables)
-        self.gap = np.array(gap_rows)[:, None] + np.arange(n)[None, :]
-        self.con = np.array(con_rows)[:, None] + np.arange(ns)[None, :]
-
-        self.g_const = np.zeros(self.n_variables)
-        if ns:
-            self.g_const[i_s] = c * settings.level_slack_linear_weight
-        self.c_level = 2 * c * q_w
-        self.c_flow = 2 * c * sigma ** 2 * w_w
-        self.c_move = 2 * c * sigma ** 2 * r_w
-
+        self.with_slacks = with_slacks
+        self.layout = ocp_layout(n, m, settings.horizon_steps, n if with_slacks else 0)
+        #: The hard-bounded QP carries the level bounds as state bounds; the soft QP as its
+        #: general constraints; without soft bounds there are none (the report's problem).
+        self.level_bounds = settings.soft_level_bounds and not with_slacks
+        weights = settings.weights(n)
+        _, bd = discrete_model(params, settings.dt_min)
+        self.hess = hessian(self.layout, settings, weights, params.q_max_kg_min)
+        self.amat = constraint_matrix(self.layout, bd * params.q_max_kg_min)
         self.solver_name = settings.solver_name
-        hopts = settings.solver_options.get('hpipm', {})
-        #: Only osqp (and hpipm when told to warm start) use the initial guess x0; passing
-        #: it to the others would only cost its conversion (~0.15 ms).
+        opts = solver_options(settings, self.layout)
+        #: Only osqp (and hpipm when told to warm start) use the initial guess.
         self.uses_initial_guess = (self.solver_name == 'osqp'
                                    or (self.solver_name == 'hpipm'
-                                       and bool(hopts.get('warm_start', 0))))
-        self.solver = ca.conic('line_mpc_qp' + ('_soft' if ns else ''), self.solver_name,
-                               {'h': self.hess.sparsity(), 'a': self.amat.sparsity()},
-                               self._solver_options())
-        self.level_center = np.asarray(params.heights_m) / 2.0
-        self._data_fn = self._build_data_function(self.level_center)
+                                       and bool(opts['hpipm'].get('warm_start', 0))))
+        suffix = '_soft' if with_slacks else ''
+        start = time.perf_counter()
+        self.solver = ca.conic('line_mpc_qp' + suffix, self.solver_name,
+                               {'h': self.hess.sparsity(), 'a': self.amat.sparsity()}, opts)
+        #: Wall time of CasADi's solver set-up [s], most of the build (its hpipm interface
+        #: assembles the block patterns of all N stages one by one: it grows with N^2).
+        self.solver_setup_s = time.perf_counter() - start
+        data_fn = qp_data_function(self.layout, params, settings, weights, self.level_bounds)
+        self.plan_fn = plan_function('line_mpc_plan' + suffix, self.solver, data_fn,
+                                     self.hess, self.amat, self.layout, params,
+                                     self.level_bounds)
+        self._data_slices = _data_slices(n, m)
+        self._level_center = np.asarray(params.heights_m) / 2.0
+        # Evaluated in place on arrays allocated once (the buffer keeps raw pointers to them:
+        # they must live as long as it and never be reallocated).
+        self._buffer, self._evaluate = self.plan_fn.buffer()
+        self._inputs = [np.zeros(self.plan_fn.nnz_in(i)) for i in range(self.plan_fn.n_in())]
+        self._outputs = [np.zeros(self.plan_fn.nnz_out(i))
+                         for i in range(self.plan_fn.n_out())]
+        for i, array in enumerate(self._inputs):
+            self._buffer.set_arg(i, memoryview(array))
+        for i, array in enumerate(self._outputs):
+            self._buffer.set_res(i, memoryview(array))
 
-    def _solver_options(self) -> Dict:
-        s = self.settings
-        name = self.solver_name
-        tol = s.tolerance
-        structure = {'N': self.big_n, 'nx': self.nxs, 'nu': self.nus, 'ng': self.ngs}
-        if name == 'hpipm':
-            opts = dict(structure)
-            opts['hpipm'] = {'mode': 'speed_abs', 'mu0': 1e-2, 'iter_max': s.iteration_limit,
-                             'res_g_max': tol, 'res_b_max': tol, 'res_d_max': tol,
-                             'res_m_max': tol, 'warm_start': 0}
-        elif name == 'piqp':
-            opts = {'piqp': {'max_iter': s.iteration_limit, 'eps_abs': tol, 'eps_rel': tol,
-                             'verbose': False}}
-        elif name == 'osqp':
-            opts = {'warm_start_primal': True, 'warm_start_dual': False,
-                    'osqp': {'max_iter': 50 * s.iteration_limit, 'eps_abs': tol,
-                             'eps_rel': tol, 'verbose': False, 'polish': True}}
-        else:  # pragma: no cover - MpcSettings validates the name
-            raise ValueError(f'unknown QP solver {name!r}')
-        opts['error_on_fail'] = False
-        opts['print_time'] = False
-        for key, value in s.solver_options.items():
-            if isinstance(value, dict) and isinstance(opts.get(key), dict):
-                opts[key] = {**opts[key], **value}
-            else:
-                opts[key] = value
-        return opts
+    @property
+    def n_variables(self) -> int:
+        return self.layout.n_variables
 
-    def _build_data_function(self, level_center: np.ndarray) -> ca.Function:
-        """Function from the sample's data to the QP's gradient and bounds (SX, built once).
+    def _set_guess(self, data: ProblemData,
+                   guess: Optional[Tuple[np.ndarray, np.ndarray]]) -> None:
+        x0 = self._inputs[1]
+        x0[:] = 0.0
+        if guess is None or not self.uses_initial_guess:
+            return
+        flows, levels = guess
+        lay = self.layout
+        x0[lay.u] = (flows - data.flow_upper_kg_min / 2.0) / self.params.q_max_kg_min
+        x0[lay.p] = x0[lay.u[:-1]]
+        x0[lay.h] = levels[1:] - self._level_center
 
-        Converting numpy arrays to CasADi costs ~45 ns per element, ~0.8 ms for the ~17 000
-        numbers of g, lbx, ubx, lba, uba; evaluating this function from the ~20 numbers of
-        the data costs a few tens of microseconds and hands DMs straight to the solver.
-        Input ``p = [h_0, u_prev, u_max, u_s, h_s, big, level_bounds]``.
-        """
-        n, m, ns = self.n, self.m, self.ns
-        sigma = self.scale
-        p = ca.SX.sym('p', 2 * n + 2 * m + 3)
-        h0, u_prev, u_max = p[:n], p[n:n + m], p[n + m:n + 2 * m]
-        u_s, h_s = p[n + 2 * m], p[n + 2 * m + 1:2 * n + 2 * m + 1]
-        big, level_bounds = p[2 * n + 2 * m + 1], p[2 * n + 2 * m + 2]
-        hc = ca.DM(level_center)
-        heights = ca.DM(self.params.heights_m)
-        uc = u_max / 2.0
-        h0c = h0 - hc                                  # centred initial levels
-        p0 = (u_prev - uc) / sigma                     # scaled, centred previous flows
-        offset = ca.mtimes(ca.DM(self.bd), uc)         # level change per interval at u_c
-
-        def put(vector, idx, values):
-            """vector[idx] = values, idx an (rows x cols) array, values rows x cols or cols."""
-            idx = np.asarray(idx)
-            values = ca.SX(values)
-            if values.shape != idx.shape:
-                values = ca.repmat(ca.reshape(values, 1, idx.shape[1]), idx.shape[0], 1)
-            vector[idx.reshape(-1).tolist()] = ca.vec(values.T)
-
-        def row(v):
-            return ca.reshape(v, 1, v.numel())
-
-        g = ca.SX(ca.DM(self.g_const))
-        put(g, self.ih, row(-ca.DM(self.c_level) * (h_s - hc)))
-        put(g, self.iu, row(-ca.DM(self.c_flow) * ((u_s - uc) / sigma)))
-        put(g, self.iu[:1], row(-ca.DM(self.c_flow) * ((u_s - uc) / sigma)
-                                - ca.DM(self.c_move) * p0))
-        nv, na = self.n_variables, self.n_constraints
-        lbx = -big * ca.SX.ones(nv)
-        ubx = big * ca.SX.ones(nv)
-        put(lbx, self.iu, row(-uc / sigma))
-        put(ubx, self.iu, row(uc / sigma))
-        put(lbx, self.ih, row(level_bounds * (-hc) + (1 - level_bounds) * (-big)))
-        put(ubx, self.ih, row(level_bounds * (heights - hc) + (1 - level_bounds) * big))
-        lba = ca.SX.zeros(na)
-        put(lba, self.gap, row(-offset))
-        put(lba, self.gap[:1], row(-offset - h0c))
-        uba = ca.SX(lba)
-        if ns:
-            put(lbx, self.i_s, ca.SX.zeros(1, ns))
-            put(lba, self.con, row(-hc - offset))
-            put(lba, self.con[:1], row(-hc - offset - h0c))
-            put(uba, self.con, row(big * ca.SX.ones(ns)))
-            put(lba, self.con + n, row(-big * ca.SX.ones(ns)))
-            put(uba, self.con + n, row(heights - hc - offset))
-            put(uba, self.con[:1] + n, row(heights - hc - offset - h0c))
-        return ca.Function('line_mpc_qp_data', [p], [g, lbx, ubx, lba, uba],
-                           ['p'], ['g', 'lbx', 'ubx', 'lba', 'uba'])
-
-    def solve(self, data: ProblemData, big: float, level_bounds: bool,
-              guess: Optional[Tuple[np.ndarray, ...]]):
-        """Solve in original units; returns (ok, status, iters, flows, levels, slacks, lam).
-
-        ``levels`` are h_0..h_N ((N+1) x n); ``lam()`` returns the multipliers of the level
-        bounds of h_1..h_N (N x n, computed on demand: converting them costs ~0.1 ms).
-        """
-        sigma = self.scale
-        level_center = self.level_center
-        uc = data.flow_upper_kg_min / 2.0
-        p = np.concatenate([data.levels_m, data.prev_flows_kg_min, data.flow_upper_kg_min,
-                            [data.flow_setpoint_kg_min], data.level_setpoints_m,
-                            [big, 1.0 if level_bounds else 0.0]])
-        qp_data = self._data_fn(p)
-        args = dict(h=self.hess, a=self.amat, g=qp_data[0], lbx=qp_data[1], ubx=qp_data[2],
-                    lba=qp_data[3], uba=qp_data[4])
-        if guess is not None and self.uses_initial_guess:
-            flows, levels, slacks = guess
-            x0 = np.zeros(self.n_variables)
-            x0[self.iu] = (flows - uc) / sigma
-            x0[self.ip] = x0[self.iu[:-1]]
-            x0[self.ih] = levels[1:] - level_center
-            if self.ns and slacks is not None:
-                x0[self.i_s] = slacks
-            args['x0'] = x0
-        sol = self.solver(**args)
-        stats = self.solver.stats()
-        x = np.asarray(sol['x']).reshape(-1)
-        ok = bool(stats.get('success', False)) and bool(np.all(np.isfinite(x)))
+    def solve(self, data: ProblemData,
+              guess: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> QpSolution:
+        """Solve for one sample; ``guess`` = (flows N x m, levels (N+1) x n) or None."""
+        packed = self._inputs[0]
+        for field_name, where in self._data_slices.items():
+            packed[where] = getattr(data, field_name)
+        self._set_guess(data, guess)
+        self._evaluate()
+        stats = self._buffer.stats()
+        flows_out, levels_out, slacks_out, multiplier, _ = self._outputs
+        big_n, n = self.layout.h.shape
+        flows = flows_out.reshape(big_n, -1).copy()
+        levels = np.vstack([data.levels_m, levels_out.reshape(big_n, n)])
         raw = stats.get('return_status', stats.get('unified_return_status', 'unknown'))
         status = _HPIPM_STATUS.get(raw, str(raw)) if self.solver_name == 'hpipm' else str(raw)
-        iters = stats.get('iter_count', stats.get('iter', -1))
-        iters = int(iters) if iters is not None else -1
-        flows = uc + sigma * x[self.iu]
-        levels = np.vstack([data.levels_m, level_center + x[self.ih]])
-        slacks = x[self.i_s] if self.ns else None
-        lam_dm = sol['lam_x']
-        ih = self.ih
-
-        def lam() -> np.ndarray:
-            return np.asarray(lam_dm).reshape(-1)[ih]
-
-        return ok, status, iters, flows, levels, slacks, lam
+        iterations = stats.get('iter_count', stats.get('iter', -1))
+        return QpSolution(
+            success=bool(stats.get('success', False)) and bool(np.all(np.isfinite(flows))),
+            status=status, iterations=int(iterations) if iterations is not None else -1,
+            flows_kg_min=flows, levels_m=levels,
+            slacks_m=slacks_out.reshape(big_n, n).copy() if self.with_slacks else None,
+            level_multiplier=float(multiplier[0]))
 
 
 class StructuredQpMpc:
@@ -412,20 +540,16 @@ class StructuredQpMpc:
     def __init__(self, params: LineParams, settings: MpcSettings):
         self.params = params
         self.settings = settings
-        if settings.keep_solver_memory:
-            keep_freed_solver_memory()
         self.soft_bounds = settings.soft_level_bounds
         # With soft bounds: the hard-bounded QP first, the slack QP as the exact fallback.
         # Without: the report's problem, no level bounds at all.
-        self.box_qp = _OcpQp(params, settings, with_slacks=False)
-        self.soft_qp = _OcpQp(params, settings, with_slacks=True) if self.soft_bounds else None
+        self.box_qp = LineQp(params, settings, with_slacks=False)
+        self.soft_qp = LineQp(params, settings, with_slacks=True) if self.soft_bounds else None
         self.solver_name = self.box_qp.solver_name
-        self._level_center = np.asarray(params.heights_m) / 2.0
         self._heights = np.asarray(params.heights_m)
         self._weights = settings.weights(params.n_tanks)
-        self._keep_guess = self.box_qp.uses_initial_guess
-        reach = params.q_max_kg_min * settings.horizon_min / min(params.capacities_kg_per_m)
-        self._reach = reach
+        self._multiplier_limit = (EXACTNESS_MARGIN * COST_SCALE
+                                  * settings.level_slack_linear_weight)
         #: Samples whose answer came from the soft (slack) QP, for telemetry and tests.
         self.soft_solves = 0
         self.reset()
@@ -434,59 +558,43 @@ class StructuredQpMpc:
     def n_variables(self) -> int:
         return self.box_qp.n_variables
 
+    @property
+    def solver_setup_s(self) -> float:
+        """Wall time CasADi spent setting up the solvers of both QPs [s]."""
+        return self.box_qp.solver_setup_s + (self.soft_qp.solver_setup_s if self.soft_qp else 0.0)
+
     def reset(self) -> None:
         """Forget the warm start."""
-        self._guess: Optional[Tuple[np.ndarray, ...]] = None
-
-    def _big_bound(self, data: ProblemData) -> float:
-        """A finite stand-in for infinite bounds, far outside any reachable value.
-
-        Interior-point solvers converge badly with huge dummy bounds (CasADi's hpipm default
-        replaces infinity by 1e8: 100 iterations without convergence at the nominal steady
-        state, against 3 with this bound). A level cannot move more than
-        ``q_max T / (rho A)`` within the horizon, so ten times that plus the span of the
-        measured levels is never reached.
-        """
-        span = float(np.max(np.abs(data.levels_m - self._level_center)))
-        return 10.0 * (span + max(self.params.heights_m) + self._reach + 1.0)
-
-    def _near_bounds(self, levels: np.ndarray) -> bool:
-        """Some planned level within 1 mm of a bound (else its multiplier is ~mu/1e-3 ~ 0)."""
-        heights = self._heights
-        planned = levels[1:]
-        return bool(np.any(planned < 1e-3) or np.any(planned > heights - 1e-3))
+        self._guess: Optional[Tuple[np.ndarray, np.ndarray]] = None
 
     def solve(self, data: ProblemData) -> Plan:
         """Solve one sample; on return the warm start is shifted for the next sample."""
-        big = self._big_bound(data)
-        heights = self._heights
+        solution: Optional[QpSolution] = None
         iterations = 0
-        result = None
         note = ''
-        inside = bool(np.all(data.levels_m >= 0.0) and np.all(data.levels_m <= heights))
+        inside = bool(np.all(data.levels_m >= 0.0) and np.all(data.levels_m <= self._heights))
         if not self.soft_bounds or inside:
-            result = self.box_qp.solve(data, big, self.soft_bounds, self._guess)
-            iterations += result[2]
-            if self.soft_bounds and result[0] and self._near_bounds(result[4]):
-                limit = EXACTNESS_MARGIN * COST_SCALE * self.settings.level_slack_linear_weight
-                if float(np.max(np.abs(result[6]()))) > limit:
-                    note = ' (level-bound multiplier above the penalty: soft QP)'
-                    result = None
+            solution = self.box_qp.solve(data, self._guess)
+            iterations += solution.iterations
+            if (self.soft_bounds and solution.success
+                    and solution.level_multiplier > self._multiplier_limit):
+                note = ' (level-bound multiplier above the penalty: soft QP)'
+                solution = None
         else:
             note = ' (measured level out of range: soft QP)'
-        if result is None:
-            result = self.soft_qp.solve(data, big, False, self._guess)
-            iterations += result[2]
+        if solution is None:
+            solution = self.soft_qp.solve(data, self._guess)
+            iterations += solution.iterations
             self.soft_solves += 1
-        ok, status, _, flows, levels, slacks, _ = result
+        slacks = solution.slacks_m
         if self.soft_bounds and slacks is None:
             slacks = np.zeros((self.settings.horizon_steps, self.params.n_tanks))
-        if not self._keep_guess:
-            pass                     # no solver of ours uses it: skip the bookkeeping
-        elif ok:
-            self._guess = (shift(flows), shift(levels), None)
-        elif self._guess is not None:
-            self._guess = tuple(None if a is None else shift(a) for a in self._guess)
-        cost = plan_cost(self.settings, self.params, data, flows, levels, slacks,
-                         self._weights)
-        return Plan(ok, status + note, iterations, cost, flows, levels, slacks)
+        if self.box_qp.uses_initial_guess:
+            if solution.success:
+                self._guess = (shift(solution.flows_kg_min), shift(solution.levels_m))
+            elif self._guess is not None:
+                self._guess = (shift(self._guess[0]), shift(self._guess[1]))
+        cost = plan_cost(self.settings, self.params, data, solution.flows_kg_min,
+                         solution.levels_m, slacks, self._weights)
+        return Plan(solution.success, solution.status + note, iterations, cost,
+                    solution.flows_kg_min, solution.levels_m, slacks)

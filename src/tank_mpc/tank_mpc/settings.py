@@ -76,11 +76,9 @@ class MpcSettings:
     """Number of Gauss-Radau collocation points per element (report: 3; 'ipopt' only)."""
 
     tolerance: float = 1e-8
-    """Convergence tolerance passed to the solver (IPOPT ``tol``; the QP residual limits)."""
-
-    keep_solver_memory: bool = True
-    """'qp' only: tune glibc (mallopt) so that the solver's per-call workspace stays in the
-    process; saves ~2 ms of page faults per solve (tank_mpc.qp.keep_freed_solver_memory)."""
+    """Convergence tolerance passed to the solver: IPOPT's ``tol``; the QP solvers' residual
+    limits (piqp and osqp ``eps_abs``, ``eps_rel``; hpipm's ``res_*_max`` except ``res_m_max``,
+    the limit its default mode stops on: tank_mpc.qp.HPIPM_OPTIONS)."""
 
     solver_options: Dict[str, Any] = field(default_factory=dict)
     """Extra options merged into the solver's options (CasADi plugin dictionary)."""
