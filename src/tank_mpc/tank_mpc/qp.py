@@ -434,7 +434,7 @@ class QpSolution:
     """One solve of a line QP, in the plant's units."""
 
     success: bool
-    """The solver reports success and the plan is finite."""
+    """The evaluation returned 0, the solver reports success and the plan is finite."""
     status: str
     """The solver's return status."""
     iterations: int
@@ -526,8 +526,10 @@ class LineQp:
         raw = stats.get('return_status', stats.get('unified_return_status', 'unknown'))
         status = _HPIPM_STATUS.get(raw, str(raw)) if self.solver_name == 'hpipm' else str(raw)
         iterations = stats.get('iter_count', stats.get('iter', -1))
+        success = (self._buffer.ret() == 0 and bool(stats.get('success', False))
+                   and bool(np.all(np.isfinite(flows))))
         return QpSolution(
-            success=bool(stats.get('success', False)) and bool(np.all(np.isfinite(flows))),
+            success=success,
             status=status, iterations=int(iterations) if iterations is not None else -1,
             flows_kg_min=flows, levels_m=levels,
             slacks_m=slacks_out.reshape(big_n, n).copy() if self.with_slacks else None,
