@@ -35,19 +35,23 @@ the sample's data by :func:`qp_data_function`.
 
 What the solver sees, and why
 -----------------------------
+Iteration counts below are means per sample on the q3 plug closed loop (3 tanks, 720
+samples; timings: docs/mpc_benchmark.md).
+
 * Scaled, centred variables ``u~ = (u - u_max/2) / q_max``, ``p~`` likewise,
-  ``h~ = h - h_max/2``, and the cost times ``COST_SCALE``. hpipm starts at ``x = 0``; centred,
-  that is the middle of the box, and it needs about half the iterations it needs from the
-  corner ``u = 0, h = 0``.
-* Every variable is bounded: CasADi's interface declares all of them as box constraints and
-  replaces an infinite bound by 1e8, from which hpipm does not converge at the nominal point.
-  Bounds without meaning (``p``, and the levels without level bounds) get a finite bound that
-  no value can reach within the horizon (:func:`qp_data_function`).
-* ``h_0`` is data, not a variable pinned by ``lbx = ubx``: a pinned ``x_0`` costs iterations.
-* No initial guess for hpipm: its warm start takes the primal point only and pushes it 0.1
-  (scaled) away from every bound it is close to, which in this QP needs more iterations than
-  the centred cold start (measured: docs/mpc_benchmark.md). osqp, or hpipm told to warm start
-  through ``solver_options``, gets the previous plan shifted by one sample.
+  ``h~ = h - h_max/2``, and the cost times ``COST_SCALE``. hpipm starts at ``x = 0``, which
+  centred is the middle of the box: 3.9 iterations, against 37 from the corner
+  ``u = 0, h = 0`` of the uncentred variables.
+* Bounds without meaning (``p``, the levels without level bounds, one side of the soft rows)
+  are infinite; CasADi's interface declares every variable as bounded and passes them on as
+  1e8. A finite bound just out of reach, tried instead, saved nothing (3.9 iterations either
+  way) and kept the closed loop further from IPOPT's (0.27 against 0.04 kg/min).
+* ``h_0`` is data, not a variable pinned by ``lbx = ubx`` (a box of width zero, which an
+  interior point can only approach).
+* No initial guess for hpipm: its warm start takes the primal point only and moves it 0.1
+  (scaled) into the interior wherever it is closer to a bound, so the shifted previous plan
+  needs 4.8 iterations against 3.9 from the centred cold start. osqp, or hpipm told to warm
+  start through ``solver_options``, gets the previous plan shifted by one sample.
 * One CasADi Function per QP maps the sample's data (the 2n+2m+1 numbers of ProblemData) to
   the plan (:func:`plan_function`) and is evaluated through a FunctionBuffer on numpy arrays
   allocated once: no conversion of the ~4000-number vectors of the QP per sample.
@@ -73,11 +77,12 @@ QP, whose slacks are extra controls (``nu = 2n+1``) and whose bounds are general
 problem's (tests/test_mpc_soft_bounds.py compares both paths with the slack NLP), and the QP
 is always feasible.
 
-Solver choice: hpipm (Riccati recursion over the stages, so its cost grows linearly with N)
-in its ``speed_abs`` mode, ``mu0 = 1e-2``. The measurements behind it, and those of piqp,
-osqp and IPOPT on the same closed loop, are in docs/mpc_benchmark.md
-(``scripts/bench_mpc.py --write-doc``); fatrop's conic plugin aborts on this QP and the dense
-solvers (daqp, qpOASES) are hopeless at ~4000 variables, so QP_SOLVERS leaves them out.
+Solver choice: hpipm (Riccati recursion over the stages, so its cost per iteration grows
+linearly with N) in its ``speed_abs`` mode, ``mu0 = 1e-2`` (HPIPM_OPTIONS). The solve times of
+hpipm, piqp, osqp and IPOPT on the same closed loop, measured side by side, and the build
+times are in docs/mpc_benchmark.md (``scripts/bench_mpc.py --write-doc``). fatrop's conic
+plugin aborts on this QP and the dense solvers (daqp, qpOASES) do not finish in useful time
+at ~4000 variables, so QP_SOLVERS leaves them out.
 """
 from __future__ import annotations
 
@@ -102,8 +107,8 @@ EXACTNESS_MARGIN = 0.9
 #: hpipm's options besides the limits taken from the settings (tolerance, iterations);
 #: ``settings.solver_options['hpipm']`` overrides them. ``speed_abs`` computes no residuals
 #: and stops when the mean complementarity falls below ``res_m_max`` (= tolerance, in the
-#: scaled cost). Chosen by iteration counts on the q3 plug closed loop (mean per sample):
-#: mu0 = 1e-2: 3.9; 3e-3: 4.2; 3e-2: 4.7; modes speed 8.9, balance 5.9 (both check residuals).
+#: scaled cost). Chosen by iterations per sample (mean, q3 plug closed loop, module docstring):
+#: mu0 = 1e-2: 3.9; 3e-3: 4.2; 3e-2: 4.7; modes speed 7.8, balance 5.9 (both check residuals).
 HPIPM_OPTIONS = {'mode': 'speed_abs', 'mu0': 1e-2, 'warm_start': 0}
 
 _M_TRIM_THRESHOLD = -1
@@ -303,9 +308,7 @@ def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSetting
     * level rows ``= -o`` (``-o - h~_0`` for k = 0), move rows ``= 0``; soft rows
       ``>= -h_c - o`` and ``<= h_max - h_c - o`` (``- h~_0`` for k = 0).
 
-    Bounds without meaning are ``\pm b``, ``b = 10 (\max|h~_0| + \max h_max + r + 1)`` with
-    ``r = q_max T / \min(\rho A)``, ten times what any level can move within the horizon: a
-    finite bound that is never reached (see the module docstring for why not infinity).
+    All other bounds are infinite (CasADi's hpipm interface passes them on as 1e8).
     """
     n, m = params.n_tanks, params.n_flows
     sigma = params.q_max_kg_min
@@ -314,7 +317,6 @@ def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSetting
     _, bd = discrete_model(params, settings.dt_min)
     heights = ca.DM(params.heights_m)
     h_c = heights / 2.0
-    reach = params.q_max_kg_min * settings.horizon_min / min(params.capacities_kg_per_m)
 
     where = _data_slices(n, m)
     data = ca.SX.sym('data', where['level_setpoints_m'].stop)
@@ -325,7 +327,6 @@ def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSetting
     h0_c = h0 - h_c
     p0 = (u_prev - u_c) / sigma
     offset = ca.mtimes(ca.DM(bd), u_c)
-    big = 10.0 * (ca.mmax(ca.fabs(h0_c)) + float(max(params.heights_m)) + reach + 1.0)
 
     nv, na = layout.n_variables, layout.n_constraints
     g = ca.SX.zeros(nv)
@@ -334,7 +335,7 @@ def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSetting
     _put(g, layout.u[:1], -2 * c * sigma * w_w * (u_s - u_c) - 2 * c * sigma ** 2 * r_w * p0)
     _put(g, layout.s, c * settings.level_slack_linear_weight * ca.DM.ones(layout.s.shape[1]))
 
-    lbx, ubx = -big * ca.SX.ones(nv), big * ca.SX.ones(nv)
+    lbx, ubx = -ca.inf * ca.SX.ones(nv), ca.inf * ca.SX.ones(nv)
     _put(lbx, layout.u, -u_c / sigma)
     _put(ubx, layout.u, u_c / sigma)
     if level_bounds:
@@ -351,8 +352,8 @@ def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSetting
         lower, upper = layout.soft_rows, layout.soft_rows + ns
         _put(lba, lower, -h_c - offset)
         _put(lba, lower[:1], -h_c - offset - h0_c)
-        _put(uba, lower, big * ca.DM.ones(ns))
-        _put(lba, upper, -big * ca.DM.ones(ns))
+        _put(uba, lower, ca.inf * ca.DM.ones(ns))
+        _put(lba, upper, -ca.inf * ca.DM.ones(ns))
         _put(uba, upper, heights - h_c - offset)
         _put(uba, upper[:1], heights - h_c - offset - h0_c)
     return ca.Function('line_mpc_qp_data', [data], [g, lbx, ubx, lba, uba],
