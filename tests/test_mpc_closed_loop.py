@@ -46,24 +46,34 @@ def params():
 
 
 @pytest.fixture(scope='module')
+def ipopt_mpc(params):
+    """IPOPT on the report's formulation, built once; each user resets it first.
+
+    A reset controller is what a fresh build gives: no warm start, no plan, no failure count.
+    """
+    return LineMpc(params, MpcSettings(formulation='ipopt', time_budget_s=30.0))
+
+
+@pytest.fixture(scope='module')
 def qp_runs(params):
     """The QP (default settings) on the full 120 min of each case."""
     runs = {}
+    mpc = LineMpc(params, MpcSettings(formulation='qp'))
     for name, (flow, value) in CASES.items():
-        mpc = LineMpc(params, MpcSettings(formulation='qp'))
+        mpc.reset()
         runs[name] = run_mpc(mpc, FULL_RUN_MIN, changes=[(flow, value, PLUG_T_MIN)])
     return runs
 
 
 @pytest.fixture(scope='module')
-def ipopt_runs(params):
+def ipopt_runs(params, ipopt_mpc):
     """IPOPT from the plug sample on (SHORTENED), nominal state, plug in place."""
     runs = {}
     for name, (flow, value) in CASES.items():
-        mpc = LineMpc(params, MpcSettings(formulation='ipopt', time_budget_s=30.0))
         maxima = params.default_flow_maxima()
         maxima[flow] = value
-        runs[name] = run_mpc(mpc, SHORTENED_WINDOW_MIN, flow_maxima_kg_min=maxima,
+        ipopt_mpc.reset()
+        runs[name] = run_mpc(ipopt_mpc, SHORTENED_WINDOW_MIN, flow_maxima_kg_min=maxima,
                              t0_min=PLUG_T_MIN)
     return runs
 
@@ -84,9 +94,9 @@ def test_qp_holds_the_nominal_state_before_the_plug(qp_runs):
         assert all(r.success for r in run.results), f'{name}: a QP solve failed'
 
 
-def test_ipopt_holds_the_nominal_state(params):
-    mpc = LineMpc(params, MpcSettings(formulation='ipopt'))
-    result = mpc.step([4.0] * 3, [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
+def test_ipopt_holds_the_nominal_state(ipopt_mpc):
+    ipopt_mpc.reset()
+    result = ipopt_mpc.step([4.0] * 3, [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
     assert result.success, result.status
     assert_allclose(result.flows_kg_min, 4500.0, rtol=0, atol=1e-3,
                     err_msg='IPOPT moves the flows at the nominal steady state')

@@ -35,17 +35,36 @@ def params():
     return LineParams()
 
 
+@pytest.fixture(scope='module')
+def line_mpc(params):
+    """The MPC of a formulation and slack weight, built once and reset before each use.
+
+    Building takes a second or two; a reset controller (no warm start, no plan, no failure
+    count) is the controller a fresh build gives.
+    """
+    built = {}
+
+    def get(formulation, rho1):
+        if (formulation, rho1) not in built:
+            built[formulation, rho1] = LineMpc(params, MpcSettings(
+                formulation=formulation, level_slack_linear_weight=rho1, time_budget_s=30.0))
+        built[formulation, rho1].reset()
+        return built[formulation, rho1]
+    return get
+
+
 @pytest.mark.parametrize('name, levels, maxima, setpoints, rho1, path, limit', CASES,
                          ids=[c[0] for c in CASES])
-def test_qp_equals_the_slack_nlp(params, name, levels, maxima, setpoints, rho1, path, limit):
+def test_qp_equals_the_slack_nlp(line_mpc, name, levels, maxima, setpoints, rho1, path,
+                                 limit):
     results = {}
     for formulation in ('qp', 'ipopt'):
-        settings = MpcSettings(formulation=formulation, level_slack_linear_weight=rho1,
-                               time_budget_s=30.0)
-        mpc = LineMpc(params, settings)
+        mpc = line_mpc(formulation, rho1)
+        if formulation == 'qp':
+            soft_before = mpc.formulation.soft_solves
         results[formulation] = mpc.step(levels, [4500.0] * 4, maxima, 4500.0, setpoints)
         if formulation == 'qp':
-            soft_solves = mpc.formulation.soft_solves
+            soft_solves = mpc.formulation.soft_solves - soft_before
     qp, nlp = results['qp'], results['ipopt']
     assert qp.success and nlp.success, (qp.status, nlp.status)
     assert soft_solves == (1 if path == 'soft' else 0), f'{name}: QP path {qp.status!r}'

@@ -30,11 +30,29 @@ CASES = [
 ]
 
 
+@pytest.fixture(scope='module')
+def line_mpc():
+    """A QP MPC (default settings) per line size, built once and reset before each run.
+
+    Building the structured QP takes seconds; a reset controller (no warm start, no plan, no
+    failure count) is the controller a fresh build gives.
+    """
+    built = {}
+
+    def get(n_tanks):
+        if n_tanks not in built:
+            built[n_tanks] = LineMpc(LineParams(n_tanks=n_tanks), MpcSettings())
+        built[n_tanks].reset()
+        return built[n_tanks]
+    return get
+
+
 @pytest.mark.parametrize('name, n_tanks, changes, tpm, capacity', CASES,
                          ids=[c[0] for c in CASES])
-def test_steady_state_runs_at_the_bottleneck_capacity(name, n_tanks, changes, tpm, capacity):
-    params = LineParams(n_tanks=n_tanks)
-    mpc = LineMpc(params, MpcSettings())
+def test_steady_state_runs_at_the_bottleneck_capacity(line_mpc, name, n_tanks, changes, tpm,
+                                                      capacity):
+    mpc = line_mpc(n_tanks)
+    params = mpc.params
     run = run_mpc(mpc, RUN_MIN, changes=changes, tpm_setpoint_kg_min=tpm)
     assert all(r.success for r in run.results), f'{name}: a solve failed'
     assert run.overflow_kg == 0.0, f'{name}: a tank overflowed'
@@ -51,12 +69,10 @@ def test_steady_state_runs_at_the_bottleneck_capacity(name, n_tanks, changes, tp
                     rtol=1e-9, atol=1e-6, err_msg=f'{name}: mass balance')
 
 
-def test_tpm_setpoint_is_soft_a_drained_line_is_refilled_through_q0():
+def test_tpm_setpoint_is_soft_a_drained_line_is_refilled_through_q0(line_mpc):
     # Not a report case: levels 0.5 m below setpoint, no plug. The TPM setpoint bounds
     # nothing (q0 is bounded by its maximum only), so the MPC refills with q0 above it.
-    params = LineParams()
-    mpc = LineMpc(params, MpcSettings())
-    run = run_mpc(mpc, 120.0, levels_m=[3.5] * 3)
+    run = run_mpc(line_mpc(3), 120.0, levels_m=[3.5] * 3)
     assert run.flows_kg_min[:, 0].max() > 4500.0 + 100.0
     assert run.flows_kg_min[:, -1].min() < 4500.0 - 100.0
     assert_allclose(run.final_levels_m, 4.0, rtol=0, atol=5e-3,

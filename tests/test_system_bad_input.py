@@ -1,9 +1,19 @@
-"""Bad input on every subscribed topic is logged as a clear error and ignored.
+"""Bad input on every subscribed topic is reported as an error and ignored.
 
-For each case a lockstep run is started and the test publishes the bad message on the
-topic (with the topic's own QoS) again and again until the run ends. The run must complete,
-the receiving node must log the reason, and the record must equal the in-process
-simulation of the same run bit for bit: the bad input changed no state.
+Every case is injected into one short lockstep run (each case on its own publisher, with the
+topic's own QoS). Once the run is stepping (the test follows /clock), each bad message is
+published again and again, stamped with the current sample where the message carries a
+stamp (so that, if a node took it, it would act on it at once), until the receiving node has
+reported the refusal on /rosout; then the run goes on to its end. Per case (one test id):
+
+* the codec refuses the message for the case's reason (its key phrase);
+* the receiving node reported that reason on /rosout while the run was going: level ERROR,
+  the node's name, and the codec's reason for that very message (contract text);
+* the run completed, and its record equals the in-process simulation of the same run bit
+  for bit: no bad input changed any state.
+
+A case that a node took instead of refusing fails: no ERROR with its reason, and a record
+that differs from the clean one wherever the message would have changed a sample.
 """
 import math
 import os
@@ -13,19 +23,46 @@ import time
 
 import pytest
 import rclpy
+from rcl_interfaces.msg import Log
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from ros2_lite.api.domain import unique_domain_id
 from system_helpers import assert_records_equal, env, read_record, run_script, SCRIPTS
-from tank_msgs_py import contract
+from tank_msgs_py import codec, contract
 from tank_msgs_py.ros_qos import topic_qos
+from tank_plant.model import LineParams
 
 NAN, INF = math.nan, math.inf
-ARGS = ['--structure', 'src_tracking', '--scenario', 'q3_plug', '--duration', 120, '--no-plot']
+DT_S = 10.0
+#: Simulated minutes: the q3 plug at 10 min happens in the run, and every refusal normally
+#: arrives within the first few samples after the run starts stepping.
+DURATION_MIN = 30
+ARGS = ['--structure', 'src_tracking', '--scenario', 'q3_plug', '--duration', DURATION_MIN,
+        '--no-plot']
+WALL_LIMIT_S = 180.0
+LIMITS = codec.LineLimits.of(LineParams())
 
-# (case id, topic, type, data, node whose log says why, expected words)
+#: How a receiving node checks a message of each topic (the codec function it applies).
+CHECKS = {
+    contract.FLOW_SETPOINTS: codec.unpack_setpoints,
+    contract.CONDITIONS: codec.unpack_conditions,
+    contract.LEVELS: codec.unpack_levels,
+    contract.APPLIED_FLOWS: codec.unpack_flows,
+    contract.tank_topic(2): lambda data, limits: codec.unpack_demand(data, limits, 2),
+    contract.CMD_STRUCTURE: lambda data, limits: codec.parse_structure(data),
+    contract.CMD_FLOW_MAX: codec.parse_cmd_flow_max,
+    contract.CMD_TPM_SETPOINT: codec.parse_cmd_tpm_setpoint,
+    contract.CMD_LEVEL_SETPOINT: codec.parse_cmd_level_setpoint,
+}
+#: Topics whose first element is the sample stamp [s].
+STAMPED = {contract.FLOW_SETPOINTS, contract.CONDITIONS, contract.LEVELS,
+           contract.APPLIED_FLOWS, contract.tank_topic(2)}
+
+# (case id, topic, type, data, node that must refuse it, key phrase of the reason)
 CASES = [
     ('setpoint_nan', contract.FLOW_SETPOINTS, Float64MultiArray, [0.0, 0, NAN, 4500.0],
      'plant', 'not a finite number'),
@@ -69,6 +106,81 @@ CASES = [
     ('cmd_level_high', contract.CMD_LEVEL_SETPOINT, Float64MultiArray, [2.0, 50.0],
      'supervisor', 'outside 0..8.0 m'),
 ]
+IDS = [c[0] for c in CASES]
+
+#: /rosout as rcl offers it (rcl_qos_profile_rosout_default): a late subscriber still gets
+#: what was logged before it matched.
+ROSOUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def codec_reason(topic, data):
+    """The reason the codec gives for ``data`` on ``topic`` (what the node must report)."""
+    with pytest.raises(codec.InvalidMessage) as refused:
+        CHECKS[topic](data, LIMITS)
+    return str(refused.value)
+
+
+def make_message(msg_type, data, t_s=None):
+    msg = msg_type()
+    if msg_type is Float64MultiArray:
+        values = [float(x) for x in data]
+        if t_s is not None:
+            values[0] = t_s
+        msg.data = values
+    else:
+        msg.data = data
+    return msg
+
+
+class Injector:
+    """Publishes every case until its node refused it during the run; follows /rosout."""
+
+    def __init__(self, context):
+        self.node = rclpy.create_node('bad_input_injector', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.publishers = {case: self.node.create_publisher(msg_type, topic, topic_qos(topic))
+                           for case, topic, msg_type, *_ in CASES}
+        self.reasons = {case: codec_reason(topic, data) for case, topic, _t, data, *_ in CASES}
+        self.sent = dict.fromkeys(IDS, 0)
+        self.refusals = {}      # case -> the /rosout Log that reported it
+        self.refused_at_s = {}  # case -> the newest /clock sample when the report came
+        self.errors = []        # every ERROR on /rosout, for the failure messages
+        self.t_s = None         # newest sample on /clock
+        self.node.create_subscription(Clock, contract.CLOCK_TOPIC, self.on_clock,
+                                      topic_qos(contract.CLOCK_TOPIC))
+        self.node.create_subscription(Log, '/rosout', self.on_log, ROSOUT_QOS)
+
+    def on_clock(self, msg):
+        self.t_s = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    def on_log(self, log):
+        if log.level < Log.ERROR:
+            return
+        self.errors.append(log)
+        for case, _topic, _type, _data, node_name, _words in CASES:
+            if (case not in self.refusals and log.level == Log.ERROR
+                    and log.name == node_name and self.reasons[case] in log.msg):
+                self.refusals[case] = log
+                self.refused_at_s[case] = self.t_s
+
+    def publish_pending(self):
+        """Once the run has stepped, publish each case not yet refused (stamped now)."""
+        if not self.t_s:
+            return
+        for case, topic, msg_type, data, _node, _words in CASES:
+            publisher = self.publishers[case]
+            if case in self.refusals or publisher.get_subscription_count() == 0:
+                continue
+            publisher.publish(make_message(msg_type, data,
+                                           self.t_s if topic in STAMPED else None))
+            self.sent[case] += 1
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
 
 
 @pytest.fixture(scope='module')
@@ -79,58 +191,65 @@ def clean_run(tmp_path_factory):
 
 
 @pytest.fixture(scope='module')
-def ros_context():
+def injected_run(tmp_path_factory):
+    """One run with every case injected: its exit status, output, record and /rosout."""
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     context = Context()
     rclpy.init(context=context, domain_id=unique_domain_id())
+    tmp = tmp_path_factory.mktemp('injected')
+    out, console = tmp / 'run', tmp / 'run_system.out'
+    injector = Injector(context)
+    proc = None
     try:
-        yield context
-    finally:
-        rclpy.try_shutdown(context=context)
-
-
-def make_message(msg_type, data):
-    msg = msg_type()
-    msg.data = data if msg_type is not Float64MultiArray else [float(x) for x in data]
-    return msg
-
-
-@pytest.mark.parametrize('case,topic,msg_type,data,node_log,words', CASES,
-                         ids=[c[0] for c in CASES])
-def test_bad_input_is_logged_and_ignored(tmp_path, clean_run, ros_context, case, topic,
-                                         msg_type, data, node_log, words):
-    node = rclpy.create_node(f'inject_{case}', context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    publisher = node.create_publisher(msg_type, topic, topic_qos(topic))
-    out = tmp_path / 'run'
-    console = tmp_path / 'run_system.out'
-    with open(console, 'w') as sink:
-        proc = subprocess.Popen(
-            [sys.executable, str(SCRIPTS / 'run_system.py'), *map(str, ARGS), '--out',
-             str(out), '--domain-id', str(unique_domain_id())],
-            env=env(), stdout=sink, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + 120
-        sent = 0
+        with open(console, 'w') as sink:
+            proc = subprocess.Popen(
+                [sys.executable, str(SCRIPTS / 'run_system.py'), *map(str, ARGS), '--out',
+                 str(out), '--domain-id', str(unique_domain_id())],
+                env=env(), stdout=sink, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + WALL_LIMIT_S
         while proc.poll() is None and time.monotonic() < deadline:
-            if publisher.get_subscription_count() > 0:
-                publisher.publish(make_message(msg_type, data))
-                sent += 1
-            # About 20 messages a second: enough to land many times in a run, not a flood.
-            executor.spin_once(timeout_sec=0.05)
+            injector.publish_pending()
+            injector.executor.spin_once(timeout_sec=0.01)
         proc.wait(timeout=60)
-        output = console.read_text()
+        # Refusals still on their way to us.
+        deadline = time.monotonic() + 2.0
+        while len(injector.refusals) < len(CASES) and time.monotonic() < deadline:
+            injector.executor.spin_once(timeout_sec=0.05)
     finally:
-        if proc.poll() is None:
+        if proc is not None and proc.poll() is None:
             proc.terminate()
             proc.wait(timeout=30)
-        executor.shutdown()
-        node.destroy_node()
-    assert proc.returncode == 0, f'run failed with bad input on {topic}:\n{output}'
-    assert sent > 0, f'no subscriber of {topic} was ever matched'
-    log = (out / 'logs' / f'src_tracking_{node_log}.log').read_text()
-    assert 'ignored' in log and words in log, (
-        f'{node_log} did not log the reason "{words}" for {case}:\n{log[-2000:]}')
-    assert_records_equal(read_record(out / 'timeseries.csv'), clean_run, atol=0.0,
-                         what=f'run with {case} injected')
+        injector.close()
+        rclpy.try_shutdown(context=context)
+    record = read_record(out / 'timeseries.csv') if proc.returncode == 0 else None
+    return dict(returncode=proc.returncode, output=console.read_text(), record=record,
+                injector=injector)
+
+
+@pytest.mark.parametrize('case', IDS)
+def test_codec_refuses_the_case_for_its_reason(case):
+    _case, topic, _type, data, _node, words = CASES[IDS.index(case)]
+    assert words in codec_reason(topic, data), f'{case}: {codec_reason(topic, data)}'
+
+
+@pytest.mark.parametrize('case', IDS)
+def test_bad_input_is_reported_and_ignored(case, injected_run, clean_run):
+    _case, topic, _type, _data, node_name, _words = CASES[IDS.index(case)]
+    injector = injected_run['injector']
+    assert injected_run['returncode'] == 0, (
+        f'run failed with bad input injected:\n{injected_run["output"]}')
+    assert injector.sent[case] > 0, f'no subscriber of {topic} was ever matched'
+    reason = injector.reasons[case]
+    refusal = injector.refusals.get(case)
+    seen = '\n'.join(f'  {log.name}: {log.msg}' for log in injector.errors[-20:])
+    assert refusal is not None, (
+        f'{node_name} reported no ERROR "{reason}" on /rosout during the run for {case} '
+        f'(sent {injector.sent[case]}); last errors:\n{seen}')
+    # Published only once /clock had passed sample 0; reported before the run's last sample.
+    t_s = injector.refused_at_s[case]
+    assert 0.0 < t_s < DURATION_MIN * 60.0, f'{case} reported at t = {t_s} s, not during the run'
+    # One run holds every case: name those not reported, the likely cause of a difference.
+    unreported = sorted(set(IDS) - set(injector.refusals)) or 'none'
+    assert_records_equal(injected_run['record'], clean_run, atol=0.0,
+                         what=f'run with {case} and every other case injected (cases not '
+                              f'reported: {unreported})')

@@ -4,7 +4,6 @@ Truth: the run's own record (what run_system.py received live) and an independen
 the bag (rosbags' AnyReader); the bag's metadata against the fields real rosbag2 writes.
 """
 import json
-import re
 import subprocess
 import sys
 
@@ -16,14 +15,16 @@ from rosbags.highlevel import AnyReader
 from system_helpers import env, LevelsWatcher, read_record, run_script, SCRIPTS
 from tank_msgs_py import contract
 
-DURATION_MIN = 60
+#: The q1 plug at 10 min moves src_bias's TPM 5 min later: every metric has something to say.
+DURATION_MIN = 20
 STEPS = DURATION_MIN * 6
+DT_S = 10.0
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_lockstep_bag_has_every_sample_and_analyses_to_the_same_metrics(tmp_path, storage):
     bag = tmp_path / 'bag'
-    run_script('run_system.py', '--structure', 'src_bias', '--scenario', 'q3_plug',
+    run_script('run_system.py', '--structure', 'src_bias', '--scenario', 'q1_plug',
                '--duration', DURATION_MIN, '--out', tmp_path / 'run', '--record', bag,
                '--storage', storage, '--no-plot')
     with AnyReader([bag]) as reader:
@@ -49,6 +50,7 @@ def test_lockstep_bag_has_every_sample_and_analyses_to_the_same_metrics(tmp_path
 
     run_script('analyze_bag.py', bag, '--out', tmp_path / 'analysis', '--no-plot')
     live = json.loads((tmp_path / 'run' / 'metrics.json').read_text())['src_bias']
+    assert live['tpm_response_min'] is not None and live['throughput_loss_kg'] > 0.0, live
     from_bag = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())['src_bias']
     for key, value in live.items():
         # The bag knows its directory, not the scenario's name; faults and stale setpoints
@@ -74,9 +76,11 @@ def test_plug_from_ros2_topic_pub_shows_in_bag_and_plot(tmp_path):
             env=env(), stdout=sink, stderr=subprocess.STDOUT)
     ros2 = str(SCRIPTS.parent / '.venv' / 'bin' / 'ros2')
     watcher = LevelsWatcher()
+    published_after_s = 60.0
     try:
         # Publish during the run: after 60 s of simulated time.
-        assert watcher.wait_until(60.0, timeout_s=60, proc=system), console.read_text()
+        assert watcher.wait_until(published_after_s, timeout_s=60, proc=system), \
+            console.read_text()
         pub = subprocess.run(
             [ros2, 'topic', 'pub', '--once', '-w', '2', '--max-wait-time-secs', '20',
              contract.CMD_FLOW_MAX,
@@ -90,11 +94,14 @@ def test_plug_from_ros2_topic_pub_shows_in_bag_and_plot(tmp_path):
         if system.poll() is None:
             system.terminate()
             system.wait(timeout=30)
-    log = (tmp_path / 'run' / 'logs' / 'src_tracking_supervisor.log').read_text()
-    t_applied = float(re.search(r'applied 1 command\(s\) at t = ([\d.]+) s', log).group(1))
     run_script('analyze_bag.py', bag, '--out', tmp_path / 'analysis')
     record = read_record(tmp_path / 'analysis' / 'timeseries.csv')
-    k = round(t_applied / 10.0)
-    assert record.flow_maxima[k - 1][2] == 9000.0 and record.flow_maxima[k][2] == 2500.0
+    # From the bag alone: q2's maximum changed once, to the plug, after it was published.
+    q2_max = [row[2] for row in record.flow_maxima]
+    changes = [k for k in range(1, len(record)) if q2_max[k] != q2_max[k - 1]]
+    assert len(changes) == 1, f'q2 maximum changed at samples {changes}: {q2_max}'
+    k = changes[0]
+    assert (q2_max[k - 1], q2_max[k]) == (9000.0, 2500.0), q2_max
+    assert k * DT_S > published_after_s, f'plug in force at t = {k * DT_S} s, before it was sent'
     assert all(row[2] <= 2500.0 for row in record.flows[k:])
     assert (tmp_path / 'analysis' / 'plot.png').stat().st_size > 10_000

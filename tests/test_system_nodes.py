@@ -1,10 +1,17 @@
 """Node-level behaviour: refused parameters, and lockstep never hanging silently.
 
 Every process is started as `ros2 run` would start it and stopped with SIGTERM by PID.
+A refusal at start is on stderr only: the test checks the exit status and the reason's key
+phrase. The lockstep timeout's message is the pure step gate's (tank_plant.step_gate) for
+what the plant had received: the test builds the same gate state and expects that message.
 """
 import pytest
 
 from system_helpers import node_process
+from tank_msgs_py import codec
+from tank_msgs_py.contract import Structure
+from tank_plant.model import LineParams
+from tank_plant.step_gate import LOCKSTEP, StepGate
 
 LOCKSTEP_TIMEOUT_S = 2.0
 
@@ -50,7 +57,15 @@ def test_lockstep_timeout_names_the_missing_station(tmp_path):
             proc.stop()
     log = procs[0].output()
     assert code == 3, f'plant exit {code}:\n{log}'
-    assert 'lockstep timeout' in log and 'src_node of tank 2' in log, log
-    # Station 3 answered, so tank 3's flow is not reported missing, and the stations
-    # upstream of the gap (tank 1 waits for tank 2) are: q0, q1 and q2 are missing.
-    assert 'flow setpoints q0, q1, q2)' in log, log
+    # What the plant had at sample 0: the conditions, and station 3's q3. The stations
+    # upstream of the gap (tank 1 waits for tank 2) did not answer: q0, q1 and q2 are missing.
+    params = LineParams(n_tanks=3)
+    gate = StepGate(params.n_flows, LOCKSTEP, params.nominal_flows(), LOCKSTEP_TIMEOUT_S)
+    gate.sample_published(0.0, 0.0)
+    gate.add_conditions(0.0, codec.ConditionsMsg(
+        0.0, Structure.SRC_TRACKING, 4500.0, tuple(params.default_flow_maxima()),
+        (4.0,) * 3))
+    gate.add_setpoints(0.0, 3, [4500.0])
+    expected = gate.describe_missing()
+    assert 'src_node of tank 2' in expected and 'flow setpoints q0, q1, q2)' in expected
+    assert expected in log, f'expected "{expected}" in:\n{log}'

@@ -2,8 +2,10 @@
 next sample (the supervisor puts it in the conditions of the first sample after it, and the
 plant applies those conditions to that very sample).
 
-Pacing to the wall clock is measured by scripts/bench_system.py (speed is for benchmarks,
-not tests).
+Which sample the supervisor had when the command came is in its log only ("command accepted
+... last sample t = ..."); when the plug took effect is data: the run's record (the flow maxima
+the plant applied). Pacing to the wall clock is measured by scripts/bench_system.py (speed is
+for benchmarks, not tests).
 """
 import re
 import subprocess
@@ -47,12 +49,15 @@ def test_plug_published_while_running_applies_at_the_next_sample(tmp_path):
     log = (out / 'logs' / 'src_tracking_supervisor.log').read_text()
     accepted = re.search(r'command accepted: q1 maximum 3000 kg/min \(last sample t = ([\d.]+) s',
                          log)
-    applied = re.search(r'applied 1 command\(s\) at t = ([\d.]+) s', log)
-    assert accepted and applied, log
-    t_accepted, t_applied = float(accepted.group(1)), float(applied.group(1))
-    assert t_applied == t_accepted + DT_S, 'the plug must apply at the very next sample'
+    assert accepted, log
     record = read_record(out / 'timeseries.csv')
-    k = round(t_applied / DT_S)
-    assert record.flow_maxima[k - 1][1] == 9000.0 and record.flow_maxima[k][1] == 3000.0
+    q1_max = [row[1] for row in record.flow_maxima]
+    changes = [k for k in range(1, len(record)) if q1_max[k] != q1_max[k - 1]]
+    assert len(changes) == 1, f'q1 maximum changed at samples {changes}: {q1_max}'
+    k = changes[0]
+    assert (q1_max[k - 1], q1_max[k]) == (9000.0, 3000.0), q1_max
+    assert k * DT_S == float(accepted.group(1)) + DT_S, (
+        f'plug in force from t = {k * DT_S:g} s: not the sample after the one the supervisor '
+        f'had when it accepted the command ({accepted.group(0)})')
     assert all(row[1] <= 3000.0 for row in record.flows[k:]), 'plant did not apply the plug'
     assert record.flows[k - 1][1] > 3000.0, 'q1 was above the new maximum before the plug'
