@@ -12,8 +12,12 @@ Cost of the suite: IPOPT takes ~50 ms per sample, so it runs only from the plug 
 SHORTENED_WINDOW_MIN (the whole transient: the settling time above is 63 min) instead of the
 full 120 min; the QP runs the full 120 min. Starting IPOPT at the plug sample from the nominal
 state is exact, not an approximation: before the plug the line is at the nominal steady
-state and the MPC holds it (checked below on the QP run and on IPOPT's first solve).
+state and the MPC holds it (checked below on the QP run and on IPOPT's first solve). The two
+IPOPT runs are independent and run at the same time, one in a worker process.
 """
+from concurrent.futures import ProcessPoolExecutor
+import multiprocessing
+
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -45,13 +49,14 @@ def params():
     return LineParams()          # A = pi * 4^2 = pi * 16 m^2, 3 tanks, heights 8 m
 
 
-@pytest.fixture(scope='module')
-def ipopt_mpc(params):
-    """IPOPT on the report's formulation, built once; each user resets it first.
-
-    A reset controller is what a fresh build gives: no warm start, no plan, no failure count.
-    """
-    return LineMpc(params, MpcSettings(formulation='ipopt', time_budget_s=30.0))
+def ipopt_run(name):
+    """IPOPT from the plug sample on (SHORTENED), nominal state, plug in place."""
+    params = LineParams()
+    mpc = LineMpc(params, MpcSettings(formulation='ipopt', time_budget_s=30.0))
+    flow, value = CASES[name]
+    maxima = params.default_flow_maxima()
+    maxima[flow] = value
+    return run_mpc(mpc, SHORTENED_WINDOW_MIN, flow_maxima_kg_min=maxima, t0_min=PLUG_T_MIN)
 
 
 @pytest.fixture(scope='module')
@@ -66,15 +71,17 @@ def qp_runs(params):
 
 
 @pytest.fixture(scope='module')
-def ipopt_runs(params, ipopt_mpc):
-    """IPOPT from the plug sample on (SHORTENED), nominal state, plug in place."""
-    runs = {}
-    for name, (flow, value) in CASES.items():
-        maxima = params.default_flow_maxima()
-        maxima[flow] = value
-        ipopt_mpc.reset()
-        runs[name] = run_mpc(ipopt_mpc, SHORTENED_WINDOW_MIN, flow_maxima_kg_min=maxima,
-                             t0_min=PLUG_T_MIN)
+def ipopt_runs():
+    """Both IPOPT runs at the same time: q1 in a worker process, q3 in this one.
+
+    The worker is spawned (nothing of this process's ROS or solver state is forked) and
+    joined before the fixture returns.
+    """
+    context = multiprocessing.get_context('spawn')
+    with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+        q1 = pool.submit(ipopt_run, 'q1')
+        runs = {'q3': ipopt_run('q3')}
+        runs['q1'] = q1.result()
     return runs
 
 
@@ -94,9 +101,9 @@ def test_qp_holds_the_nominal_state_before_the_plug(qp_runs):
         assert all(r.success for r in run.results), f'{name}: a QP solve failed'
 
 
-def test_ipopt_holds_the_nominal_state(ipopt_mpc):
-    ipopt_mpc.reset()
-    result = ipopt_mpc.step([4.0] * 3, [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
+def test_ipopt_holds_the_nominal_state(params):
+    mpc = LineMpc(params, MpcSettings(formulation='ipopt'))
+    result = mpc.step([4.0] * 3, [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
     assert result.success, result.status
     assert_allclose(result.flows_kg_min, 4500.0, rtol=0, atol=1e-3,
                     err_msg='IPOPT moves the flows at the nominal steady state')
