@@ -8,7 +8,12 @@ their setpoints. The plant conserves mass: inflow - outflow - overflow = change 
 Tolerances: 5e-4 m and 0.5 kg/min after 300 min. The QP stops at hpipm's 1e-8 residuals;
 where the steady state puts a flow exactly on its bound (q1 plug, two plugs) the interior
 point keeps it ~0.2 kg/min inside, a steady offset of that size (0.01 kg/min at 1e-10).
+
+The cases are independent runs of seconds each: they run two at a time in worker processes.
 """
+from concurrent.futures import ProcessPoolExecutor
+import multiprocessing
+
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -28,48 +33,64 @@ CASES = [
     ('plug cleared', 3, [(3, 3500.0, 10.0), (3, 9000.0, 100.0)], 4500.0, 4500.0),
     ('5 tanks, q2 plug', 5, [(2, 2800.0, 10.0)], 4500.0, 2800.0),
 ]
+IDS = [c[0] for c in CASES]
+
+
+#: This process's MPC (default settings) per line size: building the QP takes a second or
+#: two, and a reset controller (no warm start, no plan, no failure count) is a fresh one.
+_BUILT = {}
+
+
+def line_mpc(n_tanks):
+    if n_tanks not in _BUILT:
+        _BUILT[n_tanks] = LineMpc(LineParams(n_tanks=n_tanks), MpcSettings())
+    _BUILT[n_tanks].reset()
+    return _BUILT[n_tanks]
+
+
+def closed_loop_summary(name):
+    """Run case ``name`` for RUN_MIN; what the test asserts on (small, so it pickles fast)."""
+    _name, n_tanks, changes, tpm, _capacity = CASES[IDS.index(name)]
+    run = run_mpc(line_mpc(n_tanks), RUN_MIN, changes=changes, tpm_setpoint_kg_min=tpm)
+    return dict(all_solved=all(r.success for r in run.results), overflow_kg=run.overflow_kg,
+                final_levels_m=run.final_levels_m, last_flows_kg_min=run.flows_kg_min[-1],
+                q0_last_half_hour=run.applied_kg_min[-180:, 0].mean(),
+                inflow_kg=run.inflow_kg, outflow_kg=run.outflow_kg)
 
 
 @pytest.fixture(scope='module')
-def line_mpc():
-    """A QP MPC (default settings) per line size, built once and reset before each run.
+def closed_loops():
+    """Every case's closed loop (a future), two at a time in spawned worker processes.
 
-    Building the structured QP takes seconds; a reset controller (no warm start, no plan, no
-    failure count) is the controller a fresh build gives.
+    The pool is joined when the module's tests are done; a case that raises fails alone.
     """
-    built = {}
-
-    def get(n_tanks):
-        if n_tanks not in built:
-            built[n_tanks] = LineMpc(LineParams(n_tanks=n_tanks), MpcSettings())
-        built[n_tanks].reset()
-        return built[n_tanks]
-    return get
+    context = multiprocessing.get_context('spawn')
+    # Longest first (five tanks), so that the two workers finish together.
+    names = sorted(IDS, key=lambda name: -CASES[IDS.index(name)][1])
+    with ProcessPoolExecutor(max_workers=2, mp_context=context) as pool:
+        yield {name: pool.submit(closed_loop_summary, name) for name in names}
 
 
-@pytest.mark.parametrize('name, n_tanks, changes, tpm, capacity', CASES,
-                         ids=[c[0] for c in CASES])
-def test_steady_state_runs_at_the_bottleneck_capacity(line_mpc, name, n_tanks, changes, tpm,
-                                                      capacity):
-    mpc = line_mpc(n_tanks)
-    params = mpc.params
-    run = run_mpc(mpc, RUN_MIN, changes=changes, tpm_setpoint_kg_min=tpm)
-    assert all(r.success for r in run.results), f'{name}: a solve failed'
-    assert run.overflow_kg == 0.0, f'{name}: a tank overflowed'
-    assert_allclose(run.final_levels_m, 4.0, rtol=0, atol=5e-4,
+@pytest.mark.parametrize('name, n_tanks, changes, tpm, capacity', CASES, ids=IDS)
+def test_steady_state_runs_at_the_bottleneck_capacity(closed_loops, name, n_tanks, changes,
+                                                      tpm, capacity):
+    params = LineParams(n_tanks=n_tanks)
+    run = closed_loops[name].result()
+    assert run['all_solved'], f'{name}: a solve failed'
+    assert run['overflow_kg'] == 0.0, f'{name}: a tank overflowed'
+    assert_allclose(run['final_levels_m'], 4.0, rtol=0, atol=5e-4,
                     err_msg=f'{name}: levels not back at the setpoint')
-    assert_allclose(run.flows_kg_min[-1], capacity, rtol=0, atol=0.5,
+    assert_allclose(run['last_flows_kg_min'], capacity, rtol=0, atol=0.5,
                     err_msg=f'{name}: flows not at the bottleneck capacity')
-    last_half_hour = slice(-180, None)
-    assert_allclose(run.applied_kg_min[last_half_hour, 0].mean(), capacity, rtol=0, atol=0.5,
-                    err_msg=f'{name}: throughput (q0) not at capacity')
+    assert_allclose(run['q0_last_half_hour'], capacity, rtol=0, atol=0.5,
+                    err_msg=f'{name}: throughput (q0) over the last half hour not at capacity')
     # Mass balance of the whole run (plant accounting, kg).
-    holdup_change = float(np.dot(run.final_levels_m - 4.0, params.capacities_kg_per_m))
-    assert_allclose(run.inflow_kg - run.outflow_kg - run.overflow_kg, holdup_change,
+    holdup_change = float(np.dot(run['final_levels_m'] - 4.0, params.capacities_kg_per_m))
+    assert_allclose(run['inflow_kg'] - run['outflow_kg'] - run['overflow_kg'], holdup_change,
                     rtol=1e-9, atol=1e-6, err_msg=f'{name}: mass balance')
 
 
-def test_tpm_setpoint_is_soft_a_drained_line_is_refilled_through_q0(line_mpc):
+def test_tpm_setpoint_is_soft_a_drained_line_is_refilled_through_q0():
     # Not a report case: levels 0.5 m below setpoint, no plug. The TPM setpoint bounds
     # nothing (q0 is bounded by its maximum only), so the MPC refills with q0 above it.
     run = run_mpc(line_mpc(3), 120.0, levels_m=[3.5] * 3)
