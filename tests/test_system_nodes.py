@@ -16,25 +16,48 @@ from tank_plant.step_gate import LOCKSTEP, StepGate
 LOCKSTEP_TIMEOUT_S = 2.0
 
 
-@pytest.mark.parametrize('package,executable,parameters,reason', [
-    ('tank_plant', 'plant_node', {'dt_s': -1.0}, 'dt_s'),
-    ('tank_plant', 'plant_node', {'mode': 'fast'}, "'fast' is not one of lockstep, realtime"),
-    ('tank_plant', 'plant_node', {'areas_m2': '[50.0, -1.0, 50.0]'}, 'areas_m2: -1.0 outside'),
-    ('tank_plant', 'plant_node', {'n_tanks': 3, 'initial_flows_kg_min': '[1.0, 2.0]'},
-     'initial_flows_kg_min needs 4 values'),
-    ('tank_src_controllers', 'src_node', {'tank': 5, 'n_tanks': 3}, 'tank 5 outside 1..3'),
-    ('tank_src_controllers', 'src_node', {'structure': 'mpc'}, "'mpc' is not one of"),
-    ('tank_supervisor', 'supervisor_node', {'structure': 'bogus'}, "'bogus' is not one of"),
-    ('tank_supervisor', 'supervisor_node', {'scenario': 'no_such_scenario'},
-     "unknown scenario 'no_such_scenario'"),
-])
-def test_out_of_range_parameter_is_refused_with_a_reason(tmp_path, package, executable,
-                                                         parameters, reason):
-    proc = node_process('node', package, executable, parameters, tmp_path).start()
+# (case id, package, executable, parameters, key phrase of the reason on stderr)
+REFUSED = [
+    ('plant_dt', 'tank_plant', 'plant_node', {'dt_s': -1.0}, 'dt_s'),
+    ('plant_mode', 'tank_plant', 'plant_node', {'mode': 'fast'},
+     "'fast' is not one of lockstep, realtime"),
+    ('plant_areas', 'tank_plant', 'plant_node', {'areas_m2': '[50.0, -1.0, 50.0]'},
+     'areas_m2: -1.0 outside'),
+    ('plant_initial_flows', 'tank_plant', 'plant_node',
+     {'n_tanks': 3, 'initial_flows_kg_min': '[1.0, 2.0]'}, 'initial_flows_kg_min needs 4 values'),
+    ('src_tank', 'tank_src_controllers', 'src_node', {'tank': 5, 'n_tanks': 3},
+     'tank 5 outside 1..3'),
+    ('src_structure', 'tank_src_controllers', 'src_node', {'structure': 'mpc'},
+     "'mpc' is not one of"),
+    ('supervisor_structure', 'tank_supervisor', 'supervisor_node', {'structure': 'bogus'},
+     "'bogus' is not one of"),
+    ('supervisor_scenario', 'tank_supervisor', 'supervisor_node',
+     {'scenario': 'no_such_scenario'}, "unknown scenario 'no_such_scenario'"),
+]
+REFUSED_IDS = [c[0] for c in REFUSED]
+
+
+@pytest.fixture(scope='module')
+def refused_nodes(tmp_path_factory):
+    """Every REFUSED case's node, all started at once (each exits by itself at start)."""
+    log_dir = tmp_path_factory.mktemp('refused')
+    procs = {case: node_process(case, package, executable, parameters, log_dir)
+             for case, package, executable, parameters, _reason in REFUSED}
     try:
-        code = proc.wait(timeout_s=60)
+        for proc in procs.values():
+            proc.start()
+        yield procs
     finally:
-        proc.stop()
+        for proc in procs.values():
+            if proc.pid is not None:
+                proc.stop()
+
+
+@pytest.mark.parametrize('case', REFUSED_IDS)
+def test_out_of_range_parameter_is_refused_with_a_reason(refused_nodes, case):
+    _case, _package, executable, parameters, reason = REFUSED[REFUSED_IDS.index(case)]
+    proc = refused_nodes[case]
+    code = proc.wait(timeout_s=60)
     assert code == 2, f'{executable} {parameters} was not refused:\n{proc.output()}'
     assert reason in proc.output(), proc.output()
     assert 'Traceback' not in proc.output(), proc.output()
