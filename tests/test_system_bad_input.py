@@ -1,15 +1,19 @@
 """Bad input on every subscribed topic is reported as an error and ignored.
 
-Every case is injected into one short lockstep run (each case on its own publisher, with the
-topic's own QoS). Once the run is stepping (the test follows /clock), each bad message is
-published again and again, stamped with the current sample where the message carries a
-stamp (so that, if a node took it, it would act on it at once), until the receiving node has
-reported the refusal on /rosout; then the run goes on to its end. Per case (one test id):
+The cases are injected in two short lockstep runs, one for the streams the nodes send each
+other (received by the plant, the stations, the supervisor and the start script's recorder)
+and one for the commands people send (received by the supervisor), so that a receiver that
+breaks on one kind does not hide how the other is handled. In a run each case has its own
+publisher, with the topic's own QoS. Once the run is stepping (the test follows /clock), each
+bad message is published again and again, stamped with the current sample where the message
+carries a stamp (so that, if a node took it, it would act on it at once), until the
+receiving node has reported the refusal on /rosout; then the run goes on to its end. Per
+case (one test id):
 
 * the codec refuses the message for the case's reason (its key phrase);
 * the receiving node reported that reason on /rosout while the run was going: level ERROR,
   the node's name, and the codec's reason for that very message (contract text);
-* the run completed, and its record equals the in-process simulation of the same run bit
+* its run completed, and the record equals the in-process simulation of the same run bit
   for bit: no bad input changed any state.
 
 A case that a node took instead of refusing fails: no ERROR with its reason, and a record
@@ -108,6 +112,12 @@ CASES = [
 ]
 IDS = [c[0] for c in CASES]
 
+
+def group_of(case):
+    """The run ``case`` is injected in: 'streams' (between nodes, stamped) or 'commands'."""
+    return 'streams' if CASES[IDS.index(case)][1] in STAMPED else 'commands'
+
+
 #: /rosout as rcl offers it (rcl_qos_profile_rosout_default): a late subscriber still gets
 #: what was logged before it matched.
 ROSOUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -135,16 +145,17 @@ def make_message(msg_type, data, t_s=None):
 
 
 class Injector:
-    """Publishes every case until its node refused it during the run; follows /rosout."""
+    """Publishes each of ``cases`` until its node refused it during the run; follows /rosout."""
 
-    def __init__(self, context):
+    def __init__(self, context, cases):
+        self.cases = cases
         self.node = rclpy.create_node('bad_input_injector', context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.publishers = {case: self.node.create_publisher(msg_type, topic, topic_qos(topic))
-                           for case, topic, msg_type, *_ in CASES}
-        self.reasons = {case: codec_reason(topic, data) for case, topic, _t, data, *_ in CASES}
-        self.sent = dict.fromkeys(IDS, 0)
+                           for case, topic, msg_type, *_ in cases}
+        self.reasons = {case: codec_reason(topic, data) for case, topic, _t, data, *_ in cases}
+        self.sent = {case[0]: 0 for case in cases}
         self.refusals = {}      # case -> the /rosout Log that reported it
         self.refused_at_s = {}  # case -> the newest /clock sample when the report came
         self.errors = []        # every ERROR on /rosout, for the failure messages
@@ -160,7 +171,7 @@ class Injector:
         if log.level < Log.ERROR:
             return
         self.errors.append(log)
-        for case, _topic, _type, _data, node_name, _words in CASES:
+        for case, _topic, _type, _data, node_name, _words in self.cases:
             if (case not in self.refusals and log.level == Log.ERROR
                     and log.name == node_name and self.reasons[case] in log.msg):
                 self.refusals[case] = log
@@ -170,7 +181,7 @@ class Injector:
         """Once the run has stepped, publish each case not yet refused (stamped now)."""
         if not self.t_s:
             return
-        for case, topic, msg_type, data, _node, _words in CASES:
+        for case, topic, msg_type, data, _node, _words in self.cases:
             publisher = self.publishers[case]
             if case in self.refusals or publisher.get_subscription_count() == 0:
                 continue
@@ -191,14 +202,25 @@ def clean_run(tmp_path_factory):
 
 
 @pytest.fixture(scope='module')
-def injected_run(tmp_path_factory):
-    """One run with every case injected: its exit status, output, record and /rosout."""
+def injected_runs(tmp_path_factory):
+    """``run(group)``: the run with the group's cases injected, made on first use."""
+    runs = {}
+
+    def run(group):
+        if group not in runs:
+            cases = [c for c in CASES if group_of(c[0]) == group]
+            runs[group] = injected_run(tmp_path_factory.mktemp(group), cases)
+        return runs[group]
+    return run
+
+
+def injected_run(tmp, cases):
+    """One run with ``cases`` injected: its exit status, output, record and /rosout."""
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     context = Context()
     rclpy.init(context=context, domain_id=unique_domain_id())
-    tmp = tmp_path_factory.mktemp('injected')
     out, console = tmp / 'run', tmp / 'run_system.out'
-    injector = Injector(context)
+    injector = Injector(context, cases)
     proc = None
     try:
         with open(console, 'w') as sink:
@@ -213,7 +235,7 @@ def injected_run(tmp_path_factory):
         proc.wait(timeout=60)
         # Refusals still on their way to us.
         deadline = time.monotonic() + 2.0
-        while len(injector.refusals) < len(CASES) and time.monotonic() < deadline:
+        while len(injector.refusals) < len(cases) and time.monotonic() < deadline:
             injector.executor.spin_once(timeout_sec=0.05)
     finally:
         if proc is not None and proc.poll() is None:
@@ -233,11 +255,12 @@ def test_codec_refuses_the_case_for_its_reason(case):
 
 
 @pytest.mark.parametrize('case', IDS)
-def test_bad_input_is_reported_and_ignored(case, injected_run, clean_run):
+def test_bad_input_is_reported_and_ignored(case, injected_runs, clean_run):
     _case, topic, _type, _data, node_name, _words = CASES[IDS.index(case)]
-    injector = injected_run['injector']
-    assert injected_run['returncode'] == 0, (
-        f'run failed with bad input injected:\n{injected_run["output"]}')
+    run = injected_runs(group_of(case))
+    injector = run['injector']
+    assert run['returncode'] == 0, (
+        f'run failed with the {group_of(case)} cases injected:\n{run["output"]}')
     assert injector.sent[case] > 0, f'no subscriber of {topic} was ever matched'
     reason = injector.reasons[case]
     refusal = injector.refusals.get(case)
@@ -248,8 +271,8 @@ def test_bad_input_is_reported_and_ignored(case, injected_run, clean_run):
     # Published only once /clock had passed sample 0; reported before the run's last sample.
     t_s = injector.refused_at_s[case]
     assert 0.0 < t_s < DURATION_MIN * 60.0, f'{case} reported at t = {t_s} s, not during the run'
-    # One run holds every case: name those not reported, the likely cause of a difference.
-    unreported = sorted(set(IDS) - set(injector.refusals)) or 'none'
-    assert_records_equal(injected_run['record'], clean_run, atol=0.0,
-                         what=f'run with {case} and every other case injected (cases not '
-                              f'reported: {unreported})')
+    # The run holds several cases: name those not reported, the likely cause of a difference.
+    unreported = sorted(set(injector.sent) - set(injector.refusals)) or 'none'
+    assert_records_equal(run['record'], clean_run, atol=0.0,
+                         what=f'run with {case} and the other {group_of(case)} cases injected '
+                              f'(cases not reported: {unreported})')
