@@ -12,8 +12,12 @@ Cost of the suite: IPOPT takes ~50 ms per sample, so it runs only from the plug 
 SHORTENED_WINDOW_MIN (the whole transient: the settling time above is 63 min) instead of the
 full 120 min; the QP runs the full 120 min. Starting IPOPT at the plug sample from the nominal
 state is exact, not an approximation: before the plug the line is at the nominal steady
-state and the MPC holds it (checked below on the QP run and on IPOPT's first solve).
+state and the MPC holds it (checked below on the QP run and on IPOPT's first solve). The two
+IPOPT runs are independent and run at the same time, one in a worker process.
 """
+from concurrent.futures import ProcessPoolExecutor
+import multiprocessing
+
 import numpy as np
 from numpy.testing import assert_allclose
 import pytest
@@ -45,26 +49,39 @@ def params():
     return LineParams()          # A = pi * 4^2 = pi * 16 m^2, 3 tanks, heights 8 m
 
 
+def ipopt_run(name):
+    """IPOPT from the plug sample on (SHORTENED), nominal state, plug in place."""
+    params = LineParams()
+    mpc = LineMpc(params, MpcSettings(formulation='ipopt', time_budget_s=30.0))
+    flow, value = CASES[name]
+    maxima = params.default_flow_maxima()
+    maxima[flow] = value
+    return run_mpc(mpc, SHORTENED_WINDOW_MIN, flow_maxima_kg_min=maxima, t0_min=PLUG_T_MIN)
+
+
 @pytest.fixture(scope='module')
 def qp_runs(params):
     """The QP (default settings) on the full 120 min of each case."""
     runs = {}
+    mpc = LineMpc(params, MpcSettings(formulation='qp'))
     for name, (flow, value) in CASES.items():
-        mpc = LineMpc(params, MpcSettings(formulation='qp'))
+        mpc.reset()
         runs[name] = run_mpc(mpc, FULL_RUN_MIN, changes=[(flow, value, PLUG_T_MIN)])
     return runs
 
 
 @pytest.fixture(scope='module')
-def ipopt_runs(params):
-    """IPOPT from the plug sample on (SHORTENED), nominal state, plug in place."""
-    runs = {}
-    for name, (flow, value) in CASES.items():
-        mpc = LineMpc(params, MpcSettings(formulation='ipopt', time_budget_s=30.0))
-        maxima = params.default_flow_maxima()
-        maxima[flow] = value
-        runs[name] = run_mpc(mpc, SHORTENED_WINDOW_MIN, flow_maxima_kg_min=maxima,
-                             t0_min=PLUG_T_MIN)
+def ipopt_runs():
+    """Both IPOPT runs at the same time: q1 in a worker process, q3 in this one.
+
+    The worker is spawned (nothing of this process's ROS or solver state is forked) and
+    joined before the fixture returns.
+    """
+    context = multiprocessing.get_context('spawn')
+    with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+        q1 = pool.submit(ipopt_run, 'q1')
+        runs = {'q3': ipopt_run('q3')}
+        runs['q1'] = q1.result()
     return runs
 
 
