@@ -57,7 +57,8 @@ def node_specs(structure, args, params, scenario_path, dt_s):
                  duration_min=args.duration, autostart=False,
                  lockstep_timeout_s=args.lockstep_timeout)
     supervisor = dict(common, structure=structure, scenario=str(scenario_path),
-                      with_mpc=structure is Structure.MPC)
+                      with_mpc=structure is Structure.MPC,
+                      fallback_on_lost_heartbeat=bool(args.realtime))
     station = dict(common, structure=structure if structure.is_src else contract.DEFAULT_FALLBACK)
     if args.realtime:
         # A neighbour's demand normally comes within a millisecond; after 50 % of the sample

@@ -125,19 +125,21 @@ def test_killed_mpc_falls_back_within_two_samples_and_stays(tmp_path):
         'the line went back to the MPC without a command'
 
 
-@pytest.mark.parametrize('node', ['src_tank_2', 'plant', 'supervisor'])
-def test_lockstep_node_killed_is_respawned_and_the_run_equals_the_fault_free_one(tmp_path,
-                                                                                 node):
+@pytest.mark.parametrize('node, structure', [
+    ('src_tank_2', 'src_bias'), ('plant', 'src_bias'), ('supervisor', 'src_bias'),
+    ('mpc', 'mpc')])
+def test_lockstep_node_killed_is_respawned_and_the_run_equals_the_fault_free_one(
+        tmp_path, node, structure):
     """Lockstep stays deterministic: the node continues from its checkpoint at the sample
     it stopped at, and the record equals the in-process simulation (no fault) to 1e-9.
 
     src_bias keeps an integrator (unlike src_tracking, which re-tracks the applied flows),
-    so a station that lost its state would show here.
+    so a station that lost its state would show here; the MPC resumes with its warm start.
     """
     watcher = LevelsWatcher()
     out = tmp_path / 'run'
     console = open(tmp_path / 'console.txt', 'w')
-    args = ['--structure', 'src_bias', '--scenario', 'q3_plug', '--duration', '120',
+    args = ['--structure', structure, '--scenario', 'q3_plug', '--duration', '120',
             '--no-plot']
     proc = subprocess.Popen(
         [sys.executable, str(SCRIPTS / 'run_system.py'), *args, '--out', str(out),

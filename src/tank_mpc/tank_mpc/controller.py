@@ -94,6 +94,32 @@ class LineMpc:
         self.consecutive_failures = 0
         self.last_result: Optional[MpcResult] = None
 
+    def state(self) -> dict:
+        """A checkpoint: the warm start, the last good plan and the failure count (JSON)."""
+        def listed(arrays):
+            return None if arrays is None else [None if a is None else np.asarray(a).tolist()
+                                                for a in arrays]
+        good = self._good
+        return {'warm_start': listed(self.formulation.warm_start),
+                'good': None if good is None else {
+                    'status': good.status, 'iterations': good.iterations, 'cost': good.cost,
+                    'flows_kg_min': good.flows_kg_min.tolist(),
+                    'levels_m': good.levels_m.tolist(),
+                    'slacks_m': None if good.slacks_m is None else good.slacks_m.tolist()},
+                'since_good': self._since_good,
+                'consecutive_failures': self.consecutive_failures}
+
+    def restore(self, state: dict) -> None:
+        """Continue from :meth:`state` of an MPC with the same settings (resume warm)."""
+        self.formulation.warm_start = state['warm_start']
+        g = state['good']
+        self._good = None if g is None else Plan(
+            True, g['status'], int(g['iterations']), float(g['cost']),
+            np.array(g['flows_kg_min']), np.array(g['levels_m']),
+            None if g['slacks_m'] is None else np.array(g['slacks_m']))
+        self._since_good = int(state['since_good'])
+        self.consecutive_failures = int(state['consecutive_failures'])
+
     @property
     def failed(self) -> bool:
         """The configured number of consecutive failures has been reached."""

@@ -146,6 +146,16 @@ class CollocationMpc:
         """Forget the warm start."""
         self._guess = None
 
+    @property
+    def warm_start(self):
+        """The warm start for the next sample (arrays, None: cold), for a checkpoint."""
+        return self._guess
+
+    @warm_start.setter
+    def warm_start(self, arrays) -> None:
+        self._guess = None if arrays is None else tuple(
+            None if a is None else np.asarray(a, dtype=float) for a in arrays)
+
     def _unpack(self, x: np.ndarray):
         w = x.reshape(self._stage, self.settings.horizon_steps, order='F')
         n, m = self._n, self._m

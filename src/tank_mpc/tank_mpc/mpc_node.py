@@ -21,7 +21,8 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.param_table import LINE_PARAMETERS, Param
+from tank_msgs_py import checkpoint
+from tank_msgs_py.param_table import LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
@@ -53,6 +54,7 @@ PARAMETERS = LINE_PARAMETERS + (
           'Failed solves in a row before the MPC reports itself failed', (1, 100000)),
     Param('conditions_timeout_s', 0.0, 'Real time: wall seconds to wait for a sample\'s '
           'conditions before using those in force (0: wait, as lockstep must)', (0.0, 3600.0)),
+    STATE_FILE,
 )
 
 
@@ -78,6 +80,9 @@ class MpcNode(Node):
             time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'])
         self.mpc = LineMpc(self.params, settings)
         self.protocol = MpcProtocol(self.mpc, p['dt_s'], p['conditions_timeout_s'])
+        self.state_file = p['state_file']
+        saved = checkpoint.load(self.state_file)
+        resend = self.protocol.restore(saved) if saved is not None else None
         if p['conditions_timeout_s'] > 0.0:
             # Nothing arrives from a lost supervisor: look at the deadline on the wall clock.
             self.create_timer(p['conditions_timeout_s'] / 4.0, self.answer,
@@ -104,6 +109,10 @@ class MpcNode(Node):
         self.last_result = None
         self.heartbeat = Heartbeat(self, self.state)
         self.publish_status('ok')
+        if saved is not None:
+            self.get_logger().warning(f'mpc: continuing from {self.state_file} (warm start)')
+        if resend is not None:
+            self.pub_setpoints.publish(array_msg(codec.pack_setpoints(resend[0], 0, resend[1])))
         self.get_logger().info(
             f"mpc: {settings.formulation} ({settings.solver or 'default solver'}), horizon "
             f'{settings.horizon_steps} x {p["dt_s"]:g} s, RSS {self.rss_start_mb:.0f} MB')
@@ -133,6 +142,8 @@ class MpcNode(Node):
         if reply.reset:
             self.publish_status('ok')
         self.pub_setpoints.publish(array_msg(codec.pack_setpoints(t_s, 0, result.flows_kg_min)))
+        if self.state_file:
+            checkpoint.save(self.state_file, self.protocol.state(reply))
         self.pub_diagnostics.publish(array_msg(
             [t_s, result.solve_time_s, float(result.success), float(result.iterations),
              result.cost, float(result.fallback_used), float(result.consecutive_failures)],

@@ -38,6 +38,26 @@ class MpcProtocol(LineInputs):
         self.dt_s = dt_s
         self._last_computed: Optional[int] = None
 
+    def state(self, reply: Optional[MpcReply] = None) -> dict:
+        """A checkpoint: the controller's state, the last sample computed and its setpoints."""
+        return {'last_computed_key': self._last_computed, 'mpc': self.mpc.state(),
+                'reply': None if reply is None else {
+                    't_s': reply.t_s, 'flows_kg_min': list(reply.result.flows_kg_min)}}
+
+    def restore(self, state: dict):
+        """Continue from :meth:`state` (at the next sample warm, later from a reset MPC).
+
+        Returns (t_s, flows) of the last reply, which counts as answered and is to be sent
+        again: it may have been lost with the old process; a second copy changes nothing.
+        """
+        self.mpc.restore(state['mpc'])
+        self._last_computed = state['last_computed_key']
+        reply = state.get('reply')
+        if reply is None:
+            return None
+        self.inbox.answered(reply['t_s'])
+        return reply['t_s'], list(reply['flows_kg_min'])
+
     def poll(self, now_s: float = 0.0):
         """What to do at wall time ``now_s`` [s] (only matters with a conditions timeout)."""
         sample = self.line_sample(now_s)

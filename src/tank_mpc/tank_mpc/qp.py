@@ -570,6 +570,16 @@ class StructuredQpMpc:
         """Forget the warm start."""
         self._guess: Optional[Tuple[np.ndarray, np.ndarray]] = None
 
+    @property
+    def warm_start(self):
+        """The warm start for the next sample (arrays, None: cold), for a checkpoint."""
+        return self._guess
+
+    @warm_start.setter
+    def warm_start(self, arrays) -> None:
+        self._guess = None if arrays is None else tuple(
+            None if a is None else np.asarray(a, dtype=float) for a in arrays)
+
     def solve(self, data: ProblemData) -> Plan:
         """Solve one sample; on return the warm start is shifted for the next sample."""
         solution: Optional[QpSolution] = None

@@ -52,6 +52,8 @@ PARAMETERS = LINE_PARAMETERS + (
           choices=contract.SRC_STRUCTURES),
     Param('scenario', '', 'Scenario name or YAML path to play (empty: none)'),
     Param('with_mpc', False, 'An MPC node is part of the line (its health is watched)'),
+    Param('fallback_on_lost_heartbeat', True, 'Fall back from an MPC whose heartbeat stops '
+          '(real time; lockstep waits for a respawned MPC, so its run stays deterministic)'),
     STATE_FILE,
     Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
           (0.0, 9000.0)),
@@ -67,6 +69,7 @@ class SupervisorNode(Node):
         self.limits = codec.LineLimits.of(self.params)
         self.dt_s = p['dt_s']
         self.fallback = p['fallback_structure']
+        self.fallback_on_heartbeat = p['fallback_on_lost_heartbeat']
         self.conditions = replace(Conditions.nominal(self.params, p['structure']),
                                   tpm_setpoint=p['tpm_setpoint_kg_min'])
         scenario = Scenario('none', ())
@@ -194,9 +197,10 @@ class SupervisorNode(Node):
             self.health.answered(owner, t_s)
 
     def check_health(self) -> None:
-        """Publish the health on change; fall back from a lost MPC."""
+        """Publish the health on change; fall back from an MPC whose heartbeat stopped."""
         now = time.monotonic()
-        if self.health.lost(now, [MPC]) and MPC in self.health.expected:
+        if self.fallback_on_heartbeat and self.health.lost(now, [MPC]) \
+                and MPC in self.health.expected:
             self.fall_back('MPC lost (' + self.health.state(MPC, now).message + ')')
         states = self.health.states(now)
         summary = {name: (s.level, s.message if s.level else '') for name, s in states.items()}
