@@ -137,8 +137,17 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                             (contract.MPC_DIAGNOSTICS, Float64MultiArray),
                             (contract.EVENTS, String)):
         def callback(msg, topic=topic):
+            # Every message is validated before it is used: bad input is logged, not fatal.
             try:
                 feed(assembler, limits, topic, msg.data)
+                if topic == contract.CONDITIONS:
+                    newest['structure'] = str(codec.unpack_conditions(msg.data,
+                                                                      limits).structure)
+                elif topic == contract.FLOW_SETPOINTS:
+                    t_s, first, flows = codec.unpack_setpoints(msg.data, limits)
+                    owner = setpoint_owner(first, len(flows), params.n_tanks)
+                    if owner is not None:
+                        health.answered(owner, t_s)
             except (codec.InvalidMessage, ValueError, KeyError) as exc:
                 node.get_logger().error(f'recorder ignored {topic}: {exc}',
                                         throttle_duration_sec=1.0)
@@ -146,13 +155,6 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
             if topic == contract.LEVELS and msg.data[0] > newest['t_s']:
                 health.new_sample(msg.data[0], newest['structure'])
                 newest['t_s'] = msg.data[0]
-            elif topic == contract.CONDITIONS:
-                newest['structure'] = str(codec.unpack_conditions(msg.data, limits).structure)
-            elif topic == contract.FLOW_SETPOINTS:
-                t_s, first, flows = codec.unpack_setpoints(msg.data, limits)
-                owner = setpoint_owner(first, len(flows), params.n_tanks)
-                if owner is not None:
-                    health.answered(owner, t_s)
         node.create_subscription(msg_type, topic, callback, topic_qos(topic))
 
     plant_report = {}

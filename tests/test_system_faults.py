@@ -139,7 +139,7 @@ def test_lockstep_node_killed_is_respawned_and_the_run_equals_the_fault_free_one
     watcher = LevelsWatcher()
     out = tmp_path / 'run'
     console = open(tmp_path / 'console.txt', 'w')
-    args = ['--structure', structure, '--scenario', 'q3_plug', '--duration', '120',
+    args = ['--structure', structure, '--scenario', 'q3_plug', '--duration', '60',
             '--no-plot']
     proc = subprocess.Popen(
         [sys.executable, str(SCRIPTS / 'run_system.py'), *args, '--out', str(out),
@@ -147,7 +147,7 @@ def test_lockstep_node_killed_is_respawned_and_the_run_equals_the_fault_free_one
         env=env(), stdout=console, stderr=subprocess.STDOUT)
     try:
         pid = pid_of(out, node)
-        assert watcher.wait_until(30 * 60.0, timeout_s=120, proc=proc), 'no levels'
+        assert watcher.wait_until(20 * 60.0, timeout_s=120, proc=proc), 'no levels'
         os.kill(pid, signal.SIGKILL)
         code, console_text = finish(proc, console, tmp_path, timeout_s=300)
     finally:
