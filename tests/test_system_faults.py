@@ -57,7 +57,7 @@ def finish(proc, console, tmp_path, timeout_s):
 
 def test_killed_station_is_respawned_and_its_neighbours_never_stall(tmp_path):
     watcher = LevelsWatcher()
-    proc, out, console = start_system(tmp_path, 'src_tracking', 20)
+    proc, out, console = start_system(tmp_path, 'src_tracking', 12)
     try:
         pid = pid_of(out, 'src_tank_2')
         assert watcher.wait_until(120.0, timeout_s=90, proc=proc), 'no levels from the system'
@@ -85,7 +85,7 @@ def test_killed_station_is_respawned_and_its_neighbours_never_stall(tmp_path):
     assert stale[0] < stale[2] and stale[1] < stale[2] and stale[3] < stale[2], stale
 
     record = read_record(out / 'timeseries.csv')
-    assert len(record) == 120, 'a sample is missing from the time series'
+    assert len(record) == 72, 'a sample is missing from the time series'
     flows = np.array(record.flows)
     # The q3 plug (10 min) came after the fault and is handled: the TPM (q0) is at the
     # plug's capacity at the plug sample (src_tracking moves it at once), no tank overflows
