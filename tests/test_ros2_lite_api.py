@@ -391,10 +391,16 @@ def test_the_venv_is_an_ament_prefix():
 
 
 @pytest.mark.parametrize('base, domain_id, localhost_only, expected, absent', [
+    # Fast DDS: the project's localhost profile, which the rmw uses under SYSTEM_DEFAULT
     ({}, 7, True, {'AMENT_PREFIX_PATH': sys.prefix, 'ROS_DOMAIN_ID': '7',
-                   'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}, []),
+                   'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT', 'PYTHONUNBUFFERED': '1',
+                   'FASTRTPS_DEFAULT_PROFILES_FILE': os.path.join(
+                       sys.prefix, 'share', 'ros2_lite', 'fastdds_localhost.xml')}, []),
+    # another rmw: its own LOCALHOST range
+    ({'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}, None, True,
+     {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}, ['FASTRTPS_DEFAULT_PROFILES_FILE']),
     ({'AMENT_PREFIX_PATH': '/x'}, None, False, {'AMENT_PREFIX_PATH': '/x'},
-     ['ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE']),
+     ['ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE']),
     # half of the bootstrap pair: the mark is dropped so that the child re-bootstraps
     ({'_ROS_WHEELS_BOOTSTRAP_COMPLETE': '1'}, None, True, {}, ['_ROS_WHEELS_BOOTSTRAP_COMPLETE']),
     ({'_ROS_WHEELS_BOOTSTRAP_COMPLETE': '1', 'LD_LIBRARY_PATH': '/l'}, None, True,

@@ -93,21 +93,49 @@ def with_ament_prefix_path(env: dict) -> dict:
     return env
 
 
+#: Fast DDS reads its default XML profile from this file (Fast DDS 2.x, ROS 2 Jazzy).
+FASTDDS_PROFILES_FILE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+#: The profile (``share/ros2_lite``) that makes Fast DDS discover localhost only, for up to
+#: 120 processes per domain: rmw_fastrtps's LOCALHOST range reaches only 32 (see the file).
+LOCALHOST_PROFILE = 'fastdds_localhost.xml'
+#: The variables that put a process into the same isolated graph as the children.
+DISCOVERY_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', FASTDDS_PROFILES_FILE)
+
+
+def localhost_profile() -> str:
+    """Return the path of the installed localhost-discovery profile for Fast DDS.
+
+    :raises LookupError: when it is not installed (``scripts/bootstrap.sh`` installs it).
+    """
+    path = os.path.join(package_share_directory('ros2_lite'), LOCALHOST_PROFILE)
+    if not os.path.isfile(path):
+        raise LookupError(f'{path} is missing: run scripts/bootstrap.sh')
+    return path
+
+
 def ros_environment(
     domain_id: int | None = None, localhost_only: bool = True, base: dict | None = None
 ) -> dict:
     """Return a copy of the environment (or of ``base``) ready for a ROS child process.
 
-    ``AMENT_PREFIX_PATH`` is defaulted, ``ROS_DOMAIN_ID`` set when ``domain_id`` is given,
-    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` when ``localhost_only`` (so parallel runs on one
-    machine do not talk to the network), and ``PYTHONUNBUFFERED=1`` so that a child's output
-    reaches its log as it is printed (the tests and the start script wait for ready lines).
+    ``AMENT_PREFIX_PATH`` is defaulted, ``ROS_DOMAIN_ID`` set when ``domain_id`` is given, and
+    ``PYTHONUNBUFFERED=1`` so that a child's output reaches its log as it is printed (the tests
+    and the start script wait for ready lines). ``localhost_only`` keeps discovery on this
+    machine, so parallel runs do not talk to the network: with Fast DDS (the only rmw of the
+    wheels) through :func:`localhost_profile` and ``ROS_AUTOMATIC_DISCOVERY_RANGE=
+    SYSTEM_DEFAULT`` (the rmw then leaves discovery to that profile), because the rmw's own
+    ``LOCALHOST`` range finds at most 32 processes of a domain; with any other rmw through
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
     """
     env = with_ament_prefix_path(os.environ if base is None else base)
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(int(domain_id))
     if localhost_only:
-        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        if env.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') == 'rmw_fastrtps_cpp':
+            env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'
+            env[FASTDDS_PROFILES_FILE] = localhost_profile()
+        else:
+            env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONUNBUFFERED'] = '1'
     # Half of the bootstrap pair would make the child skip the re-exec with a wrong library
     # path: drop the mark, and the child's bootstrapper recomputes LD_LIBRARY_PATH itself.

@@ -1,0 +1,54 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!--
+  Localhost-only discovery for up to 120 ROS 2 processes per domain on this host (Fast DDS 2.14).
+
+  The same set-up as rmw_fastrtps's ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (no multicast,
+  shared memory and UDPv4, initial peer 127.0.0.1), with one difference: that mode hard-codes
+  maxInitialPeersRange = 32 (rmw_fastrtps_shared_cpp/src/participant.cpp), so a participant
+  announces itself only to the ports of participant indices 0..31 and two processes with higher
+  indices never discover each other. 120 covers every participant index whose ports lie inside
+  one domain's block of 250 ports (7400 + 250 * domain + 11 + 2 * 119 < next block), so
+  announcements never reach a neighbouring domain.
+
+  Used with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (the rmw then leaves discovery to this
+  default profile) and FASTRTPS_DEFAULT_PROFILES_FILE=<this file>; see ros2_lite.api.ament.
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>localhost_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>localhost_udp</transport_id>
+        <type>UDPv4</type>
+        <maxInitialPeersRange>120</maxInitialPeersRange>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="localhost_discovery" is_default_profile="true">
+      <rtps>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <userTransports>
+          <transport_id>localhost_shm</transport_id>
+          <transport_id>localhost_udp</transport_id>
+        </userTransports>
+        <builtin>
+          <!-- A unicast locator and no multicast one: no multicast discovery. -->
+          <metatrafficUnicastLocatorList>
+            <locator>
+              <udpv4/>
+            </locator>
+          </metatrafficUnicastLocatorList>
+          <initialPeersList>
+            <locator>
+              <udpv4>
+                <address>127.0.0.1</address>
+              </udpv4>
+            </locator>
+          </initialPeersList>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
