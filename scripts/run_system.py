@@ -6,7 +6,8 @@
 
 Every node runs as its own OS process, resolved the way ``ros2 run`` resolves it (ament
 index of the venv, ``lib/<pkg>/<exe>``): the plant, the supervisor, one SRC station per tank
-(and the MPC node for ``mpc``). The script waits until all are in the graph, starts the
+(and the MPC node for ``mpc``). The script waits until every node beats on /diagnostics
+and reports that its subscriptions and publishers have matched all their peers, starts the
 plant, records levels, flows and conditions from the topics, stops every process with
 SIGTERM and writes DIR/timeseries.csv, DIR/metrics.json and DIR/plot.png, as
 ``simulate.py`` does. Each run uses its own ROS_DOMAIN_ID (unless --domain-id is given) and
@@ -20,7 +21,8 @@ import shutil
 import sys
 import time
 
-from ros2_lite.api.ament import command_for, resolve_executable, ros_args, ros_environment
+from ros2_lite.api.ament import (command_for, DISCOVERY_VARIABLES, resolve_executable, ros_args,
+                                 ros_environment)
 from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.processes import DEAD, LOST, ManagedProcess, ProcessGroup, RESTARTED
 from ros2_lite.api.respawn import NO_RESPAWN, RespawnPolicy
@@ -34,9 +36,11 @@ from tank_sim.assemble import RecordAssembler
 from tank_sim.faults import FaultLog
 from tank_sim.outputs import write_outputs
 from tank_sim.recording import feed, RECORDED_TOPICS
-from tank_supervisor.health import LineHealth, setpoint_owner
+from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
 
 READY_TIMEOUT_S = 60.0
+#: Wall seconds per node for the whole line to stop on SIGTERM before it is killed.
+STOP_S_PER_NODE = 0.25
 #: Real time: a neighbour's demand is replaced after this fraction of the sample period.
 NEIGHBOUR_TIMEOUT_FRACTION = 0.5
 
@@ -101,6 +105,7 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from std_msgs.msg import Empty, Float64MultiArray, String
+    from tank_msgs_py.ros_diagnostics import matched_endpoints
     from tank_msgs_py.ros_qos import topic_qos
 
     dt_s = args.dt
@@ -155,11 +160,19 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
         node.create_subscription(msg_type, topic, callback, topic_qos(topic))
 
     plant_report = {}
+    # Each node's matched endpoints, from its newest heartbeat (its own participant's view).
+    endpoints = {}
 
     def on_diagnostics(msg):
         now = time.monotonic()
         for status in msg.status:
             health.heard(status.name, now, status.level[0], status.message)
+            if not started and status.name in node_names:
+                values = {kv.key: kv.value for kv in status.values}
+                if contract.MATCHED_PUBLISHERS in values:
+                    endpoints[status.name] = (
+                        json.loads(values[contract.MATCHED_PUBLISHERS]),
+                        json.loads(values[contract.MATCHED_SUBSCRIPTIONS]))
             if status.name == 'plant':
                 # The plant counts the samples it integrated without a fresh setpoint.
                 plant_report.update((kv.key, kv.value) for kv in status.values)
@@ -196,13 +209,27 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
         group.start()
         # Ready means beating: a node's heartbeat starts when it spins, after its
         # constructor (the MPC builds its solver there) and its subscriptions are made.
-        deadline = time.monotonic() + READY_TIMEOUT_S
+        up_since = time.monotonic()
+        deadline = up_since + READY_TIMEOUT_S
         while missing := [n for n in node_names if health.state(n, time.monotonic()).level
                           == STALE]:
             watch()
             if time.monotonic() > deadline:
                 raise RunFailed(f'nodes not up within {READY_TIMEOUT_S:g} s: '
                                 f'{", ".join(sorted(missing))}')
+        # Ready means matched too: every subscription of every node (and of this script) has
+        # matched each publisher of its topic among them, and every publisher each
+        # subscription, as the node's own participant sees it. Discovery that misses a pair
+        # (a participant range too small) stops here with the pairs, not at the first sample.
+        while unmatched := unmatched_endpoints(
+                dict(endpoints, run_system=matched_endpoints(node))):
+            watch()
+            if time.monotonic() > deadline:
+                more = f'\n  ... and {len(unmatched) - 10} more' if len(unmatched) > 10 else ''
+                raise RunFailed(f'endpoints not matched within {READY_TIMEOUT_S:g} s:\n  '
+                                + '\n  '.join(unmatched[:10]) + more)
+        print(f'  {structure}: {len(node_names)} nodes up and matched after '
+              f'{time.monotonic() - up_since:.1f} s', flush=True)
         if args.record:
             bag_dir = args.record / structure if len(args.structures) > 1 else args.record
             bag_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -243,7 +270,9 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
         # The recorder first, so it finalises a complete bag while the nodes are still up.
         if 'bag_record' in group:
             group.stop('bag_record', timeout_s=30.0)
-        codes = group.stop_all()
+        # Dozens of nodes shut their participants down at once on a few cores: give them time,
+        # as one killed midway can leave a shared-memory port that wedges later runs.
+        codes = group.stop_all(timeout_s=max(group.stop_timeout_s, STOP_S_PER_NODE * len(specs)))
         executor.shutdown()
         node.destroy_node()
     failed = [(name, c) for name, c in codes.items() if c not in (0, None, -15)]
@@ -328,7 +357,7 @@ def main(argv=None):
     domain = args.domain_id if args.domain_id is not None else unique_domain_id()
     env = ros_environment(domain)
     # This process joins the same isolated graph as its children.
-    for key in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'AMENT_PREFIX_PATH'):
+    for key in DISCOVERY_VARIABLES + ('AMENT_PREFIX_PATH',):
         if key in env:
             os.environ[key] = env[key]
     log_dir = args.out / 'logs'

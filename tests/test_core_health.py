@@ -5,7 +5,7 @@ from tank_msgs_py.codec import ConditionsMsg
 from tank_msgs_py.contract import ERROR, OK, STALE, Structure, WARN
 from tank_plant.step_gate import StepGate
 from tank_sim.faults import FaultLog
-from tank_supervisor.health import LineHealth, setpoint_owner
+from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
 
 DT_S = 10.0
 NODES = ('plant', 'src_tank_1', 'src_tank_2', 'src_tank_3', 'mpc')
@@ -16,6 +16,23 @@ NODES = ('plant', 'src_tank_1', 'src_tank_2', 'src_tank_3', 'mpc')
     (1, 1, None), (0, 3, None)])
 def test_setpoint_messages_name_their_owner_by_layout(first, count, owner):
     assert setpoint_owner(first, count, 3) == owner
+
+
+def test_the_start_gate_names_every_endpoint_short_of_its_peers():
+    """Peers are counted among the reporting nodes; more (a `ros2 topic echo`) is fine."""
+    demand_2, demand_3 = '/tank_line/tank_2/demand', '/tank_line/tank_3/demand'
+    reports = {  # (publishers matched per subscribed topic, subscriptions per published one)
+        'src_tank_2': ({demand_3: 0}, {demand_2: 1}),
+        'src_tank_3': ({demand_2: 1}, {demand_3: 2}),
+    }
+    assert unmatched_endpoints(reports) == [
+        f'src_tank_2 subscribes to {demand_3}: 0 of 1 publishers matched']
+    reports['src_tank_2'] = ({demand_3: 1}, {demand_2: 1})
+    assert unmatched_endpoints(reports) == []
+    reports['src_tank_1'] = ({demand_2: 0}, {})
+    assert unmatched_endpoints(reports) == [  # in the order of the reports
+        f'src_tank_2 publishes {demand_2}: 1 of 2 subscriptions matched',
+        f'src_tank_1 subscribes to {demand_2}: 0 of 1 publishers matched']
 
 
 def test_a_silent_node_is_stale_after_three_heartbeats():

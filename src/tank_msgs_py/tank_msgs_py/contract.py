@@ -143,6 +143,10 @@ LEVEL_NAMES = ('OK', 'WARN', 'ERROR', 'STALE')
 #: any simulation speed, inside the 500 ms a redundant DCS pair is specified for).
 HEARTBEAT_PERIOD_S = 0.1
 HEARTBEAT_MISSES = 3
+#: Values of every heartbeat: JSON {topic: count} of the endpoints the node has matched, per
+#: topic it subscribes to (publishers) and per topic it publishes (subscriptions).
+MATCHED_PUBLISHERS = 'matched_publishers'
+MATCHED_SUBSCRIPTIONS = 'matched_subscriptions'
 TANK_DEMAND_PATTERN = '/tank_line/tank_<i>/demand'
 
 

@@ -16,8 +16,9 @@ every expected node's state; the supervisor publishes it on every change.
 """
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 from tank_msgs_py.contract import (ERROR, HEARTBEAT_MISSES, HEARTBEAT_PERIOD_S, OK, STALE,
                                    Structure)
@@ -134,3 +135,28 @@ class LineHealth:
             if state.level == ERROR or (state.level == STALE and state.last_heard_s is not None):
                 out.append(name)
         return out
+
+
+#: A node's matched endpoints: ({subscribed topic: publishers matched},
+#: {published topic: subscriptions matched}) (tank_msgs_py.ros_diagnostics.matched_endpoints).
+Endpoints = Tuple[Mapping[str, int], Mapping[str, int]]
+
+
+def unmatched_endpoints(reports: Mapping[str, Endpoints]) -> List[str]:
+    """Every endpoint of these nodes that has not yet matched all its peers among them.
+
+    Among the nodes of ``reports``, a topic has as many publishers as nodes that publish it
+    and as many subscriptions as nodes that subscribe to it; each node's subscription must
+    have matched at least that many publishers, and each publisher that many subscriptions,
+    as the node's own participant sees it (more is fine: ``ros2 topic echo`` and the like).
+    Returns one line per endpoint short of its peers, in node order; empty when all matched.
+    """
+    publishing = Counter(t for _subs, pubs in reports.values() for t in pubs)
+    subscribing = Counter(t for subs, _pubs in reports.values() for t in subs)
+    out = []
+    for name, (subs, pubs) in reports.items():
+        out += [f'{name} subscribes to {topic}: {n} of {publishing[topic]} publishers matched'
+                for topic, n in sorted(subs.items()) if n < publishing[topic]]
+        out += [f'{name} publishes {topic}: {n} of {subscribing[topic]} subscriptions matched'
+                for topic, n in sorted(pubs.items()) if n < subscribing[topic]]
+    return out
