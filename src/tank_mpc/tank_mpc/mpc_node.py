@@ -136,8 +136,8 @@ def main(args=None):
     def make_node() -> MpcNode:
         node = MpcNode()
         # glibc's malloc tuning is process-wide, so the library never does it on its own:
-        # the node owns its process and opts in. Without it, each hpipm call page-faults
-        # its freshly allocated workspace in again (see keep_freed_solver_memory).
+        # the node owns its process and opts in, so that the workspace hpipm allocates and
+        # frees on every solve stays in the heap (see keep_freed_solver_memory).
         if node.mpc.settings.formulation == 'qp':
             tuned = keep_freed_solver_memory()
             node.get_logger().info('malloc keeps freed solver memory: '

@@ -56,10 +56,11 @@ samples; timings: docs/mpc_benchmark.md).
   the plan (:func:`plan_function`) and is evaluated through a FunctionBuffer on numpy arrays
   allocated once: no conversion of the ~4000-number vectors of the QP per sample.
 
-Per solve, CasADi's interface allocates hpipm's workspace and frees it on return; glibc hands
-blocks that large back to the kernel, and every solve page-faults them in again.
-:func:`keep_freed_solver_memory` prevents it, process-wide: the MPC node calls it in its
-``main`` (a library must not retune the allocator of the process it is imported in).
+Per solve, CasADi's interface allocates hpipm's workspace and frees it on return. That the
+allocator keeps those pages for the next solve, rather than returning them to the kernel, is
+up to the process: :func:`keep_freed_solver_memory` sets it, process-wide, and the MPC node
+calls it in its ``main`` (a library must not retune the allocator of the process that
+imports it).
 
 Soft level bounds, exactly and cheaply
 --------------------------------------
@@ -119,12 +120,16 @@ _malloc_tuned = False
 def keep_freed_solver_memory() -> bool:
     """Keep memory that the solver frees in the process instead of returning it to the OS.
 
-    CasADi's hpipm interface allocates the solver's workspace (about 5 MB for N = 360) on
-    every call and frees it on return. glibc hands blocks that large back to the kernel
-    (mmap/munmap, heap trimming), so each call page-faults them in again (about 1200 minor
-    page faults per solve). Raising glibc's mmap and trim thresholds (``mallopt``) keeps those
-    pages in the heap. Process-wide and idempotent, hence for a process's ``main`` to call
-    (the MPC node does), never for a library; a no-op (returns False) without glibc.
+    CasADi's hpipm interface allocates the solver's workspace (megabytes for N = 360) on
+    every call and frees it on return. Were glibc to hand such blocks back to the kernel
+    (blocks above its mmap threshold, a heap top above its trim threshold), every call would
+    page-fault them in again. glibc adapts both thresholds to the blocks it sees freed, and in
+    the processes measured here that already kept the workspace (about one minor page fault
+    per solve with or without this call, in a plain process and in an rclpy node's); setting
+    them (``mallopt``: mmap 32 MB, glibc's maximum on 64 bit; trim 512 MB) makes it so
+    whatever else the process allocates. Process-wide and idempotent, hence for a process's
+    ``main`` to call (the MPC node does), never for a library; a no-op (returns False)
+    without glibc.
     """
     global _malloc_tuned
     if _malloc_tuned:
