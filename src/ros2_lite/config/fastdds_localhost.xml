@@ -2,8 +2,11 @@
 <!--
   Localhost-only discovery for up to 120 ROS 2 processes per domain on this host (Fast DDS 2.14).
 
-  The same set-up as rmw_fastrtps's ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (no multicast,
-  shared memory and UDPv4, initial peer 127.0.0.1), with one difference: that mode hard-codes
+  Like rmw_fastrtps's ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (no multicast, initial peer
+  127.0.0.1), with two differences. UDPv4 on the loopback interface only, no shared memory:
+  with Fast DDS 2.14 a process SIGKILLed while it uses a shared-memory port can leave the port
+  locked, and a later participant on the domain then hangs in its recovery (eProsima/Fast-DDS
+  issues 6484/6485); the line is built to survive SIGKILLed nodes. And that mode hard-codes
   maxInitialPeersRange = 32 (rmw_fastrtps_shared_cpp/src/participant.cpp), so a participant
   announces itself only to the ports of participant indices 0..31 and two processes with higher
   indices never discover each other. 120 covers every participant index whose ports lie inside
@@ -17,20 +20,18 @@
   <profiles>
     <transport_descriptors>
       <transport_descriptor>
-        <transport_id>localhost_shm</transport_id>
-        <type>SHM</type>
-      </transport_descriptor>
-      <transport_descriptor>
         <transport_id>localhost_udp</transport_id>
         <type>UDPv4</type>
         <maxInitialPeersRange>120</maxInitialPeersRange>
+        <interfaceWhiteList>
+          <address>127.0.0.1</address>
+        </interfaceWhiteList>
       </transport_descriptor>
     </transport_descriptors>
     <participant profile_name="localhost_discovery" is_default_profile="true">
       <rtps>
         <useBuiltinTransports>false</useBuiltinTransports>
         <userTransports>
-          <transport_id>localhost_shm</transport_id>
           <transport_id>localhost_udp</transport_id>
         </userTransports>
         <builtin>
