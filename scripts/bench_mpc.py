@@ -211,9 +211,9 @@ def write_doc(path: Path, builds: Dict[int, Dict[str, float]], loops: Dict[str, 
         '',
         'Construction of `LineMpc` (default settings, N = 360): for the QP both QPs '
         '(hard-bounded and soft), of which most is CasADi setting up its hpipm interface '
-        '(`solver_setup_s`: it assembles the block patterns of the N stages one at a time, '
-        'which grows with N^2 and with the square of the stage size); for IPOPT the '
-        'collocation NLP.',
+        '(`solver_setup_s`; its `HpipmInterface::init` assigns the dense block pattern of '
+        'each of the N stages into one growing sparse matrix, so its time grows with N^2 '
+        'and with the square of the stage size); for IPOPT the collocation NLP.',
         '',
         '| tanks | QP variables | QP build [s] | of which CasADi solver set-up [s] '
         '| IPOPT build [s] |',
