@@ -141,7 +141,7 @@ def main(args=None):
         if node.mpc.settings.formulation == 'qp':
             tuned = keep_freed_solver_memory()
             node.get_logger().info('malloc keeps freed solver memory: '
-                                   + ('yes' if tuned else 'no (not glibc)'))
+                                   + ('yes' if tuned else 'no (mallopt unavailable or refused)'))
         return node
 
     return run_node(make_node, args, 'mpc_node')
