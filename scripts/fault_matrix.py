@@ -269,7 +269,9 @@ def main(argv=None):
     parser.add_argument('--json', type=Path, default=None, help='also write the rows as JSON')
     args = parser.parse_args(argv)
     cases = [c.split(':') for c in (args.case or CASES)]
+    from ros2_lite.api.ament import join_localhost_graph
     from ros2_lite.api.domain import unique_domain_id
+    join_localhost_graph()   # the watcher joins the runs' graph as their nodes do
     domain_id = unique_domain_id()
     with tempfile.TemporaryDirectory() as tmp:
         work = args.out or Path(tmp)

@@ -54,7 +54,6 @@ class LevelsWatcher:
     """A node in this test process's domain that follows the plant's sample stamps."""
 
     def __init__(self):
-        import os
 
         import rclpy
         from rclpy.context import Context
@@ -64,7 +63,6 @@ class LevelsWatcher:
         from tank_msgs_py import contract
         from tank_msgs_py.ros_qos import topic_qos
 
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         self._rclpy = rclpy
         self.context = Context()
         rclpy.init(context=self.context, domain_id=unique_domain_id())

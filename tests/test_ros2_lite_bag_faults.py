@@ -524,7 +524,7 @@ def test_the_issue_run_killed_recorder_analyses_to_what_was_published(tmp_path):
     from std_msgs.msg import Float64MultiArray
     from system_helpers import env, LevelsWatcher, read_record, run_script, SCRIPTS
     from tank_msgs_py import contract
-    from tank_msgs_py.ros import topic_qos
+    from tank_msgs_py.ros_qos import topic_qos
 
     path = tmp_path / 'bag'
     watcher = LevelsWatcher()

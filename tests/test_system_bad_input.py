@@ -20,7 +20,6 @@ A case that a node took instead of refusing fails: no ERROR with its reason, and
 that differs from the clean one wherever the message would have changed a sample.
 """
 import math
-import os
 import subprocess
 import sys
 import time
@@ -216,7 +215,6 @@ def injected_runs(tmp_path_factory):
 
 def injected_run(tmp, cases):
     """One run with ``cases`` injected: its exit status, output, record and /rosout."""
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     context = Context()
     rclpy.init(context=context, domain_id=unique_domain_id())
     out, console = tmp / 'run', tmp / 'run_system.out'

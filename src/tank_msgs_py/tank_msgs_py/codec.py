@@ -4,7 +4,7 @@ Every ``unpack_*`` / ``parse_*`` function checks what a node receives and raises
 :class:`InvalidMessage` with a reason a person can act on: a NaN or inf, a negative flow, a
 flow above the line's maximum, a wrong array length, an unknown structure, a tank or flow
 index outside the line. Nodes log the reason and ignore the message, so bad input never
-changes their state. Pure Python (no rclpy): the ROS shell is :mod:`tank_msgs_py.ros`.
+changes their state. Pure Python (no rclpy): the ROS shell is in the ``ros_*`` modules.
 """
 from __future__ import annotations
 

@@ -151,3 +151,15 @@ def ros_args(parameters: dict) -> list[str]:
         text = str(value).lower() if isinstance(value, bool) else str(value)
         out += ['-p', f'{key}:={text}']
     return out
+
+
+def join_localhost_graph() -> None:
+    """Make this process discover as :func:`ros_environment`'s children do (localhost only).
+
+    Call it before this process creates its first ROS context: Fast DDS reads its default
+    profile once, when the first participant is made.
+    """
+    env = ros_environment()
+    for key in ('ROS_AUTOMATIC_DISCOVERY_RANGE', FASTDDS_PROFILES_FILE, AMENT_PREFIX_PATH):
+        if key in env:
+            os.environ[key] = env[key]
