@@ -196,12 +196,18 @@ class SupervisorNode(Node):
         if owner is not None:
             self.health.answered(owner, t_s)
 
+    def check_mpc(self, now_s: float) -> None:
+        """Fall back from a lost MPC: samples unanswered, or (real time) its heartbeat gone."""
+        if MPC not in self.health.expected or not self.health.lost(now_s, [MPC]):
+            return
+        state = self.health.state(MPC, now_s)
+        if state.level == contract.ERROR or self.fallback_on_heartbeat:
+            self.fall_back(f'MPC lost ({state.message})')
+
     def check_health(self) -> None:
         """Publish the health on change; fall back from an MPC whose heartbeat stopped."""
         now = time.monotonic()
-        if self.fallback_on_heartbeat and self.health.lost(now, [MPC]) \
-                and MPC in self.health.expected:
-            self.fall_back('MPC lost (' + self.health.state(MPC, now).message + ')')
+        self.check_mpc(now)
         states = self.health.states(now)
         summary = {name: (s.level, s.message if s.level else '') for name, s in states.items()}
         if summary == self.health_published:
@@ -234,8 +240,7 @@ class SupervisorNode(Node):
         t_min = round(t_s / self.dt_s) * (self.dt_s / 60.0)
         before = self.conditions.structure
         self.health.new_sample(t_s, before)
-        if self.health.lost(time.monotonic(), [MPC]) and MPC in self.health.expected:
-            self.fall_back('MPC lost (' + self.health.state(MPC, time.monotonic()).message + ')')
+        self.check_mpc(time.monotonic())
         self.conditions, fired = self.player.advance(self.conditions, t_min)
         for event in fired:
             self.get_logger().info(f'scenario event at {t_min:g} min: {event.kind} '
