@@ -232,7 +232,7 @@ def markdown(rows, load):
         'each is compared with a fault-free run of the same structure.',
         '',
         '* **detected**: samples (and wall ms) from the fault to the health\'s first report',
-        '  of the node (heartbeat 0.1 s, stale after 0.3 s; or two samples unanswered);',
+        '  of the node (heartbeat 0.05 s, stale after 0.2 s; or two samples unanswered);',
         '* **stale q0..qN**: samples integrated without a fresh setpoint for each flow;',
         '* **max |h - h_ref|**: largest level difference from the fault-free run [m];',
         '* **resume jump**: largest flow move in the samples around the node\'s return, and the',

@@ -182,6 +182,10 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, on_diagnostics,
                              topic_qos(contract.DIAGNOSTICS))
     start_pub = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
+    external_start = []
+    if args.hold:
+        node.create_subscription(Empty, contract.CMD_START, external_start.append,
+                                 topic_qos(contract.CMD_START))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
 
@@ -248,7 +252,14 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                 if time.monotonic() > deadline:
                     raise RunFailed(f'bag recorder not subscribed within {READY_TIMEOUT_S:g}'
                                     f' s:\n{recorder.output()[-2000:]}')
-        start_pub.publish(Empty())
+        if args.hold:
+            # Held: someone else starts the line (their tools attached and matched first).
+            print(f'  {structure}: holding; start with: ros2 topic pub --once '
+                  f'{contract.CMD_START} std_msgs/msg/Empty', flush=True)
+            while not external_start:
+                watch()
+        else:
+            start_pub.publish(Empty())
         started = True
         wall_start = time.monotonic()
         last_report = wall_start
@@ -340,6 +351,9 @@ def main(argv=None):
                         help='seconds before the first restart of a node (then doubled)')
     parser.add_argument('--max-restarts', type=int, default=5,
                         help='restarts of one node before the run gives up')
+    parser.add_argument('--hold', action='store_true',
+                        help='bring the line up, then wait for /tank_line/cmd/start from '
+                             'outside before the first sample (attach tools first)')
     parser.add_argument('--no-plot', action='store_true')
     args = parser.parse_args(argv)
     args.state_dir = None if args.no_respawn else args.out / 'state'

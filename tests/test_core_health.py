@@ -2,7 +2,8 @@
 import pytest
 
 from tank_msgs_py.codec import ConditionsMsg
-from tank_msgs_py.contract import ERROR, OK, STALE, Structure, WARN
+from tank_msgs_py.contract import (ERROR, HEARTBEAT_MISSES, HEARTBEAT_PERIOD_S, OK, STALE,
+                                   Structure, WARN)
 from tank_plant.step_gate import StepGate
 from tank_sim.faults import FaultLog
 from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
@@ -35,14 +36,23 @@ def test_the_start_gate_names_every_endpoint_short_of_its_peers():
         f'src_tank_1 subscribes to {demand_2}: 0 of 1 publishers matched']
 
 
-def test_a_silent_node_is_stale_after_three_heartbeats():
+def test_a_silent_node_is_stale_after_its_missed_heartbeats():
+    timeout_s = HEARTBEAT_MISSES * HEARTBEAT_PERIOD_S
     health = LineHealth(NODES, 3, DT_S)
     assert health.state('plant', 0.0).level == STALE, 'never heard: stale'
     assert health.lost(0.0, ['plant']) == [], 'a node not yet heard is not lost'
     health.heard('plant', 10.0, WARN, 'late')
-    assert health.state('plant', 10.29).level == WARN, 'its own level is passed through'
-    assert health.state('plant', 10.31).level == STALE
-    assert health.lost(10.31, ['plant']) == ['plant']
+    assert health.state('plant', 10.0 + timeout_s - 0.01).level == WARN, \
+        'its own level is passed through'
+    assert health.state('plant', 10.0 + timeout_s + 0.01).level == STALE
+    assert health.lost(10.0 + timeout_s + 0.01, ['plant']) == ['plant']
+
+
+def test_a_loss_is_seen_within_two_samples_at_x60_and_500_ms():
+    """Worst case: the node dies just before its next beat; the watcher checks each period."""
+    worst_s = HEARTBEAT_MISSES * HEARTBEAT_PERIOD_S + HEARTBEAT_PERIOD_S
+    assert worst_s <= 0.5, worst_s
+    assert worst_s <= 2 * DT_S / 60.0, f'{worst_s} s is more than 2 samples at x60'
 
 
 def test_a_controller_that_stops_answering_is_an_error_two_samples_later():

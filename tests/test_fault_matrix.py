@@ -57,10 +57,6 @@ def reference_for(node, references, work, domain_id):
     return references[structure]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'KNOWN MARGIN, open: detection through the 0.3 s heartbeat is 1.8 samples at x60, so on 2 '
-    'loaded cores a row can be reported after 3 samples (seen once in clean-clone CI: '
-    'src_tank_3:kill). Every row still runs and reports its figures.'))
 @pytest.mark.parametrize('case', MATRIX['CASES'])
 def test_fault_matrix_row(case, work, domain_id, references):
     node, fault = case.split(':')

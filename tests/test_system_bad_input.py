@@ -4,7 +4,10 @@ The cases are injected in two short lockstep runs, one for the streams the nodes
 other (received by the plant, the stations, the supervisor and the start script's recorder)
 and one for the commands people send (received by the supervisor), so that a receiver that
 breaks on one kind does not hide how the other is handled. In a run each case has its own
-publisher, with the topic's own QoS. Once the run is stepping (the test follows /clock), each
+publisher, with the topic's own QoS. The line is brought up held (``run_system.py --hold``)
+and this test starts it only once every case's receiver and every node's /rosout are matched:
+a lockstep run takes a second or two, less than discovery of a late joiner can. Once the
+run is stepping (the test follows /clock), each
 bad message is published again and again, stamped with the current sample where the message
 carries a stamp (so that, if a node took it, it would act on it at once), until the
 receiving node has reported the refusal on /rosout; then the run goes on to its end. Per
@@ -31,7 +34,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64, Float64MultiArray, String
+from std_msgs.msg import Empty, Float64, Float64MultiArray, String
 
 from ros2_lite.api.domain import unique_domain_id
 from system_helpers import assert_records_equal, env, read_record, run_script, SCRIPTS
@@ -46,6 +49,8 @@ DT_S = 10.0
 DURATION_MIN = 30
 ARGS = ['--structure', 'src_tracking', '--scenario', 'q3_plug', '--duration', DURATION_MIN,
         '--no-plot']
+#: The nodes of the run (each logs to /rosout).
+NODES = ('plant', 'supervisor', 'src_tank_1', 'src_tank_2', 'src_tank_3')
 WALL_LIMIT_S = 180.0
 LIMITS = codec.LineLimits.of(LineParams())
 
@@ -161,7 +166,26 @@ class Injector:
         self.t_s = None         # newest sample on /clock
         self.node.create_subscription(Clock, contract.CLOCK_TOPIC, self.on_clock,
                                       topic_qos(contract.CLOCK_TOPIC))
-        self.node.create_subscription(Log, '/rosout', self.on_log, ROSOUT_QOS)
+        self.rosout = self.node.create_subscription(Log, '/rosout', self.on_log, ROSOUT_QOS)
+        self.start_publisher = self.node.create_publisher(
+            Empty, contract.CMD_START, topic_qos(contract.CMD_START))
+
+    def unmatched(self, nodes):
+        """What this injector has not matched yet: cases without a receiver, /rosout."""
+        missing = [case for case, publisher in self.publishers.items()
+                   if publisher.get_subscription_count() == 0]
+        if self.rosout.get_publisher_count() < len(nodes):
+            missing.append(f'/rosout of {len(nodes)} nodes '
+                           f'({self.rosout.get_publisher_count()} matched)')
+        if self.start_publisher.get_subscription_count() == 0:
+            missing.append(contract.CMD_START)
+        return missing
+
+    def matched(self, nodes):
+        return not self.unmatched(nodes)
+
+    def start_line(self):
+        self.start_publisher.publish(Empty())
 
     def on_clock(self, msg):
         self.t_s = msg.clock.sec + msg.clock.nanosec * 1e-9
@@ -189,6 +213,8 @@ class Injector:
             self.sent[case] += 1
 
     def close(self):
+        self.matched_at_end = {case: publisher.get_subscription_count()
+                               for case, publisher in self.publishers.items()}
         self.executor.shutdown()
         self.node.destroy_node()
 
@@ -223,10 +249,17 @@ def injected_run(tmp, cases):
     try:
         with open(console, 'w') as sink:
             proc = subprocess.Popen(
-                [sys.executable, str(SCRIPTS / 'run_system.py'), *map(str, ARGS), '--out',
+                [sys.executable, str(SCRIPTS / 'run_system.py'), *map(str, ARGS), '--hold', '--out',
                  str(out), '--domain-id', str(unique_domain_id())],
                 env=env(), stdout=sink, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + WALL_LIMIT_S
+        # The line holds before its first sample until this process has matched every
+        # receiver of its cases and hears every node's /rosout; then it starts the line.
+        while not injector.matched(NODES) and proc.poll() is None:
+            injector.executor.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < deadline, (
+                f'injector not matched within {WALL_LIMIT_S:g} s: {injector.unmatched(NODES)}')
+        injector.start_line()
         while proc.poll() is None and time.monotonic() < deadline:
             injector.publish_pending()
             injector.executor.spin_once(timeout_sec=0.01)
@@ -252,11 +285,6 @@ def test_codec_refuses_the_case_for_its_reason(case):
     assert words in codec_reason(topic, data), f'{case}: {codec_reason(topic, data)}'
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'KNOWN DEFECT, open: since the loopback-UDP Fast DDS profile (issue 10 scale fix) the '
-    'injector in this test process is not always discovered by the nodes before the short '
-    'lockstep run ends ("no subscriber ... was ever matched"); seen in clean-clone CI, not in '
-    'isolated runs. The refusal logic itself is covered by the codec cases above.'))
 @pytest.mark.parametrize('case', IDS)
 def test_bad_input_is_reported_and_ignored(case, injected_runs, clean_run):
     _case, topic, _type, _data, node_name, _words = CASES[IDS.index(case)]
@@ -264,7 +292,9 @@ def test_bad_input_is_reported_and_ignored(case, injected_runs, clean_run):
     injector = run['injector']
     assert run['returncode'] == 0, (
         f'run failed with the {group_of(case)} cases injected:\n{run["output"]}')
-    assert injector.sent[case] > 0, f'no subscriber of {topic} was ever matched'
+    assert injector.sent[case] > 0, (
+        f'no subscriber of {topic} was ever matched (newest /clock seen: {injector.t_s}, '
+        f'matched subscriptions at the end: {injector.matched_at_end[case]})')
     reason = injector.reasons[case]
     refusal = injector.refusals.get(case)
     seen = '\n'.join(f'  {log.name}: {log.msg}' for log in injector.errors[-20:])

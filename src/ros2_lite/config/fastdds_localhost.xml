@@ -13,7 +13,7 @@
   one domain's block of 250 ports (7400 + 250 * domain + 11 + 2 * 119 < next block), so
   announcements never reach a neighbouring domain.
 
-  Used with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (the rmw then leaves discovery to this
+  Announcements every 0.5 s (below). Used with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (the rmw then leaves discovery to this
   default profile) and FASTRTPS_DEFAULT_PROFILES_FILE=<this file>; see ros2_lite.api.ament.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -35,6 +35,13 @@
           <transport_id>localhost_udp</transport_id>
         </userTransports>
         <builtin>
+          <!-- Announce every 0.5 s, not every 3 s: a participant that was up before the others
+               (a tool, an injector, a surviving node when one respawns) learns of a new one
+               only at its next announcement; measured here, a tool saw the line's nodes up
+               to 3.6 s after they matched each other, and within 1.7 s with 0.5 s. -->
+          <discovery_config>
+            <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+          </discovery_config>
           <!-- A unicast locator and no multicast one: no multicast discovery. -->
           <metatrafficUnicastLocatorList>
             <locator>

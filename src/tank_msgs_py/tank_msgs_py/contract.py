@@ -139,10 +139,12 @@ HEALTH = '/tank_line/health'
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 LEVEL_NAMES = ('OK', 'WARN', 'ERROR', 'STALE')
 #: Every node's heartbeat on /diagnostics [s of wall time]; a node not heard for
-#: HEARTBEAT_MISSES periods is STALE (3 x 0.1 s: a dead or hung node is seen within 0.3 s at
-#: any simulation speed, inside the 500 ms a redundant DCS pair is specified for).
-HEARTBEAT_PERIOD_S = 0.1
-HEARTBEAT_MISSES = 3
+#: HEARTBEAT_MISSES periods is STALE (4 x 0.05 s: a dead or hung node is seen within 0.2 s at
+#: any simulation speed, inside the 500 ms a redundant DCS pair is specified for, and within 2
+#: samples at x60, where a sample is 167 ms: the loss is seen 0.15-0.2 s after it, plus the
+#: watcher's check; Honeywell's C300 beats every 20 ms for 50-100 ms regulatory failover).
+HEARTBEAT_PERIOD_S = 0.05
+HEARTBEAT_MISSES = 4
 #: Values of every heartbeat: JSON {topic: count} of the endpoints the node has matched, per
 #: topic it subscribes to (publishers) and per topic it publishes (subscriptions).
 MATCHED_PUBLISHERS = 'matched_publishers'
@@ -225,7 +227,7 @@ TOPICS: Tuple[Topic, ...] = (
           'Start a plant that was started with autostart:=false.'),
     Topic(DIAGNOSTICS, DIAGNOSTIC_ARRAY, STREAM, 'every node', 'supervisor, people',
           'one status: name = node, level, message, values', '-',
-          'Heartbeat and state of each node every HEARTBEAT_PERIOD_S of wall time (0.1 s).'),
+          'Heartbeat and state of each node every HEARTBEAT_PERIOD_S of wall time (0.05 s).'),
     Topic(HEALTH, DIAGNOSTIC_ARRAY, LATCHED, 'supervisor', 'start script, people',
           'one status per expected node: OK / WARN / ERROR / STALE', '-',
           'The line\'s health: every expected node and its state (stale heartbeat, samples '

@@ -4,7 +4,7 @@ Two independent signs of a node's loss, whichever comes first:
 
 * **heartbeat** (wall clock): every node beats on /diagnostics every HEARTBEAT_PERIOD_S; one
   not heard for HEARTBEAT_MISSES periods is STALE. This holds at any simulation speed and
-  catches every node, the plant included (3 x 0.1 s = 0.3 s).
+  catches every node, the plant included (4 x 0.05 s = 0.2 s).
 * **answers** (samples): the controllers that own the flows under the active structure
   (station i: q_i, station 1 also q_0; the MPC: q_0..q_N) must answer each sample. One that
   answered neither of the two samples before the current one is ERROR (see

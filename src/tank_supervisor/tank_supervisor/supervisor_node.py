@@ -13,7 +13,7 @@ Switch structure from the command line::
     ros2 topic pub --once /tank_line/cmd/structure std_msgs/msg/String "{data: src_tracking}"
 
 If the MPC reports itself failed (``/tank_line/mpc/status``), or is lost (no heartbeat on
-/diagnostics for 0.3 s, or two samples not answered: tank_supervisor.health), the supervisor
+/diagnostics for 0.2 s, or two samples not answered: tank_supervisor.health), the supervisor
 switches to ``fallback_structure`` at the next sample (bumpless: the stations start from the
 applied flows) and stays there until commanded back. It publishes the line's health
 (``/tank_line/health``, latched) on every change: every expected node and its state.
