@@ -176,18 +176,21 @@ def measure(node, fault, out, timing, reference):
     levels, ref_levels = np.array(record.levels), np.array(ref.levels)
     flows, ref_flows = np.array(record.flows), np.array(ref.flows)
     fault_k = int(round(timing['fault_t_s'] / DT_S))
+    # Faults seen after the injection, on the wall clock that run_system and this script
+    # share (its view of the newest sample can lag this watcher's by a sample under load).
     faults = [f for f in metrics['faults'] if f['node'] in node.split('+')
-              and f['lost_t_min'] * 60.0 >= timing['fault_t_s'] - 1e-6]
+              and f['detected_monotonic_s'] is not None
+              and f['detected_monotonic_s'] >= timing['fault_monotonic_s']]
     # Each faulty node's first fault after the injection; a row takes the slowest of them.
     firsts = [next((f for f in faults if f['node'] == n), None) for n in node.split('+')]
     row = {'case': f'{node}:{fault}', 'node': node, 'fault': fault, 'samples': steps,
            'faults': faults}
     dt_min = DT_S / 60.0
     if all(f is not None and f['detected_t_min'] is not None for f in firsts):
-        row['detected_samples'] = max(
-            round((f['detected_t_min'] * 60.0 - timing['fault_t_s']) / DT_S) for f in firsts)
         row['detection_ms'] = max(1000.0 * (f['detected_monotonic_s']
                                             - timing['fault_monotonic_s']) for f in firsts)
+        # In sample periods of wall time (a sample lasts DT_S / SPEED s in real time).
+        row['detected_samples'] = round(row['detection_ms'] / (1000.0 * DT_S / SPEED), 2)
     else:
         row['detected_samples'] = None
         row['detection_ms'] = None
@@ -231,8 +234,9 @@ def markdown(rows, load):
         '`mpc` (the supervisor falls back to `src_tracking`), the others `src_tracking`;',
         'each is compared with a fault-free run of the same structure.',
         '',
-        '* **detected**: samples (and wall ms) from the fault to the health\'s first report',
-        '  of the node (heartbeat 0.05 s, stale after 0.2 s; or two samples unanswered);',
+        '* **detected**: wall time from the fault to the health\'s first report of the node,',
+        f'  in sample periods ({1000.0 * DT_S / SPEED:.0f} ms each) and in ms (heartbeat 0.05 s,',
+        '  stale after 0.2 s; or two samples unanswered);',
         '* **stale q0..qN**: samples integrated without a fresh setpoint for each flow;',
         '* **max |h - h_ref|**: largest level difference from the fault-free run [m];',
         '* **resume jump**: largest flow move in the samples around the node\'s return, and the',
@@ -248,7 +252,7 @@ def markdown(rows, load):
     ]
     for r in rows:
         lines.append(
-            f"| `{r['case']}` | {cell(r['detected_samples'])} / "
+            f"| `{r['case']}` | {cell(r['detected_samples'], '{:.1f}')} / "
             f"{cell(r['detection_ms'], '{:.0f}')} | {cell(r['recovered_samples'])} | "
             f"{', '.join(str(x) for x in r['stale_setpoint_samples'])} | "
             f"{r['max_level_dev_vs_fault_free_m']:.4f} | "

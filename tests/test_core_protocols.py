@@ -14,7 +14,8 @@ from tank_msgs_py.contract import Structure
 from tank_msgs_py.sync import Idle
 from tank_plant.model import LineParams
 from tank_plant.step_gate import Step, StepGate, Timeout
-from tank_src_controllers.protocol import SrcLine, StationProtocol, StationReply
+from tank_src_controllers.protocol import (DEMAND_HOLD_SAMPLES, SrcLine, StationProtocol,
+                                           StationReply)
 from tank_src_controllers.structures import TankStation
 
 DT_S = 10.0
@@ -240,6 +241,25 @@ def test_missing_downstream_demand_is_substituted_after_the_deadline():
     assert reply.substituted == ('downstream',)
     assert reply.demand.outlet_demand == pytest.approx(reply.setpoints[0]), \
         'no downstream claim: the outlet is limited by its own demand and maximum only'
+
+
+@pytest.mark.parametrize('age_samples, held', [(1, True), (DEMAND_HOLD_SAMPLES, True),
+                                                (DEMAND_HOLD_SAMPLES + 1, False)])
+def test_a_late_downstream_demand_is_replaced_by_its_newest_while_recent(age_samples, held):
+    """Its newest demand stands in for a late one while the plant would hold its valves."""
+    p = timed_station(2)
+    t_s = age_samples * DT_S
+    p.add_demand(3, demand(0.0, inlet=3000.0))      # station 3 claimed 3000 at t = 0
+    feed_line(p, t_s)
+    assert p.poll(now_s=100.0) is None, 'waits for the demand of the sample until the deadline'
+    reply = p.poll(now_s=100.06)
+    assert reply.t_s == t_s and reply.substituted == ('downstream',)
+    if held:
+        assert reply.setpoints[0] <= 3000.0 + 1e-9, \
+            f'{age_samples} samples old: the claim of 3000 must still bound the outlet'
+    else:
+        assert reply.setpoints[0] > 3000.0, \
+            f'{age_samples} samples old: too old to hold, no claim'
 
 
 def test_missing_upstream_offer_is_the_applied_inlet_flow():

@@ -23,7 +23,9 @@ process, which is how a lockstep run equals the in-process simulator):
    ``neighbour_timeout_s`` of wall time after the sample's own parts did gets a substitute,
    so a dead or hung neighbour never stalls a healthy station (docs/structures.md §6):
 
-   * no downstream inlet demand: no claim (the outlet is bounded by its maximum only);
+   * no downstream inlet demand: its newest one, if at most ``DEMAND_HOLD_SAMPLES`` samples
+     old (a late message, a loaded machine: the demand chain keeps working one sample
+     behind), else no claim (the outlet is bounded by its maximum only);
    * no upstream offer: the applied inlet flow (what the upstream actually delivered);
    * no conditions (a lost supervisor): the conditions in force, the newest received.
 
@@ -45,6 +47,9 @@ from tank_plant.model import LineParams
 from tank_src_controllers.structures import SRC_BIAS, station_inputs, TankStation
 
 DOWNSTREAM, UPSTREAM = 'downstream', 'upstream'
+#: How many samples old a downstream demand may be to stand in for a late one (rule 4): as
+#: long as the plant holds a silent station's valves (its command_timeout_samples default).
+DEMAND_HOLD_SAMPLES = 3
 #: A neighbour message not in yet and not overdue: the station waits.
 _WAIT = object()
 
@@ -163,6 +168,10 @@ class StationProtocol(LineInputs):
             return message
         if overdue:
             substituted.append(part)
+            if part == DOWNSTREAM:
+                held = self.inbox.latest(part, t_s)
+                if held is not None and held.t_s >= t_s - DEMAND_HOLD_SAMPLES * self.dt_s - 1e-6:
+                    return held
             return None
         return _WAIT
 
