@@ -69,8 +69,9 @@ class MpcNode(Node):
     def __init__(self):
         super().__init__('mpc')
         p = declare_parameters(self, PARAMETERS)
-        # The model is the plant's: the same line parameters (areas included).
-        self.params = LineParams.from_parameters(p)
+        # The model is the line as the controllers model it: the plant's line parameters,
+        # with the model areas (model_areas_m2: model error) as its areas.
+        self.params = LineParams.from_parameters(p).model_line()
         self.limits = codec.LineLimits.of(self.params)
         settings = MpcSettings(
             horizon_steps=p['horizon_steps'], dt_min=p['dt_s'] / 60.0,

@@ -120,8 +120,9 @@ def pack_levels(t_s: float, levels: Sequence[float]) -> List[float]:
     return [float(t_s)] + [float(h) for h in levels]
 
 
-def unpack_levels(data: Sequence[float], limits: LineLimits) -> Tuple[float, List[float]]:
-    what = contract.LEVELS
+def unpack_levels(data: Sequence[float], limits: LineLimits,
+                  what: str = contract.LEVELS) -> Tuple[float, List[float]]:
+    """Levels (or, ``what`` = TRUE_LEVELS, the true levels): stamp and h_1..h_N [m]."""
     _length(data, limits.n_tanks + 1, what)
     values = _finite(data, what)
     for i, (h, top) in enumerate(zip(values[1:], limits.heights_m), start=1):
@@ -192,6 +193,29 @@ def unpack_conditions(data: Sequence[float], limits: LineLimits) -> ConditionsMs
                          maxima, setpoints)
 
 
+@dataclass(frozen=True)
+class DisturbancesMsg:
+    t_s: float
+    flow_maxima: Tuple[float, ...]
+    leaks_kg_min: Tuple[float, ...]
+
+
+def pack_disturbances(t_s: float, flow_maxima: Sequence[float],
+                      leaks_kg_min: Sequence[float]) -> List[float]:
+    return [float(t_s)] + [float(q) for q in flow_maxima] + [float(x) for x in leaks_kg_min]
+
+
+def unpack_disturbances(data: Sequence[float], limits: LineLimits) -> DisturbancesMsg:
+    """The plant-only disturbances: true flow maxima q_0..q_N and leaks l_1..l_N [kg/min]."""
+    what = contract.DISTURBANCES
+    n = limits.n_tanks
+    _length(data, 2 * n + 2, what)
+    values = _finite(data, what)
+    maxima = tuple(_flow(q, limits, what) for q in values[1:n + 2])
+    leaks = tuple(_flow(x, limits, what) for x in values[n + 2:])
+    return DisturbancesMsg(_stamp(values[0], what), maxima, leaks)
+
+
 # --- stations and mpc ----------------------------------------------------------------
 
 def pack_demand(t_s: float, outlet_demand: float, inlet_demand: float, outlet_offer: float,
@@ -230,12 +254,30 @@ def unpack_setpoints(data: Sequence[float], limits: LineLimits
 
 # --- commands ------------------------------------------------------------------------
 
-def parse_cmd_flow_max(data: Sequence[float], limits: LineLimits) -> Tuple[int, float]:
+def parse_cmd_flow_max(data: Sequence[float], limits: LineLimits
+                       ) -> Tuple[int, float, bool]:
+    """(flow index, maximum, measured) of ``[index, maximum]`` or ``[index, maximum, 0|1]``."""
     what = contract.CMD_FLOW_MAX
-    _length(data, 2, what)
+    if len(data) not in (2, 3):
+        raise InvalidMessage(f'{what}: expected [flow_index, maximum] or [flow_index, '
+                             f'maximum, measured], got {len(data)} values')
     values = _finite(data, what)
     index = _index(values[0], 0, limits.n_tanks, what, 'flow index')
-    return index, _flow(values[1], limits, what)
+    measured = True
+    if len(values) == 3:
+        if values[2] not in (0.0, 1.0):
+            raise InvalidMessage(f'{what}: measured must be 1 or 0, got {values[2]:g}')
+        measured = values[2] == 1.0
+    return index, _flow(values[1], limits, what), measured
+
+
+def parse_cmd_leak(data: Sequence[float], limits: LineLimits) -> Tuple[int, float]:
+    """(tank, leak [kg/min]) of ``[tank, leak]``."""
+    what = contract.CMD_LEAK
+    _length(data, 2, what)
+    values = _finite(data, what)
+    tank = _index(values[0], 1, limits.n_tanks, what, 'tank')
+    return tank, _flow(values[1], limits, what)
 
 
 def parse_cmd_tpm_setpoint(value: float, limits: LineLimits) -> float:

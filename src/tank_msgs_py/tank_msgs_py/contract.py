@@ -18,6 +18,13 @@ Conventions
   deterministic.
 * Command topics (``/tank_line/cmd/...``) are for people and scripts: no stamp; the
   supervisor validates them and applies them at the next sample.
+* Knowledge (the ``knows`` column): what a topic tells. The controllers (stations, MPC) read
+  only what a real station can see: the **measured** levels (sensor readings, with noise),
+  the **valve feedback** (flows the valves delivered) and the **operator**'s conditions
+  (limits and setpoints the operator knows: measured plugs only). **Truth** topics (the true
+  levels, the true flow maxima and the leaks: unmeasured disturbances) are for the plant and
+  the recorder: no controller subscribes to them (CONTROLLER_TOPICS, checked on the graph
+  by tests/test_system_unmeasured.py).
 * QoS: everything reliable. The active structure, the MPC status and the start command
   are transient-local with depth 1, so a late joiner gets the value in force. Sample streams
   keep the last 1000 samples (so that a recorder that lags never loses one); the stamped
@@ -95,6 +102,15 @@ SRC_STRUCTURES: Tuple[str, ...] = tuple(s.value for s in Structure if s.is_src)
 DEFAULT_FALLBACK = Structure.SRC_TRACKING
 
 
+#: What a topic tells (module docstring, "Knowledge").
+MEASURED = 'measured'
+VALVE_FEEDBACK = 'valve feedback'
+OPERATOR = 'operator'
+TRUTH = 'truth (plant only)'
+CONTROL = 'control'
+TOOLS = '-'
+
+
 @dataclass(frozen=True)
 class Topic:
     name: str
@@ -105,6 +121,7 @@ class Topic:
     layout: str
     units: str
     description: str
+    knows: str = TOOLS
 
 
 def tank_topic(tank: int) -> str:
@@ -123,12 +140,15 @@ APPLIED_FLOWS = '/tank_line/applied_flows'
 APPLIED_MAXIMA = '/tank_line/applied_flow_maxima'
 EVENTS = '/tank_line/events'
 CONDITIONS = '/tank_line/conditions'
+DISTURBANCES = '/tank_line/plant/disturbances'
+TRUE_LEVELS = '/tank_line/plant/true_levels'
 STRUCTURE = '/tank_line/structure'
 FLOW_SETPOINTS = '/tank_line/flow_setpoints'
 MPC_DIAGNOSTICS = '/tank_line/mpc/diagnostics'
 MPC_STATUS = '/tank_line/mpc/status'
 CMD_STRUCTURE = '/tank_line/cmd/structure'
 CMD_FLOW_MAX = '/tank_line/cmd/flow_max'
+CMD_LEAK = '/tank_line/cmd/leak'
 CMD_TPM_SETPOINT = '/tank_line/cmd/tpm_setpoint'
 CMD_LEVEL_SETPOINT = '/tank_line/cmd/level_setpoint'
 CMD_START = '/tank_line/cmd/start'
@@ -164,6 +184,15 @@ def maxima_fields(n: int) -> List[str]:
     return ['t_s'] + [f'q{j}_max_kg_min' for j in range(n + 1)]
 
 
+def true_levels_fields(n: int) -> List[str]:
+    return ['t_s'] + [f'h{i}_true_m' for i in range(1, n + 1)]
+
+
+def disturbances_fields(n: int) -> List[str]:
+    return (['t_s'] + [f'q{j}_max_kg_min' for j in range(n + 1)]
+            + [f'leak{i}_kg_min' for i in range(1, n + 1)])
+
+
 def conditions_fields(n: int) -> List[str]:
     return (['t_s', 'structure_code', 'tpm_setpoint_kg_min']
             + [f'q{j}_max_kg_min' for j in range(n + 1)]
@@ -181,21 +210,31 @@ TOPICS: Tuple[Topic, ...] = (
           'clock = t_k', 's', 'Simulated time, one tick per sample.'),
     Topic(LEVELS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant',
           'stations, mpc, supervisor, recorder', '[t_s, h1..hN]', 'm',
-          'Levels at the sample time t_k.'),
+          'Levels the sensors read at the sample time t_k (the true levels plus the '
+          'measurement noise, if any).', MEASURED),
+    Topic(TRUE_LEVELS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant', 'recorder',
+          '[t_s, h1_true..hN_true]', 'm', 'True levels at t_k (equal to the levels without '
+          'noise). Not for controllers.', TRUTH),
     Topic(APPLIED_FLOWS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant',
           'stations, mpc, recorder', '[t_s, q0..qN]', 'kg/min',
-          'Flows delivered over [t_k - dt, t_k) (mean); at t_0 the initial flows.'),
+          'Flows delivered over [t_k - dt, t_k) (mean); at t_0 the initial flows.',
+          VALVE_FEEDBACK),
     Topic(APPLIED_MAXIMA, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant', 'recorder',
           '[t_s, q0_max..qN_max]', 'kg/min',
-          'Flow maxima the plant applied over [t_k - dt, t_k) (what the valves could pass); '
-          'at t_0 the initial ones.'),
+          'Flow maxima the plant applied over [t_k - dt, t_k) (what the valves could pass, '
+          'unmeasured plugs included); at t_0 the initial ones. Not for controllers.', TRUTH),
     Topic(EVENTS, STRING, STREAM, 'plant', 'recorder, people',
           'JSON {"t_min", "tank", "kind"}', 'min',
-          'Physical limits reached: "overflow" or "dry" (edge-triggered).'),
+          'Physical limits reached: "overflow" or "dry" (edge-triggered).', TRUTH),
     Topic(CONDITIONS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'supervisor',
           'plant, stations, mpc, recorder',
           '[t_s, structure_code, tpm_setpoint, q0_max..qN_max, h1_sp..hN_sp]', 'kg/min, m',
-          'Operating conditions in force at t_k (structure_code indexes STRUCTURES).'),
+          'Operating conditions in force at t_k, as the operator knows them: measured plugs '
+          'only (structure_code indexes STRUCTURES).', OPERATOR),
+    Topic(DISTURBANCES, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'supervisor', 'plant, recorder',
+          '[t_s, q0_max..qN_max, leak1..leakN]', 'kg/min',
+          'What the plant does over [t_k, t_k + dt): the true flow maxima (measured and '
+          'unmeasured plugs) and the leak out of each tank. Not for controllers.', TRUTH),
     Topic(STRUCTURE, STRING, LATCHED, 'supervisor', 'people, tools',
           'structure name', '-', 'The active control structure (for people; nodes use '
           'the code in the conditions, which is stamped).'),
@@ -203,12 +242,12 @@ TOPICS: Tuple[Topic, ...] = (
           'stations i-1 and i+1, recorder',
           '[t_s, outlet_demand, inlet_demand, outlet_offer, v, p_term, i_term]', 'kg/min',
           'Station i\'s demands: MV1 on q_i, MV2 on q_{i-1} (q_max = no claim), the outlet '
-          'flow offered to the downstream bias update, and PI telemetry.'),
+          'flow offered to the downstream bias update, and PI telemetry.', CONTROL),
     Topic(FLOW_SETPOINTS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'active stations or mpc',
           'plant, supervisor',
           '[t_s, first_flow_index, q_first, ...]', 'kg/min',
           'Flow setpoints after the min selectors for flows first..first+n-1 (station 1: '
-          'q0, q1; station i: q_i; mpc: q0..qN).'),
+          'q0, q1; station i: q_i; mpc: q0..qN).', CONTROL),
     Topic(MPC_DIAGNOSTICS, FLOAT64_MULTI_ARRAY, STREAM, 'mpc', 'recorder, people',
           '[t_s, solve_time_s, success, iterations, cost, fallback_used, '
           'consecutive_failures]', 's, -', 'Per-sample MPC solver diagnostics.'),
@@ -218,7 +257,12 @@ TOPICS: Tuple[Topic, ...] = (
     Topic(CMD_STRUCTURE, STRING, STREAM, 'people, scripts', 'supervisor', 'structure name',
           '-', 'Switch the active structure (bumpless) at the next sample.'),
     Topic(CMD_FLOW_MAX, FLOAT64_MULTI_ARRAY, STREAM, 'people, scripts', 'supervisor',
-          '[flow_index, maximum]', 'kg/min', 'A plug: the maximum of flow q_index (0..N).'),
+          '[flow_index, maximum] or [flow_index, maximum, measured]', 'kg/min',
+          'A plug: the maximum of flow q_index (0..N); measured 1 (default: the operator '
+          'knows it, the conditions carry it) or 0 (the plant alone).', OPERATOR),
+    Topic(CMD_LEAK, FLOAT64_MULTI_ARRAY, STREAM, 'people, scripts', 'supervisor',
+          '[tank, leak]', 'kg/min', 'An unmeasured leak out of tank 1..N (0: closed).',
+          TRUTH),
     Topic(CMD_TPM_SETPOINT, FLOAT64, STREAM, 'people, scripts', 'supervisor', 'data',
           'kg/min', 'Throughput setpoint.'),
     Topic(CMD_LEVEL_SETPOINT, FLOAT64_MULTI_ARRAY, STREAM, 'people, scripts', 'supervisor',
@@ -233,6 +277,12 @@ TOPICS: Tuple[Topic, ...] = (
           'The line\'s health: every expected node and its state (stale heartbeat, samples '
           'not answered); published on every change.'),
 )
+
+
+#: What the controllers (stations, MPC) may subscribe to: measured, valve feedback,
+#: operator and control topics (and the clock); never a TRUTH topic.
+CONTROLLER_KNOWLEDGE = (MEASURED, VALVE_FEEDBACK, OPERATOR, CONTROL)
+TRUTH_TOPICS: Tuple[str, ...] = tuple(t.name for t in TOPICS if t.knows == TRUTH)
 
 
 def find_topic(name: str) -> Topic:
@@ -259,9 +309,11 @@ def column_name(field: str) -> str:
 
 def topic_table_markdown() -> str:
     """The contract as a Markdown table (docs/topics.md)."""
-    lines = ['| topic | type | QoS | publishers | subscribers | layout | units | meaning |',
-             '|---|---|---|---|---|---|---|---|']
+    lines = ['| topic | type | QoS | publishers | subscribers | layout | units | knows | '
+             'meaning |',
+             '|---|---|---|---|---|---|---|---|---|']
     for t in TOPICS:
         lines.append(f'| `{t.name}` | `{t.type}` | {t.qos} | {t.publishers} | '
-                     f'{t.subscribers} | `{t.layout}` | {t.units} | {t.description} |')
+                     f'{t.subscribers} | `{t.layout}` | {t.units} | {t.knows} | '
+                     f'{t.description} |')
     return '\n'.join(lines) + '\n'

@@ -77,6 +77,9 @@ LINE_PARAMETERS: Tuple[Param, ...] = (
           array_type=DOUBLE_ARRAY, read_only=True),
     Param('q_max_kg_min', Q_MAX_DEFAULT_KG_MIN, 'Upper bound of every flow q_0..q_N [kg/min]',
           (1.0, 1e7), read_only=True),
+    Param('model_areas_m2', [], 'Area of each tank [m^2] the controllers tune and model with '
+          '(model error; one value: every tank; empty: the plant\'s areas_m2)', (1e-3, 1e6),
+          array_type=DOUBLE_ARRAY, read_only=True),
 )
 
 LINE_PARAMETER_NAMES = tuple(p.name for p in LINE_PARAMETERS)

@@ -8,9 +8,11 @@ line's inlet (the throughput manipulator at its nominal place) and ``q_N`` its o
 
 .. math::
 
-    \frac{dh_i}{dt} = \frac{q_{i-1} - q_i}{\rho A_i}
+    \frac{dh_i}{dt} = \frac{q_{i-1} - q_i - l_i}{\rho A_i}
 
-or, for all tanks at once, ``dh/dt = B q`` with the ``N x (N+1)`` matrix
+with ``l_i`` [kg/min] an unmeasured leak out of tank ``i`` (0 unless a scenario opens one;
+no controller sees it), or, for all tanks at once and without leaks, ``dh/dt = B q`` with the
+``N x (N+1)`` matrix
 ``B[i, i] = 1/(rho A_i)``, ``B[i, i+1] = -1/(rho A_i)`` (:meth:`LineParams.flow_to_level_rate`).
 
 Flows are piecewise constant over a sample, so the model is integrated exactly: a level is
@@ -20,11 +22,15 @@ linear in time until it reaches a physical limit. Two limits are physical, not c
 * a full tank (``h = height``) overflows: the excess inflow leaves as overflow, not downstream.
 
 Both are reported as :class:`PlantEvent` (edge-triggered, with the time they start) and mass
-is conserved: ``sum(q_0) dt = sum(rho A_i dh_i) + sum(q_N) dt + overflow``.
+is conserved: ``sum(q_0) dt = sum(rho A_i dh_i) + sum(q_N) dt + overflow + leaked``. A leak is
+a hole at the bottom: a dry tank loses its inflow to the leak first, the outlet gets the rest.
+
+The controllers model the line with their own areas (``model_areas_m2``, model error), the
+plant keeps its own: :meth:`LineParams.model_line` is the line as the controllers see it.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from typing import List, Mapping, Optional, Sequence, Tuple
 
@@ -58,6 +64,8 @@ class LineParams:
     q_max_kg_min: float = Q_MAX_KG_MIN
     h_nominal_m: float = H_NOMINAL_M
     q_nominal_kg_min: float = Q_NOMINAL_KG_MIN
+    #: Areas the controllers tune and model with [m^2] (model error); ``None``: the plant's.
+    model_areas_m2: Optional[Tuple[float, ...]] = None
 
     def __post_init__(self):
         if int(self.n_tanks) != self.n_tanks or self.n_tanks < 1:
@@ -67,7 +75,10 @@ class LineParams:
         heights = self.heights_m if self.heights_m is not None else (TANK_HEIGHT_M,) * self.n_tanks
         object.__setattr__(self, 'areas_m2', tuple(float(a) for a in areas))
         object.__setattr__(self, 'heights_m', tuple(float(h) for h in heights))
-        for name, values in (('areas_m2', self.areas_m2), ('heights_m', self.heights_m)):
+        model = self.model_areas_m2 if self.model_areas_m2 is not None else self.areas_m2
+        object.__setattr__(self, 'model_areas_m2', tuple(float(a) for a in model))
+        for name, values in (('areas_m2', self.areas_m2), ('heights_m', self.heights_m),
+                             ('model_areas_m2', self.model_areas_m2)):
             if len(values) != self.n_tanks:
                 raise ValueError(f'{name} needs {self.n_tanks} values, got {len(values)}')
             if not all(math.isfinite(v) and v > 0 for v in values):
@@ -81,17 +92,40 @@ class LineParams:
     def from_parameters(cls, values: Mapping) -> 'LineParams':
         """The line of a node's parameter values (tank_msgs_py.params.LINE_PARAMETERS).
 
-        Empty ``areas_m2`` / ``heights_m`` mean the defaults; ValueError if inconsistent.
+        Empty ``areas_m2`` / ``heights_m`` / ``model_areas_m2`` mean the defaults (the
+        model areas: the plant's); one model area is every tank's; ValueError if
+        inconsistent.
         """
-        return cls(n_tanks=int(values['n_tanks']),
+        n = int(values['n_tanks'])
+        model = tuple(values.get('model_areas_m2') or ()) or None
+        if model is not None and len(model) == 1:
+            model = model * n
+        return cls(n_tanks=n,
                    areas_m2=tuple(values.get('areas_m2') or ()) or None,
                    heights_m=tuple(values.get('heights_m') or ()) or None,
-                   q_max_kg_min=float(values.get('q_max_kg_min', Q_MAX_KG_MIN)))
+                   q_max_kg_min=float(values.get('q_max_kg_min', Q_MAX_KG_MIN)),
+                   model_areas_m2=model)
 
     def parameters(self) -> dict:
         """The LINE_PARAMETERS values (without dt_s) that rebuild this line on a node."""
         return {'n_tanks': self.n_tanks, 'areas_m2': list(self.areas_m2),
-                'heights_m': list(self.heights_m), 'q_max_kg_min': self.q_max_kg_min}
+                'heights_m': list(self.heights_m), 'q_max_kg_min': self.q_max_kg_min,
+                'model_areas_m2': [] if self.model_areas_m2 == self.areas_m2
+                else list(self.model_areas_m2)}
+
+    def with_model_area(self, area_m2: Optional[float]) -> 'LineParams':
+        """This line with every tank's model area ``area_m2`` [m^2] (None: unchanged)."""
+        if area_m2 is None:
+            return self
+        return replace(self, model_areas_m2=(float(area_m2),) * self.n_tanks)
+
+    def model_line(self) -> 'LineParams':
+        """The line as the controllers model it: the model areas as the areas.
+
+        Stations tune their PI controllers with it (SIMC: Kc = rho A / tau_c) and the MPC
+        predicts with it; the plant integrates with :attr:`areas_m2`.
+        """
+        return replace(self, areas_m2=self.model_areas_m2, model_areas_m2=None)
 
     @property
     def n_flows(self) -> int:
@@ -143,32 +177,39 @@ class StepResult:
     applied_flows_kg_min: List[float]
     overflow_kg: List[float]
     events: List[PlantEvent] = field(default_factory=list)
+    #: Mass each tank lost through its leak over the sample [kg].
+    leaked_kg: List[float] = field(default_factory=list)
 
 
-def _tank_segments(h0, cap, height, inflow_segments, q_out):
+def _tank_segments(h0, cap, height, inflow_segments, q_out, leak=0.0):
     """Integrate one tank exactly over piecewise-constant inflow segments.
 
     ``inflow_segments`` is a list of (duration_min, inflow_kg_min). The outflow demand
-    ``q_out`` is constant. Returns (h_end, outflow_segments, overflow_kg, went_dry, overflowed).
+    ``q_out`` and the leak ``leak`` [kg/min] are constant. Returns (h_end, outflow_segments,
+    overflow_kg, leaked_kg, went_dry, overflowed).
     """
     h = h0
     out_segments = []
-    overflow = 0.0
+    overflow = leaked = 0.0
     went_dry = overflowed = False
     for duration, q_in in inflow_segments:
         left = duration
         while left > 0.0:
-            rate = (q_in - q_out) / cap
+            rate = (q_in - q_out - leak) / cap
             if h <= 0.0 and rate <= 0.0:
-                # Dry: the tank passes on what comes in, never more.
-                out_segments.append((left, q_in))
+                # Dry: the tank passes on what comes in, never more; the leak at the bottom
+                # takes its share of the inflow first.
+                lost = min(leak, q_in)
+                out_segments.append((left, q_in - lost))
+                leaked += lost * left
                 h = 0.0
                 went_dry = went_dry or rate < 0.0
                 break
             if h >= height and rate >= 0.0:
                 # Full: the surplus leaves as overflow.
                 out_segments.append((left, q_out))
-                overflow += (q_in - q_out) * left
+                overflow += (q_in - q_out - leak) * left
+                leaked += leak * left
                 h = height
                 overflowed = overflowed or rate > 0.0
                 break
@@ -176,22 +217,26 @@ def _tank_segments(h0, cap, height, inflow_segments, q_out):
             if h_next < 0.0:
                 t_hit = -h / rate
                 out_segments.append((t_hit, q_out))
+                leaked += leak * t_hit
                 h, left = 0.0, left - t_hit
             elif h_next > height:
                 t_hit = (height - h) / rate
                 out_segments.append((t_hit, q_out))
+                leaked += leak * t_hit
                 h, left = height, left - t_hit
             else:
                 out_segments.append((left, q_out))
+                leaked += leak * left
                 h, left = h_next, 0.0
-    return h, out_segments, overflow, went_dry, overflowed
+    return h, out_segments, overflow, leaked, went_dry, overflowed
 
 
 class TankLine:
     """The plant: levels as state, stepped with piecewise-constant flow setpoints.
 
     Flow setpoints are clipped to ``[q_min, flow_maxima[i]]``: a plug (a lowered maximum) is
-    physical, the flow cannot exceed it whatever the controller asks.
+    physical, the flow cannot exceed it whatever the controller asks. ``leaks_kg_min[i]`` is
+    the unmeasured outflow ``l_{i+1}`` of tank ``i+1`` (module docstring).
     """
 
     def __init__(self, params: LineParams, levels_m: Optional[Sequence[float]] = None,
@@ -210,12 +255,16 @@ class TankLine:
         self._dry = [False] * params.n_tanks
         self._full = [False] * params.n_tanks
         self.total_overflow_kg = [0.0] * params.n_tanks
+        self.leaks_kg_min = [0.0] * params.n_tanks
+        self.total_leaked_kg = [0.0] * params.n_tanks
 
     def state(self) -> dict:
-        """The plant's state as plain data (a checkpoint: levels, limits, events, overflow)."""
+        """The plant's state as plain data (a checkpoint: levels, limits, leaks, events)."""
         return {'levels_m': list(self.levels_m), 't_min': self.t_min,
                 'flow_maxima_kg_min': list(self.flow_maxima_kg_min), 'dry': list(self._dry),
-                'full': list(self._full), 'total_overflow_kg': list(self.total_overflow_kg)}
+                'full': list(self._full), 'total_overflow_kg': list(self.total_overflow_kg),
+                'leaks_kg_min': list(self.leaks_kg_min),
+                'total_leaked_kg': list(self.total_leaked_kg)}
 
     def restore(self, state: dict) -> None:
         """Continue from :meth:`state` of a line with the same parameters."""
@@ -229,6 +278,30 @@ class TankLine:
         self._dry = [bool(x) for x in state['dry']]
         self._full = [bool(x) for x in state['full']]
         self.total_overflow_kg = [float(x) for x in state['total_overflow_kg']]
+        for i, leak in enumerate(state.get('leaks_kg_min', [0.0] * n), start=1):
+            self.set_leak(i, leak)
+        self.total_leaked_kg = [float(x) for x in state.get('total_leaked_kg', [0.0] * n)]
+
+    def set_leak(self, tank: int, value_kg_min: float) -> None:
+        """Open (value > 0) or close (0) the leak out of tank ``tank`` (1-based) [kg/min]."""
+        if not 1 <= tank <= self.params.n_tanks:
+            raise ValueError(f'tank {tank} outside 1..{self.params.n_tanks}')
+        if not (math.isfinite(value_kg_min) and 0.0 <= value_kg_min <= self.params.q_max_kg_min):
+            raise ValueError(f'leak {value_kg_min} outside 0..{self.params.q_max_kg_min} kg/min')
+        self.leaks_kg_min[tank - 1] = float(value_kg_min)
+
+    def set_disturbances(self, flow_maxima_kg_min: Sequence[float],
+                         leaks_kg_min: Sequence[float]) -> None:
+        """Apply the true flow maxima q_0..q_N and leaks l_1..l_N [kg/min] (the plant's truth:
+        measured and unmeasured plugs alike)."""
+        if len(flow_maxima_kg_min) != self.params.n_flows \
+                or len(leaks_kg_min) != self.params.n_tanks:
+            raise ValueError(f'need {self.params.n_flows} flow maxima and '
+                             f'{self.params.n_tanks} leaks')
+        for j, q_max in enumerate(flow_maxima_kg_min):
+            self.set_flow_maximum(j, q_max)
+        for i, leak in enumerate(leaks_kg_min, start=1):
+            self.set_leak(i, leak)
 
     def set_flow_maximum(self, index: int, value_kg_min: float) -> None:
         """Lower (plug) or restore the maximum of flow q_index [kg/min]."""
@@ -260,8 +333,10 @@ class TankLine:
         # Fast path: no tank reaches a limit during the sample, the update is the exact
         # linear one. Otherwise integrate tank by tank, downstream, with the outflow
         # segments of a tank as the inflow segments of the next.
-        new = [levels[i] + (q[i] - q[i + 1]) * dt_min / caps[i] for i in range(n)]
+        leaks = self.leaks_kg_min
+        new = [levels[i] + (q[i] - q[i + 1] - leaks[i]) * dt_min / caps[i] for i in range(n)]
         overflow = [0.0] * n
+        leaked = [leak * dt_min for leak in leaks]
         events = []
         if all(0.0 < h < top for h, top in zip(new, heights)):
             applied = q
@@ -271,8 +346,8 @@ class TankLine:
             applied = [q[0]]
             segments = [(dt_min, q[0])]
             for i in range(n):
-                h, segments, spill, dry, full = _tank_segments(
-                    levels[i], caps[i], heights[i], segments, q[i + 1])
+                h, segments, spill, leaked[i], dry, full = _tank_segments(
+                    levels[i], caps[i], heights[i], segments, q[i + 1], leaks[i])
                 new[i] = h
                 overflow[i] = spill
                 applied.append(sum(d * f for d, f in segments) / dt_min)
@@ -282,10 +357,59 @@ class TankLine:
                     events.append(PlantEvent(self.t_min, i + 1, OVERFLOW))
                 self._dry[i], self._full[i] = dry, full
                 self.total_overflow_kg[i] += spill
+        for i in range(n):
+            self.total_leaked_kg[i] += leaked[i]
         self.levels_m = new
         self.t_min += dt_min
-        return StepResult(list(applied), overflow, events)
+        return StepResult(list(applied), overflow, events, leaked)
+
+    def measured_levels(self, noise: 'LevelNoise', k: int) -> List[float]:
+        """What the level sensors read at sample ``k`` (:class:`LevelNoise`) [m]."""
+        return noise.measure(self.levels_m, self.params.heights_m, k)
 
     def mass_kg(self) -> float:
         """Liquid in the line [kg]."""
         return sum(h * c for h, c in zip(self.levels_m, self._caps))
+
+
+@dataclass(frozen=True)
+class LevelNoise:
+    r"""Level measurement noise, a pure function of (seed, sample index, tank).
+
+    The sensor of tank ``i`` reads at sample ``k``
+
+    .. math::
+
+        h^{meas}_{i,k} = \mathrm{clip}(h_{i,k} + \sigma e_{i,k},\ 0,\ H_i), \qquad
+        e_{\cdot,k} = \mathrm{normal}(\mathrm{SeedSequence}([seed, k]))
+
+    (e ~ N(0, 1), one draw per tank in tank order; clipped to the sensor's range, the tank
+    height H_i). Nothing is kept between samples, so the in-process simulator and the plant
+    node (which may be restarted) give the same numbers for the same seed. ``sigma_m = 0``:
+    the sensors read the true levels exactly.
+    """
+
+    sigma_m: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.sigma_m) and self.sigma_m >= 0.0):
+            raise ValueError(f'noise sigma must be finite and >= 0 m, got {self.sigma_m}')
+        if int(self.seed) != self.seed or self.seed < 0:
+            raise ValueError(f'noise seed must be an integer >= 0, got {self.seed!r}')
+
+    def errors_m(self, k: int, n_tanks: int) -> List[float]:
+        """sigma e_{i,k} for tanks 1..n [m] (zeros without noise)."""
+        if self.sigma_m == 0.0:
+            return [0.0] * n_tanks
+        import numpy as np  # only a noisy run needs it
+        draws = np.random.default_rng([int(self.seed), int(k)]).standard_normal(n_tanks)
+        return [self.sigma_m * float(e) for e in draws]
+
+    def measure(self, levels_m: Sequence[float], heights_m: Sequence[float], k: int
+                ) -> List[float]:
+        """The sensors' readings of ``levels_m`` at sample ``k`` [m]."""
+        if self.sigma_m == 0.0:
+            return list(levels_m)
+        return [min(max(h + e, 0.0), top) for h, e, top
+                in zip(levels_m, self.errors_m(k, len(levels_m)), heights_m)]

@@ -5,8 +5,12 @@ A scenario file is YAML::
     name: q3_plug
     description: Plug in pipe 3 (report figures 14, 16, 17).
     duration_min: 300          # optional, the default run length
+    noise_m: 0.01              # optional: level measurement noise sigma [m] (default 0)
+    seed: 1                    # optional: the noise's seed (default 0)
+    model_area_m2: 55.2655     # optional: the area the controllers tune and model with
     events:
       - {t_min: 10, kind: flow_max, target: 3, value: 3500}
+      - {t_min: 10, kind: flow_max, target: 3, value: 3500, measured: false}
 
 Event kinds and their target:
 
@@ -14,13 +18,20 @@ Event kinds and their target:
 kind                target                          value
 ==================  ==============================  ======================================
 ``flow_max``        flow index 0..N (q_0..q_N)      maximum of that flow [kg/min] (a plug)
+``leak``            tank 1..N                       unmeasured outflow of the tank [kg/min]
 ``tpm_setpoint``    none                            throughput setpoint q_0 [kg/min]
 ``level_setpoint``  tank 1..N                       level setpoint [m]
 ``structure``       none                            name of the control structure to use
 ==================  ==============================  ======================================
 
-:class:`Conditions` is what the events change; :class:`ScenarioPlayer` fires the events of a
-scenario at the first sample at or after their time. Loading checks every entry and refuses a
+Measured and unmeasured disturbances (DESIGN.md): a ``flow_max`` event is **measured** by
+default (``measured: true``, the report's case: the operator knows the plug and sets the
+manual setpoint), so it changes both what the plant can pass and the conditions the
+controllers read. With ``measured: false`` it reaches the plant alone: the controllers see it
+only through the levels and the valve feedback (the applied flows). A leak is always
+unmeasured. :class:`Conditions` is what the controllers are told (operator's knowledge),
+:class:`Disturbances` what the plant does (the truth); :class:`ScenarioPlayer` fires the
+events of a scenario at the first sample at or after their time. Loading checks every entry and refuses a
 malformed file with a :class:`ScenarioError` that names the file and the entry.
 """
 from __future__ import annotations
@@ -38,10 +49,13 @@ from tank_msgs_py.contract import Structure
 from tank_plant.model import LineParams
 
 FLOW_MAX = 'flow_max'
+LEAK = 'leak'
 TPM_SETPOINT = 'tpm_setpoint'
 LEVEL_SETPOINT = 'level_setpoint'
 STRUCTURE = 'structure'
-EVENT_KINDS = (FLOW_MAX, TPM_SETPOINT, LEVEL_SETPOINT, STRUCTURE)
+EVENT_KINDS = (FLOW_MAX, LEAK, TPM_SETPOINT, LEVEL_SETPOINT, STRUCTURE)
+#: Kinds that change the plant (Disturbances); the rest change only the conditions.
+PLANT_KINDS = (FLOW_MAX, LEAK)
 #: Events closer than this to a sample time fire at that sample [min].
 TIME_TOLERANCE_MIN = 1e-9
 
@@ -56,6 +70,13 @@ class Event:
     kind: str
     target: Optional[int] = None
     value: Union[float, str] = 0.0
+    #: Whether the controllers are told (conditions); a leak never is.
+    measured: bool = True
+
+    @property
+    def known_to_controllers(self) -> bool:
+        """Whether the event changes the conditions the controllers read."""
+        return self.kind != LEAK and (self.kind != FLOW_MAX or self.measured)
 
 
 @dataclass(frozen=True)
@@ -65,6 +86,80 @@ class Scenario:
     description: str = ''
     duration_min: Optional[float] = None
     source: str = ''
+    #: Level measurement noise sigma [m] and its seed (tank_plant.model.LevelNoise).
+    noise_m: float = 0.0
+    seed: int = 0
+    #: Area the controllers tune and model with [m^2] (None: the plant's own).
+    model_area_m2: Optional[float] = None
+
+    def unmeasured(self) -> 'Scenario':
+        """The same scenario with every plug (flow_max event) unmeasured."""
+        return replace(self, events=tuple(replace(e, measured=False) if e.kind == FLOW_MAX
+                                          else e for e in self.events))
+
+    def with_options(self, unmeasured: bool = False, noise_m: Optional[float] = None,
+                     seed: Optional[int] = None, model_area_m2: Optional[float] = None
+                     ) -> 'Scenario':
+        """The scenario with command-line overrides (None: the scenario's own value)."""
+        out = self.unmeasured() if unmeasured else self
+        options = {name: value for name, value in (('noise_m', noise_m), ('seed', seed),
+                                                   ('model_area_m2', model_area_m2))
+                   if value is not None}
+        out = replace(out, **options)
+        _check_options(out.noise_m, out.seed, out.model_area_m2, out.source or out.name)
+        return out
+
+    @property
+    def has_unmeasured(self) -> bool:
+        """Whether an event reaches the plant without the controllers being told."""
+        return any(e.kind in PLANT_KINDS and not e.known_to_controllers for e in self.events)
+
+
+def _check_options(noise_m, seed, model_area_m2, where: str) -> None:
+    if isinstance(noise_m, bool) or not isinstance(noise_m, (int, float)) \
+            or not math.isfinite(noise_m) or noise_m < 0:
+        raise ScenarioError(f'{where}: noise_m must be a finite number >= 0 m, got {noise_m!r}')
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f'{where}: seed must be an integer >= 0, got {seed!r}')
+    if model_area_m2 is not None and (
+            isinstance(model_area_m2, bool) or not isinstance(model_area_m2, (int, float))
+            or not math.isfinite(model_area_m2) or model_area_m2 <= 0):
+        raise ScenarioError(f'{where}: model_area_m2 must be a positive number of m^2, got '
+                            f'{model_area_m2!r}')
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """What the plant alone knows: the flow maxima its valves can pass, and the leaks.
+
+    Measured plugs are here and in the :class:`Conditions`; unmeasured plugs and leaks only
+    here (the plant applies them, no controller reads them).
+    """
+
+    flow_maxima: Tuple[float, ...]       # q_0..q_N maxima the valves can pass [kg/min]
+    leaks_kg_min: Tuple[float, ...]      # unmeasured outflow of tanks 1..N [kg/min]
+
+    @classmethod
+    def nominal(cls, params: LineParams) -> 'Disturbances':
+        return cls(tuple(params.default_flow_maxima()), (0.0,) * params.n_tanks)
+
+    def apply(self, event: Event) -> 'Disturbances':
+        """The disturbances after ``event`` (events of other kinds change nothing)."""
+        if event.kind == FLOW_MAX:
+            maxima = list(self.flow_maxima)
+            maxima[event.target] = float(event.value)
+            return replace(self, flow_maxima=tuple(maxima))
+        if event.kind == LEAK:
+            leaks = list(self.leaks_kg_min)
+            leaks[event.target - 1] = float(event.value)
+            return replace(self, leaks_kg_min=tuple(leaks))
+        return self
+
+    def apply_all(self, events: Sequence[Event]) -> 'Disturbances':
+        out = self
+        for event in events:
+            out = out.apply(event)
+        return out
 
 
 @dataclass(frozen=True)
@@ -87,6 +182,9 @@ class Conditions:
         return min(min(self.flow_maxima), self.tpm_setpoint)
 
     def apply(self, event: Event) -> 'Conditions':
+        """The conditions after ``event``; unmeasured plugs and leaks change nothing here."""
+        if not event.known_to_controllers:
+            return self
         if event.kind == FLOW_MAX:
             maxima = list(self.flow_maxima)
             maxima[event.target] = float(event.value)
@@ -110,7 +208,7 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
     """Check one entry of ``events`` against the line and return it as an :class:`Event`."""
     if not isinstance(entry, dict):
         raise ScenarioError(f'{where}: an event is a mapping with t_min, kind, target, value')
-    unknown = set(entry) - {'t_min', 'kind', 'target', 'value'}
+    unknown = set(entry) - {'t_min', 'kind', 'target', 'value', 'measured'}
     if unknown:
         raise ScenarioError(f'{where}: unknown field(s) {sorted(unknown)}')
     kind = entry.get('kind')
@@ -123,6 +221,12 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
         raise ScenarioError(f'{where}: negative time t_min = {t_min}')
     target = entry.get('target')
     value = entry.get('value')
+    measured = entry.get('measured', True)
+    if 'measured' in entry and kind != FLOW_MAX:
+        raise ScenarioError(f'{where}: only a flow_max event takes measured (a {kind} event is '
+                            f'{"never" if kind == LEAK else "always"} measured)')
+    if not isinstance(measured, bool):
+        raise ScenarioError(f'{where}: measured must be true or false, got {measured!r}')
     if kind == STRUCTURE:
         if not isinstance(value, str) or not value:
             raise ScenarioError(f'{where}: a structure event needs a structure name as value')
@@ -138,6 +242,14 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
         if not params.q_min_kg_min <= number <= params.q_max_kg_min:
             raise ScenarioError(f'{where}: flow maximum {number} outside '
                                 f'{params.q_min_kg_min}..{params.q_max_kg_min} kg/min')
+        return Event(float(t_min), kind, target, number, measured)
+    elif kind == LEAK:
+        if isinstance(target, bool) or not isinstance(target, int) \
+                or not 1 <= target <= params.n_tanks:
+            raise ScenarioError(f'{where}: tank {target!r} outside 1..{params.n_tanks}')
+        if not 0.0 <= number <= params.q_max_kg_min:
+            raise ScenarioError(f'{where}: leak {number} outside 0..{params.q_max_kg_min} '
+                                f'kg/min')
     elif kind == TPM_SETPOINT:
         if not params.q_min_kg_min <= number <= params.q_max_kg_min:
             raise ScenarioError(f'{where}: TPM setpoint {number} outside '
@@ -199,10 +311,15 @@ def load_scenario(name_or_path: str, params: LineParams) -> Scenario:
 def parse_scenario(data, params: LineParams, source: str = '<scenario>') -> Scenario:
     if not isinstance(data, dict) or not isinstance(data.get('events'), list):
         raise ScenarioError(f'{source}: a scenario is a mapping with a list of events')
-    unknown = set(data) - {'name', 'description', 'duration_min', 'events'}
+    unknown = set(data) - {'name', 'description', 'duration_min', 'events', 'noise_m', 'seed',
+                           'model_area_m2'}
     if unknown:
         raise ScenarioError(f'{source}: unknown field(s) {sorted(unknown)} (expected name, '
-                            f'description, duration_min, events)')
+                            f'description, duration_min, noise_m, seed, model_area_m2, '
+                            f'events)')
+    noise_m, seed = data.get('noise_m', 0.0), data.get('seed', 0)
+    model_area = data.get('model_area_m2')
+    _check_options(noise_m, seed, model_area, source)
     events = [parse_event(entry, params, f'{source}: event {k} ({entry!r})')
               for k, entry in enumerate(data['events'])]
     duration = data.get('duration_min')
@@ -212,7 +329,9 @@ def parse_scenario(data, params: LineParams, source: str = '<scenario>') -> Scen
             raise ScenarioError(f'{source}: duration_min must be positive')
     name = str(data.get('name') or Path(source).stem)
     events.sort(key=lambda e: e.t_min)  # stable: same-time events keep file order
-    return Scenario(name, tuple(events), str(data.get('description', '')), duration, source)
+    return Scenario(name, tuple(events), str(data.get('description', '')), duration, source,
+                    float(noise_m), int(seed),
+                    None if model_area is None else float(model_area))
 
 
 @dataclass

@@ -2,10 +2,15 @@
 
 One sample ``k`` at ``t_k = k dt``, exactly as the distributed system does it over topics:
 
-1. the scenario's events due at ``t_k`` change the conditions (plugs reach the plant and the
-   controllers at the same sample: the report's plug is known, it sets the manual setpoint);
-   the supervisor's MPC fallback, if the MPC reported itself failed, changes the structure;
-2. the controllers answer sample ``k`` through the same protocol objects the nodes use
+1. the scenario's events due at ``t_k`` change the conditions and the disturbances: a
+   measured plug reaches the plant and the controllers at the same sample (the report's
+   plug is known, it sets the manual setpoint); an unmeasured plug and a leak reach the
+   plant alone (tank_plant.scenario.Disturbances); the supervisor's MPC fallback, if the MPC
+   reported itself failed, changes the structure;
+2. the controllers answer sample ``k`` from the *measured* levels (the true ones with the
+   scenario's sensor noise, tank_plant.model.LevelNoise), the applied flows and the
+   conditions, with the line as they model it (LineParams.model_line: the model area),
+   through the same protocol objects the nodes use
    (tank_src_controllers.protocol.SrcLine for the stations, tank_mpc.protocol.MpcProtocol
    for the MPC): the conditions' structure says which one drives;
 3. the plant integrates over ``[t_k, t_k + dt)`` and reports the delivered flows and events.
@@ -19,8 +24,9 @@ from __future__ import annotations
 from typing import Optional, Sequence
 
 from tank_msgs_py.contract import DEFAULT_FALLBACK, Structure
-from tank_plant.model import LineParams, TankLine
-from tank_plant.scenario import Conditions, Event, Scenario, ScenarioPlayer, STRUCTURE
+from tank_plant.model import LevelNoise, LineParams, TankLine
+from tank_plant.scenario import (Conditions, Disturbances, Event, Scenario, ScenarioPlayer,
+                                 STRUCTURE)
 from tank_src_controllers.protocol import SrcLine
 
 from tank_sim.record import RunRecord
@@ -80,32 +86,37 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
     their own settings or formulation), else one is built from ``mpc_settings``. As the
     supervisor does, a result that reports the MPC failed switches the structure to
     ``fallback_structure`` from the next sample on (None: no fallback, the MPC alone).
+    The scenario's ``model_area_m2`` (if any) is the controllers' area, its ``noise_m`` and
+    ``seed`` the level sensors' noise.
     """
     structure = Structure.parse(structure)
+    params = params.with_model_area(scenario.model_area_m2)
+    noise = LevelNoise(scenario.noise_m, scenario.seed)
     fallback = (None if fallback_structure is None
                 else Structure.parse(fallback_structure, src_only=True))
     plant = TankLine(params, initial_levels)
     applied = list(initial_flows) if initial_flows is not None else params.nominal_flows()
-    control = LineControl(params, dt_min, mpc, mpc_settings)
+    control = LineControl(params.model_line(), dt_min, mpc, mpc_settings)
     conditions = Conditions.nominal(params, structure)
+    disturbances = Disturbances.nominal(params)
     player = ScenarioPlayer(scenario)
     record = RunRecord(structure, scenario.name, params.n_tanks, dt_min)
     fallback_due = False
     for k in range(int(round(duration_min / dt_min))):
         t = k * dt_min
         conditions, fired = player.advance(conditions, t)
-        for event in fired:
-            if event.kind == 'flow_max':
-                plant.set_flow_maximum(event.target, event.value)
+        disturbances = disturbances.apply_all(fired)
+        plant.set_disturbances(disturbances.flow_maxima, disturbances.leaks_kg_min)
         if fallback_due:
             conditions = conditions.apply(Event(t, STRUCTURE, None, fallback))
         levels = plant.levels_m
-        setpoints, mpc_result = control.step(k * dt_min * 60.0, levels, conditions, applied)
+        measured = plant.measured_levels(noise, k)
+        setpoints, mpc_result = control.step(k * dt_min * 60.0, measured, conditions, applied)
         fallback_due = fallback is not None and mpc_result is not None and mpc_result.failed
         result = plant.step(setpoints, dt_min)
         applied = result.applied_flows_kg_min
         record.append(t, levels, applied, plant.flow_maxima_kg_min, conditions.tpm_setpoint,
-                      conditions.level_setpoints)
+                      conditions.level_setpoints, measured, disturbances.leaks_kg_min)
         record.setpoints.append(list(setpoints))
         record.mpc_results.append(mpc_result)
         for event in result.events:
@@ -115,4 +126,5 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
                 mpc_result.solve_time_s)
     record.final_levels = list(plant.levels_m)
     record.overflow_kg = [float(x) for x in plant.total_overflow_kg]
+    record.leaked_kg = [float(x) for x in plant.total_leaked_kg]
     return record

@@ -61,7 +61,9 @@ class SrcNode(Node):
             raise ParameterError(f'parameter refused: tank {i} outside 1..{n}')
         self.tank = i
         self.limits = codec.LineLimits.of(self.params)
-        station = TankStation(i, self.params, p['structure'], tau_c_min=p['tau_c_min'])
+        # The station tunes with the line as it models it (model_areas_m2: model error).
+        station = TankStation(i, self.params.model_line(), p['structure'],
+                              tau_c_min=p['tau_c_min'])
         self.protocol = StationProtocol(station, n, p['dt_s'], p['neighbour_timeout_s'])
         self.state_file = p['state_file']
         saved = checkpoint.load(self.state_file)
