@@ -31,6 +31,7 @@ from tank_msgs_py import codec, contract
 from tank_msgs_py.contract import ERROR, OK, STALE, Structure, STRUCTURES
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
+from tank_sim import disturbance_options
 from tank_sim.closed_loop import DEFAULT_DURATION_MIN
 from tank_sim.assemble import RecordAssembler
 from tank_sim.faults import FaultLog
@@ -49,20 +50,25 @@ class RunFailed(RuntimeError):
     """The system did not run to the end (the message says which node and why)."""
 
 
-def node_specs(structure, args, params, scenario_path, dt_s):
+def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
     """(name, package, executable, parameters) of every process of one run.
 
     Every node gets the same line parameters (tank_msgs_py.param_table.LINE_PARAMETERS),
-    so each builds the same model of the line.
+    so each builds the same model of the line (the controllers with the model areas).
+    The plant gets the scenario's measurement noise, the supervisor --unmeasured.
     """
     n = args.tanks
     common = dict(params.parameters(), dt_s=dt_s, use_sim_time=True)
     plant = dict(common, mode='realtime' if args.realtime else 'lockstep', speed=args.speed,
                  duration_min=args.duration, autostart=False,
                  lockstep_timeout_s=args.lockstep_timeout)
+    if scenario is not None and scenario.noise_m:
+        plant.update(noise_m=scenario.noise_m, seed=scenario.seed)
     supervisor = dict(common, structure=structure, scenario=str(scenario_path),
                       with_mpc=structure is Structure.MPC,
                       fallback_on_lost_heartbeat=bool(args.realtime))
+    if getattr(args, 'unmeasured', False):
+        supervisor['unmeasured'] = True
     station = dict(common, structure=structure if structure.is_src else contract.DEFAULT_FALLBACK)
     if args.realtime:
         # A neighbour's demand normally comes within a millisecond; after 50 % of the sample
@@ -91,8 +97,8 @@ def recorder_process(structure, args, bag_dir, log_dir, env):
     ros2 = str(Path(sys.executable).parent / 'ros2')
     cmd = [ros2, 'bag', 'record', '-o', str(bag_dir), '-s', args.storage] + topics
     # Topics with a publisher from the start; command topics get one only when used.
-    needed = [contract.CLOCK_TOPIC, contract.LEVELS, contract.APPLIED_FLOWS,
-              contract.APPLIED_MAXIMA,
+    needed = [contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
+              contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.DISTURBANCES,
               contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE, contract.FLOW_SETPOINTS]
     if structure is Structure.MPC:
         needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS]
@@ -113,7 +119,7 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     steps = int(round(args.duration * 60.0 / dt_s))
     limits = codec.LineLimits.of(params)
     assembler = RecordAssembler(params.n_tanks, dt_s)
-    specs = node_specs(structure, args, params, scenario_path, dt_s)
+    specs = node_specs(structure, args, params, scenario_path, dt_s, scenario)
     policy = NO_RESPAWN if args.no_respawn else RespawnPolicy(
         restart='on-failure', respawn_delay_s=args.respawn_delay, max_restarts=args.max_restarts)
     group = ProcessGroup(status_path=args.out / 'processes.json', policy=policy)
@@ -135,6 +141,8 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
 
     node = Node('run_system_recorder')
     for topic, msg_type in ((contract.LEVELS, Float64MultiArray),
+                            (contract.TRUE_LEVELS, Float64MultiArray),
+                            (contract.DISTURBANCES, Float64MultiArray),
                             (contract.APPLIED_FLOWS, Float64MultiArray),
                             (contract.APPLIED_MAXIMA, Float64MultiArray),
                             (contract.CONDITIONS, Float64MultiArray),
@@ -355,6 +363,7 @@ def main(argv=None):
                         help='bring the line up, then wait for /tank_line/cmd/start from '
                              'outside before the first sample (attach tools first)')
     parser.add_argument('--no-plot', action='store_true')
+    disturbance_options.add_arguments(parser)
     args = parser.parse_args(argv)
     args.state_dir = None if args.no_respawn else args.out / 'state'
 
@@ -369,11 +378,13 @@ def main(argv=None):
         parser.error('--tanks must be at least 1')
     params = LineParams(n_tanks=args.tanks)
     try:
-        scenario = load_scenario(args.scenario, params)
+        scenario = disturbance_options.apply(args, load_scenario(args.scenario, params))
         scenario_path = resolve_scenario(args.scenario).resolve()
     except ScenarioError as exc:
         print(f'run_system.py: {exc}', file=sys.stderr)
         return 2
+    # The controllers' area (model error) reaches every node as a line parameter.
+    params = params.with_model_area(scenario.model_area_m2)
     args.duration = args.duration or scenario.duration_min or DEFAULT_DURATION_MIN
     domain = args.domain_id if args.domain_id is not None else unique_domain_id()
     env = ros_environment(domain)

@@ -14,6 +14,7 @@ import sys
 from tank_msgs_py.contract import STRUCTURES
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, ScenarioError
+from tank_sim import disturbance_options
 from tank_sim.closed_loop import DEFAULT_DT_MIN, DEFAULT_DURATION_MIN, simulate
 from tank_sim.outputs import write_outputs
 
@@ -40,6 +41,7 @@ def main(argv=None):
                         help='comma-separated structures to overlay')
     parser.add_argument('--out', type=Path, default=Path('out/sim'))
     parser.add_argument('--no-plot', action='store_true')
+    disturbance_options.add_arguments(parser)
     args = parser.parse_args(argv)
     if args.tanks < 1:
         parser.error('--tanks must be at least 1')
@@ -49,11 +51,13 @@ def main(argv=None):
         parser.error('--duration must be a positive number of minutes')
     params = LineParams(n_tanks=args.tanks)
     try:
-        scenario = load_scenario(args.scenario, params)
+        scenario = disturbance_options.apply(args, load_scenario(args.scenario, params))
     except ScenarioError as exc:
         print(f'simulate.py: {exc}', file=sys.stderr)
         return 2
     duration = args.duration or scenario.duration_min or DEFAULT_DURATION_MIN
+    if disturbance_options.describe(scenario):
+        print(f'{scenario.name}: {disturbance_options.describe(scenario)}')
     records = [simulate(params, s, scenario, duration, args.dt / 60.0)
                for s in [args.structure] + [c for c in args.compare if c != args.structure]]
     metrics = write_outputs(records, args.out, plot=not args.no_plot)

@@ -1,7 +1,7 @@
 """The pure fault machinery: the line's health, the fault log and the plant's command timeout."""
 import pytest
 
-from tank_msgs_py.codec import ConditionsMsg
+from tank_msgs_py.codec import ConditionsMsg, DisturbancesMsg
 from tank_msgs_py.contract import (ERROR, HEARTBEAT_MISSES, HEARTBEAT_PERIOD_S, OK, STALE,
                                    Structure, WARN)
 from tank_plant.step_gate import StepGate
@@ -92,6 +92,9 @@ def test_fault_log_separates_exits_from_health_episodes():
     assert killed['detection_latency_ms'] == pytest.approx(300.0)
 
 
+DISTURBANCES = DisturbancesMsg(0.0, (9000.0,) * 4, (0.0,) * 3)
+
+
 def conditions(t_s):
     return ConditionsMsg(t_s, Structure.SRC_TRACKING, 4500.0, (9000.0,) * 4, (4.0,) * 3)
 
@@ -106,6 +109,7 @@ def test_a_flow_without_setpoints_takes_its_fail_action_after_the_timeout(fail_f
         t = k * DT_S
         gate.sample_published(t, 0.0)
         gate.add_conditions(t, conditions(t))
+        gate.add_disturbances(t, DISTURBANCES)
         gate.add_setpoints(t, 0, [4100.0, 4100.0])
         gate.add_setpoints(t, 3, [4300.0])
         if k == 0:

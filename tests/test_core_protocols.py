@@ -9,7 +9,7 @@ import math
 from numpy.testing import assert_allclose
 import pytest
 
-from tank_msgs_py.codec import ConditionsMsg, DemandMsg
+from tank_msgs_py.codec import ConditionsMsg, DemandMsg, DisturbancesMsg
 from tank_msgs_py.contract import Structure
 from tank_msgs_py.sync import Idle
 from tank_plant.model import LineParams
@@ -22,6 +22,8 @@ N = 3
 PARAMS = LineParams(n_tanks=N)
 LEVELS = (4.0, 4.0, 4.0)
 FLOWS = (4500.0,) * 4
+#: The plant's truth for the gate: no plug, no leak (the supervisor's disturbances message).
+DISTURBANCES = DisturbancesMsg(0.0, (9000.0,) * 4, (0.0,) * 3)
 
 
 def conditions(t_s, structure=Structure.SRC_TRACKING, maxima=(9000.0,) * 4):
@@ -153,6 +155,7 @@ def test_lockstep_steps_when_conditions_and_every_flow_are_in():
     g.add_setpoints(0.0, 2, [4300.0])
     assert g.poll(100.1) is None
     g.add_conditions(0.0, conditions(0.0))
+    g.add_disturbances(0.0, DISTURBANCES)
     assert g.poll(100.1) is None, 'q0 and q1 (station 1) are missing'
     g.add_setpoints(0.0, 0, [4100.0, 4200.0])
     step = g.poll(100.1)
@@ -164,6 +167,7 @@ def test_lockstep_steps_when_conditions_and_every_flow_are_in():
 def test_lockstep_timeout_names_who_is_missing():
     g = gate('lockstep', timeout_s=2.0)
     g.add_conditions(0.0, conditions(0.0))
+    g.add_disturbances(0.0, DISTURBANCES)
     g.add_setpoints(0.0, 3, [4500.0])
     assert g.poll(101.9) is None
     decision = g.poll(102.1)
@@ -174,26 +178,30 @@ def test_lockstep_timeout_names_who_is_missing():
 
 def test_lockstep_timeout_names_the_mpc_and_the_supervisor():
     g = gate('lockstep')
-    assert 'supervisor_node (conditions)' in g.poll(103.0).message
+    assert 'supervisor_node (conditions, disturbances)' in g.poll(103.0).message
     g = gate('lockstep')
     g.add_conditions(0.0, conditions(0.0, Structure.MPC))
+    g.add_disturbances(0.0, DISTURBANCES)
     assert 'mpc_node (flow setpoints q0, q1, q2, q3)' in g.poll(103.0).message
 
 
 def test_answers_to_past_samples_are_dropped():
     g = gate('lockstep')
     g.add_conditions(0.0, conditions(0.0))
+    g.add_disturbances(0.0, DISTURBANCES)
     g.add_setpoints(0.0, 0, [4000.0] * 4)
     assert isinstance(g.poll(100.0), Step)
     g.sample_published(10.0, now_s=100.5)
     g.add_setpoints(0.0, 0, [1.0] * 4)
     g.add_conditions(10.0, conditions(10.0))
+    g.add_disturbances(10.0, DISTURBANCES)
     assert g.poll(100.6) is None, 'a setpoint stamped t = 0 must not answer t = 10 s'
 
 
 def test_realtime_waits_for_the_tick_then_steps_with_complete_answers():
     g = gate('realtime')
     g.add_conditions(0.0, conditions(0.0))
+    g.add_disturbances(0.0, DISTURBANCES)
     g.add_setpoints(0.0, 0, [4000.0] * 4)
     assert g.poll(100.0) is None, 'real time steps on the wall clock, not on answers'
     g.tick()
@@ -203,6 +211,7 @@ def test_realtime_waits_for_the_tick_then_steps_with_complete_answers():
 def test_realtime_steps_with_the_last_setpoints_one_tick_late():
     g = gate('realtime')
     g.add_conditions(0.0, conditions(0.0))
+    g.add_disturbances(0.0, DISTURBANCES)
     g.add_setpoints(0.0, 1, [4100.0, 4200.0, 4300.0])
     g.tick()
     assert g.poll(100.0) is None, 'a late answer is waited for until the next tick'
@@ -212,6 +221,7 @@ def test_realtime_steps_with_the_last_setpoints_one_tick_late():
     # The forcing tick is also the next sample's tick: it steps as soon as it is answered.
     g.sample_published(10.0, now_s=100.0)
     g.add_conditions(10.0, conditions(10.0))
+    g.add_disturbances(10.0, DISTURBANCES)
     g.add_setpoints(10.0, 0, [4000.0] * 4)
     assert isinstance(g.poll(100.0), Step)
 

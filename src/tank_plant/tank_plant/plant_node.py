@@ -2,9 +2,12 @@
 
 ``ros2 run tank_plant plant_node --ros-args -p mode:=lockstep``
 
-Each sample ``k`` it publishes ``/clock`` (t_k), the levels h(t_k) and the flows delivered
-over the previous interval; it then integrates over [t_k, t_k + dt) with the flow setpoints
-and the conditions (flow maxima) stamped t_k.
+Each sample ``k`` it publishes ``/clock`` (t_k), the levels its sensors read at t_k (the
+true levels plus ``noise_m`` noise, tank_plant.model.LevelNoise; the true levels on their own
+plant-only topic) and the flows delivered over the previous interval; it then integrates
+over [t_k, t_k + dt) with the flow setpoints and the disturbances stamped t_k: the true flow
+maxima (measured and unmeasured plugs) and leaks, from the supervisor's plant-only topic.
+The conditions (what the controllers are told) only say that the sample is complete.
 
 When it steps is the pure :class:`tank_plant.step_gate.StepGate`'s decision:
 
@@ -34,7 +37,7 @@ from tank_msgs_py.ros_main import NodeExit, run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
-from tank_plant.model import LineParams, TankLine
+from tank_plant.model import LevelNoise, LineParams, TankLine
 from tank_plant.step_gate import LOCKSTEP, MODES, REALTIME, Step, StepGate, Timeout
 
 EXIT_LOCKSTEP_TIMEOUT = 3
@@ -56,6 +59,9 @@ PARAMETERS = LINE_PARAMETERS + (
           'before its fail action', (1, 100000)),
     Param('fail_flows_kg_min', [], 'Fail action per flow after the command timeout [kg/min] '
           '(empty: hold the last setpoint)', (0.0, 1e7), array_type=DOUBLE_ARRAY),
+    Param('noise_m', 0.0, 'Level measurement noise sigma [m] (0: the sensors read the true '
+          'levels)', (0.0, 10.0), read_only=True),
+    Param('seed', 0, 'Seed of the level measurement noise', (0, 2 ** 31 - 1), read_only=True),
     STATE_FILE,
 )
 
@@ -78,6 +84,7 @@ class PlantNode(Node):
         self.limits = codec.LineLimits.of(self.params)
         self.applied = [float(q) for q in flows]
         self.applied_maxima = list(self.plant.flow_maxima_kg_min)
+        self.noise = LevelNoise(p['noise_m'], p['seed'])
         self.dt_s = p['dt_s']
         self.mode = p['mode']
         self.duration_min = p['duration_min']
@@ -106,6 +113,8 @@ class PlantNode(Node):
                                                topic_qos(contract.CLOCK_TOPIC))
         self.pub_levels = self.create_publisher(Float64MultiArray, contract.LEVELS,
                                                 topic_qos(contract.LEVELS))
+        self.pub_true_levels = self.create_publisher(Float64MultiArray, contract.TRUE_LEVELS,
+                                                     topic_qos(contract.TRUE_LEVELS))
         self.pub_applied = self.create_publisher(Float64MultiArray, contract.APPLIED_FLOWS,
                                                  topic_qos(contract.APPLIED_FLOWS))
         self.pub_events = self.create_publisher(String, contract.EVENTS,
@@ -115,6 +124,9 @@ class PlantNode(Node):
         subscribe_validated(self, Float64MultiArray, contract.CONDITIONS,
                             lambda d: codec.unpack_conditions(d, self.limits),
                             lambda c: self.gate.add_conditions(c.t_s, c), self.try_step)
+        subscribe_validated(self, Float64MultiArray, contract.DISTURBANCES,
+                            lambda d: codec.unpack_disturbances(d, self.limits),
+                            lambda d: self.gate.add_disturbances(d.t_s, d), self.try_step)
         subscribe_validated(self, Float64MultiArray, contract.FLOW_SETPOINTS,
                             lambda d: codec.unpack_setpoints(d, self.limits),
                             lambda v: self.gate.add_setpoints(*v), self.try_step)
@@ -168,8 +180,11 @@ class PlantNode(Node):
         clock.clock.nanosec = int(round((t_s - int(t_s)) * 1e9))
         self.pub_clock.publish(clock)
         n = self.params.n_tanks
-        self.pub_levels.publish(array_msg(codec.pack_levels(t_s, self.plant.levels_m),
+        measured = self.plant.measured_levels(self.noise, self.k)
+        self.pub_levels.publish(array_msg(codec.pack_levels(t_s, measured),
                                           contract.levels_fields(n)))
+        self.pub_true_levels.publish(array_msg(codec.pack_levels(t_s, self.plant.levels_m),
+                                               contract.true_levels_fields(n)))
         self.pub_applied.publish(array_msg(codec.pack_flows(t_s, self.applied),
                                            contract.flows_fields(n)))
         self.pub_maxima.publish(array_msg(codec.pack_flows(t_s, self.applied_maxima),
@@ -213,9 +228,9 @@ class PlantNode(Node):
             self.advance(decision)
 
     def advance(self, decision: Step) -> None:
-        if decision.conditions is not None:
-            for j, q_max in enumerate(decision.conditions.flow_maxima):
-                self.plant.set_flow_maximum(j, q_max)
+        d = decision.disturbances
+        if d is not None:
+            self.plant.set_disturbances(d.flow_maxima, d.leaks_kg_min)
         self.applied_maxima = list(self.plant.flow_maxima_kg_min)
         result = self.plant.step(decision.setpoints, self.dt_min)
         self.applied = result.applied_flows_kg_min

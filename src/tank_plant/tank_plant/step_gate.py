@@ -1,7 +1,8 @@
 """When the plant may integrate a sample, and with which setpoints (pure, no rclpy).
 
 The plant publishes sample ``k`` (levels h(t_k), the flows delivered before it) and then
-integrates ``[t_k, t_k + dt)`` with the conditions and flow setpoints stamped ``t_k``. The
+integrates ``[t_k, t_k + dt)`` with the conditions, the disturbances (the true flow maxima
+and leaks, measured or not) and the flow setpoints stamped ``t_k``. The
 :class:`StepGate` is fed those messages and the wall clock's ticks and says, on
 :meth:`~StepGate.poll`, what the plant does now:
 
@@ -11,11 +12,13 @@ integrates ``[t_k, t_k + dt)`` with the conditions and flow setpoints stamped ``
   is missing.
 
 ``lockstep``
-    step as soon as the conditions and a setpoint for every flow of sample k are in: a run
+    step as soon as the conditions, the disturbances and a setpoint for every flow of
+    sample k are in: a run
     is deterministic and as fast as the nodes answer.
 ``realtime``
     step on the wall clock's tick for sample k once its answers are in; at the next tick
-    at the latest, with the newest conditions and, for a flow without a setpoint of sample
+    at the latest, with the newest conditions and disturbances and, for a flow without a
+    setpoint of sample
     k, the last one it had (the pace holds whatever a node does).
 
 Stale commands (ros2_control's command timeout): a flow whose newest setpoint is more than
@@ -47,6 +50,8 @@ class Step:
     late_flows: Tuple[int, ...] = ()
     #: Flows past the command timeout (their fail action was applied).
     timed_out_flows: Tuple[int, ...] = ()
+    #: Disturbances (true flow maxima, leaks) stamped likewise; None: none received yet.
+    disturbances: object = None
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,7 @@ class StepGate:
         self._published_at_s = 0.0
         self._setpoints: Dict[int, Dict[int, float]] = {}
         self._conditions: Dict[int, object] = {}
+        self._disturbances: Dict[int, object] = {}
         self.last_setpoints: List[float] = [float(q) for q in initial_setpoints]
         self._due = False       # realtime: the tick of the current sample came
         self._forced = False    # realtime: the next tick came too
@@ -97,6 +103,9 @@ class StepGate:
 
     def add_conditions(self, t_s: float, conditions) -> None:
         self._conditions[stamp_key(t_s)] = conditions
+
+    def add_disturbances(self, t_s: float, disturbances) -> None:
+        self._disturbances[stamp_key(t_s)] = disturbances
 
     def add_setpoints(self, t_s: float, first: int, flows: Sequence[float]) -> None:
         """Setpoints of q_first.. for sample ``t_s``; answers to past samples are dropped."""
@@ -121,29 +130,33 @@ class StepGate:
             return None
         key = stamp_key(self.t_s)
         conditions = self._conditions.get(key)
+        disturbances = self._disturbances.get(key)
         slot = self._setpoints.get(key, {})
-        complete = conditions is not None and len(slot) == self.n_flows
+        complete = (conditions is not None and disturbances is not None
+                    and len(slot) == self.n_flows)
         if self.mode == LOCKSTEP:
             if complete:
-                return self._step(conditions, slot)
+                return self._step(conditions, slot, disturbances)
             if now_s - self._published_at_s > self.timeout_s:
                 return Timeout(self.describe_missing())
             return None
         if not self._due:
             return None
         if complete:
-            return self._step(conditions, slot)
+            return self._step(conditions, slot, disturbances)
         if self._forced:
-            return self._step(self.conditions_in_force(), slot)
+            return self._step(self.conditions_in_force(), slot, self.disturbances_in_force())
         return None
 
     def conditions_in_force(self):
         """The newest conditions stamped at or before the current sample (None if none)."""
-        key = stamp_key(self.t_s)
-        stamps = [k for k in self._conditions if k <= key]
-        return self._conditions[max(stamps)] if stamps else None
+        return _in_force(self._conditions, stamp_key(self.t_s))
 
-    def _step(self, conditions, slot) -> Step:
+    def disturbances_in_force(self):
+        """The newest disturbances stamped at or before the current sample (None if none)."""
+        return _in_force(self._disturbances, stamp_key(self.t_s))
+
+    def _step(self, conditions, slot, disturbances) -> Step:
         late = tuple(j for j in range(self.n_flows) if j not in slot)
         for j in range(self.n_flows):
             self.stale_run[j] = self.stale_run[j] + 1 if j in late else 0
@@ -157,13 +170,12 @@ class StepGate:
                           else q for j, q in enumerate(held))
         done = stamp_key(self.t_s)
         self._setpoints = {k: v for k, v in self._setpoints.items() if k > done}
-        newest = max((k for k in self._conditions if k <= done), default=None)
-        self._conditions = {k: v for k, v in self._conditions.items()
-                            if newest is None or k >= newest}
+        self._conditions = _keep_in_force(self._conditions, done)
+        self._disturbances = _keep_in_force(self._disturbances, done)
         # A forced step's tick is also the next sample's tick: it is due at once.
         self._due, self._forced = self._forced, False
         self.t_s = None
-        return Step(conditions, setpoints, late, timed_out)
+        return Step(conditions, setpoints, late, timed_out, disturbances)
 
     def describe_missing(self) -> str:
         """Which node did not answer the current sample (for the timeout message)."""
@@ -171,7 +183,10 @@ class StepGate:
         conditions = self._conditions.get(key)
         have = self._setpoints.get(key, {})
         missing = [j for j in range(self.n_flows) if j not in have]
-        who = [] if conditions is not None else ['supervisor_node (conditions)']
+        parts = [name for name, table in (('conditions', self._conditions),
+                                          ('disturbances', self._disturbances))
+                 if key not in table]
+        who = [f'supervisor_node ({", ".join(parts)})'] if parts else []
         if missing:
             flows = ', '.join(f'q{j}' for j in missing)
             if conditions is not None and Structure(conditions.structure) is Structure.MPC:
@@ -183,3 +198,15 @@ class StepGate:
                            + f' (flow setpoints {flows})')
         return (f'lockstep timeout: no answer within {self.timeout_s:g} s for the sample at '
                 f't = {self.t_s:g} s from: ' + '; '.join(who))
+
+
+def _in_force(stamped: Dict[int, object], key: int):
+    """The value with the newest stamp at or before ``key`` (None if none)."""
+    stamps = [k for k in stamped if k <= key]
+    return stamped[max(stamps)] if stamps else None
+
+
+def _keep_in_force(stamped: Dict[int, object], done: int) -> Dict[int, object]:
+    """Drop what a step at ``done`` made obsolete: keep the one in force and newer ones."""
+    newest = max((k for k in stamped if k <= done), default=None)
+    return {k: v for k, v in stamped.items() if newest is None or k >= newest}

@@ -4,6 +4,10 @@ Row ``k`` takes the levels stamped ``t_k``, the conditions stamped ``t_k`` (TPM 
 setpoints), and the applied flows and applied flow maxima stamped ``t_{k+1}`` (the plant
 publishes what it delivered, and the limits it applied, over the interval that ends at the
 stamp: in real time a late plug may reach the plant a sample after the conditions). The
+levels of a row are the true levels (plant-only topic) and the sensors' readings (the levels
+topic) beside them; the leaks come from the disturbances stamped ``t_k``. A record of a bag
+without true levels or disturbances (recorded before they existed) takes the levels topic
+as the truth and no leaks. The
 sample index is ``k = round(t_s / dt_s)`` and ``t_min = k dt_min``, the same floats as the
 in-process simulator's, so records compare exactly.
 """
@@ -24,6 +28,8 @@ class RecordAssembler:
         self.applied: Dict[int, List[float]] = {}
         self.maxima: Dict[int, List[float]] = {}
         self.conditions: Dict[int, tuple] = {}
+        self.true_levels: Dict[int, List[float]] = {}
+        self.leaks: Dict[int, List[float]] = {}
         self.events: List[Dict] = []
         self.diagnostics: Dict[str, Dict[int, float]] = {}
 
@@ -35,6 +41,12 @@ class RecordAssembler:
 
     def add_applied(self, t_s: float, flows: Sequence[float]) -> None:
         self.applied[self.index(t_s)] = list(flows)
+
+    def add_true_levels(self, t_s: float, levels: Sequence[float]) -> None:
+        self.true_levels[self.index(t_s)] = list(levels)
+
+    def add_disturbances(self, t_s: float, leaks: Sequence[float]) -> None:
+        self.leaks[self.index(t_s)] = list(leaks)
 
     def add_maxima(self, t_s: float, maxima: Sequence[float]) -> None:
         self.maxima[self.index(t_s)] = list(maxima)
@@ -51,9 +63,15 @@ class RecordAssembler:
         self.diagnostics.setdefault(name, {})[self.index(t_s)] = float(value)
 
     def _row_parts(self, k: int):
-        return (('levels', self.levels, k), ('conditions', self.conditions, k),
-                ('applied flows', self.applied, k + 1),
-                ('applied flow maxima', self.maxima, k + 1))
+        parts = (('levels', self.levels, k), ('conditions', self.conditions, k),
+                 ('applied flows', self.applied, k + 1),
+                 ('applied flow maxima', self.maxima, k + 1))
+        # Needed once the run has them at all (a bag from before they existed has none).
+        if self.true_levels:
+            parts += (('true levels', self.true_levels, k),)
+        if self.leaks:
+            parts += (('disturbances', self.leaks, k),)
+        return parts
 
     def _row_complete(self, k: int) -> bool:
         return all(key in table for _name, table, key in self._row_parts(k))
@@ -83,9 +101,10 @@ class RecordAssembler:
         record = RunRecord(structure, scenario, self.n_tanks, dt_min)
         for k in range(steps):
             _conditions_maxima, tpm, setpoints = self.conditions[k]
-            record.append(k * dt_min, self.levels[k], self.applied[k + 1], self.maxima[k + 1],
-                          tpm, setpoints)
-        record.final_levels = list(self.levels.get(steps, []))
+            record.append(k * dt_min, self.true_levels.get(k, self.levels[k]),
+                          self.applied[k + 1], self.maxima[k + 1], tpm, setpoints,
+                          self.levels[k], self.leaks.get(k))
+        record.final_levels = list(self.true_levels.get(steps, self.levels.get(steps, [])))
         record.events = sorted(self.events, key=lambda e: (e['t_min'], e['tank']))
         record.diagnostics = {name: [values[k] for k in sorted(values) if k < steps]
                               for name, values in self.diagnostics.items()}

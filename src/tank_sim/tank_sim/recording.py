@@ -10,8 +10,9 @@ from tank_msgs_py import codec, contract
 from tank_sim.assemble import RecordAssembler
 
 #: Topics a record is made of (what `run_system.py --record` and analysis need).
-RECORDED_TOPICS = (contract.CLOCK_TOPIC, contract.LEVELS, contract.APPLIED_FLOWS,
-                   contract.APPLIED_MAXIMA,
+RECORDED_TOPICS = (contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
+                   contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.DISTURBANCES,
+                   contract.CMD_LEAK,
                    contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE,
                    contract.FLOW_SETPOINTS, contract.MPC_DIAGNOSTICS, contract.MPC_STATUS,
                    contract.CMD_STRUCTURE, contract.CMD_FLOW_MAX, contract.CMD_TPM_SETPOINT,
@@ -22,6 +23,11 @@ def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data)
     """Add one message of ``topic`` to ``assembler``; raises codec.InvalidMessage if bad."""
     if topic == contract.LEVELS:
         assembler.add_levels(*codec.unpack_levels(data, limits))
+    elif topic == contract.TRUE_LEVELS:
+        assembler.add_true_levels(*codec.unpack_levels(data, limits, contract.TRUE_LEVELS))
+    elif topic == contract.DISTURBANCES:
+        d = codec.unpack_disturbances(data, limits)
+        assembler.add_disturbances(d.t_s, d.leaks_kg_min)
     elif topic == contract.APPLIED_FLOWS:
         assembler.add_applied(*codec.unpack_flows(data, limits))
     elif topic == contract.APPLIED_MAXIMA:

@@ -4,9 +4,12 @@
 
 For every sample the plant publishes, it fires the scenario's events due at that time and
 the commands received since the last sample (each validated; a bad one is logged and
-ignored), and publishes the conditions stamped with the sample: flow maxima, TPM setpoint,
-level setpoints and the structure code. The plant and the controllers use exactly those, so
-a scenario plays the same in lockstep as in the in-process simulator.
+ignored), and publishes two messages stamped with the sample: the conditions (what the
+controllers are told: measured flow maxima, TPM setpoint, level setpoints, structure code)
+and, on a plant-only topic, the disturbances (what the plant does: the true flow maxima,
+unmeasured plugs included, and the leaks). ``unmeasured:=true`` makes every plug unmeasured
+(the scenario's and the commanded ones). The plant and the controllers use exactly those,
+so a scenario plays the same in lockstep as in the in-process simulator.
 
 Switch structure from the command line::
 
@@ -40,9 +43,9 @@ from tank_msgs_py.ros_messages import array_msg
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams, Q_NOMINAL_KG_MIN
-from tank_plant.scenario import (Conditions, Event, load_scenario, Scenario, ScenarioError,
-                                 ScenarioPlayer, FLOW_MAX, LEVEL_SETPOINT, STRUCTURE,
-                                 TPM_SETPOINT)
+from tank_plant.scenario import (Conditions, Disturbances, Event, load_scenario, Scenario,
+                                 ScenarioError, ScenarioPlayer, FLOW_MAX, LEAK, LEVEL_SETPOINT,
+                                 STRUCTURE, TPM_SETPOINT)
 from tank_supervisor.health import LineHealth, MPC, PLANT, setpoint_owner, station_name
 
 PARAMETERS = LINE_PARAMETERS + (
@@ -51,6 +54,8 @@ PARAMETERS = LINE_PARAMETERS + (
     Param('fallback_structure', contract.DEFAULT_FALLBACK, 'Structure to use when the MPC fails',
           choices=contract.SRC_STRUCTURES),
     Param('scenario', '', 'Scenario name or YAML path to play (empty: none)'),
+    Param('unmeasured', False, 'Every plug (scenario and /tank_line/cmd/flow_max) reaches the '
+          'plant alone: the conditions keep the maxima the operator knows', read_only=True),
     Param('with_mpc', False, 'An MPC node is part of the line (its health is watched)'),
     Param('fallback_on_lost_heartbeat', True, 'Fall back from an MPC whose heartbeat stops '
           '(real time; lockstep waits for a respawned MPC, so its run stays deterministic)'),
@@ -72,12 +77,16 @@ class SupervisorNode(Node):
         self.fallback_on_heartbeat = p['fallback_on_lost_heartbeat']
         self.conditions = replace(Conditions.nominal(self.params, p['structure']),
                                   tpm_setpoint=p['tpm_setpoint_kg_min'])
+        self.disturbances = Disturbances.nominal(self.params)
+        self.unmeasured = p['unmeasured']
         scenario = Scenario('none', ())
         if p['scenario']:
             try:
                 scenario = load_scenario(p['scenario'], self.params)
             except ScenarioError as exc:
                 raise ParameterError(f'scenario refused: {exc}') from None
+        if self.unmeasured:
+            scenario = scenario.unmeasured()
         self.player = ScenarioPlayer(scenario)
         self.pending = []          # validated commands, applied at the next sample
         self.last_key = None
@@ -92,6 +101,8 @@ class SupervisorNode(Node):
 
         self.pub_conditions = self.create_publisher(Float64MultiArray, contract.CONDITIONS,
                                                     topic_qos(contract.CONDITIONS))
+        self.pub_disturbances = self.create_publisher(Float64MultiArray, contract.DISTURBANCES,
+                                                      topic_qos(contract.DISTURBANCES))
         self.pub_structure = self.create_publisher(String, contract.STRUCTURE,
                                                    topic_qos(contract.STRUCTURE))
         sub = self.create_subscription
@@ -100,6 +111,7 @@ class SupervisorNode(Node):
             topic_qos(contract.CMD_STRUCTURE))
         sub(Float64MultiArray, contract.CMD_FLOW_MAX, self.on_cmd_flow_max,
             topic_qos(contract.CMD_FLOW_MAX))
+        sub(Float64MultiArray, contract.CMD_LEAK, self.on_cmd_leak, topic_qos(contract.CMD_LEAK))
         sub(Float64, contract.CMD_TPM_SETPOINT, self.on_cmd_tpm,
             topic_qos(contract.CMD_TPM_SETPOINT))
         sub(Float64MultiArray, contract.CMD_LEVEL_SETPOINT, self.on_cmd_level_setpoint,
@@ -145,11 +157,21 @@ class SupervisorNode(Node):
 
     def on_cmd_flow_max(self, msg: Float64MultiArray) -> None:
         try:
-            index, value = codec.parse_cmd_flow_max(msg.data, self.limits)
+            index, value, measured = codec.parse_cmd_flow_max(msg.data, self.limits)
         except codec.InvalidMessage as exc:
             self.get_logger().error(f'ignored: {exc}')
             return
-        self._queue(Event(0.0, FLOW_MAX, index, value), f'q{index} maximum {value:g} kg/min')
+        measured = measured and not self.unmeasured
+        self._queue(Event(0.0, FLOW_MAX, index, value, measured),
+                    f'q{index} maximum {value:g} kg/min ({"" if measured else "un"}measured)')
+
+    def on_cmd_leak(self, msg: Float64MultiArray) -> None:
+        try:
+            tank, value = codec.parse_cmd_leak(msg.data, self.limits)
+        except codec.InvalidMessage as exc:
+            self.get_logger().error(f'ignored: {exc}')
+            return
+        self._queue(Event(0.0, LEAK, tank, value), f'tank {tank} leak {value:g} kg/min')
 
     def on_cmd_tpm(self, msg: Float64) -> None:
         try:
@@ -242,6 +264,7 @@ class SupervisorNode(Node):
         self.health.new_sample(t_s, before)
         self.check_mpc(time.monotonic())
         self.conditions, fired = self.player.advance(self.conditions, t_min)
+        self.disturbances = self.disturbances.apply_all(fired + self.pending)
         for event in fired:
             self.get_logger().info(f'scenario event at {t_min:g} min: {event.kind} '
                                    f'{event.target if event.target is not None else ""} '
@@ -260,11 +283,15 @@ class SupervisorNode(Node):
             checkpoint.save(self.state_file, self.state())
 
     def publish_conditions(self, t_s: float) -> None:
-        c = self.conditions
+        """The sample's conditions (controllers) and disturbances (the plant alone)."""
+        c, d, n = self.conditions, self.disturbances, self.params.n_tanks
+        self.pub_disturbances.publish(array_msg(
+            codec.pack_disturbances(t_s, d.flow_maxima, d.leaks_kg_min),
+            contract.disturbances_fields(n)))
         self.pub_conditions.publish(array_msg(
             codec.pack_conditions(t_s, c.structure, c.tpm_setpoint, c.flow_maxima,
                                   c.level_setpoints),
-            contract.conditions_fields(self.params.n_tanks)))
+            contract.conditions_fields(n)))
 
     # --- checkpoint -------------------------------------------------------------------
 
@@ -276,8 +303,11 @@ class SupervisorNode(Node):
                                'tpm_setpoint': c.tpm_setpoint,
                                'level_setpoints': list(c.level_setpoints),
                                'structure': str(c.structure)},
+                'disturbances': {'flow_maxima': list(self.disturbances.flow_maxima),
+                                 'leaks_kg_min': list(self.disturbances.leaks_kg_min)},
                 'fired': self.player.fired,
-                'pending': [[e.t_min, e.kind, e.target, e.value] for e in self.pending]}
+                'pending': [[e.t_min, e.kind, e.target, e.value, e.measured]
+                            for e in self.pending]}
 
     def restore(self, state: dict) -> None:
         """Continue from :meth:`state`: a plug stays, fired events do not fire again."""
@@ -285,6 +315,10 @@ class SupervisorNode(Node):
         self.conditions = Conditions(tuple(c['flow_maxima']), float(c['tpm_setpoint']),
                                      tuple(c['level_setpoints']),
                                      Structure.parse(c['structure']))
+        d = state.get('disturbances')
+        self.disturbances = (Disturbances(tuple(d['flow_maxima']), tuple(d['leaks_kg_min']))
+                             if d is not None else Disturbances(self.conditions.flow_maxima,
+                                                                (0.0,) * self.params.n_tanks))
         self.player.skip(int(state['fired']))
         self.pending = [Event(*e) for e in state['pending']]
         self.last_key, self.last_t_s = state['last_key'], state['last_t_s']
