@@ -222,15 +222,7 @@ def run_unknown_plug(structure, duration=300.0):
     return record
 
 
-@pytest.mark.parametrize('structure', [
-    'src', 'src_bias',
-    pytest.param('src_tracking', marks=pytest.mark.xfail(strict=True, reason=(
-        'DESIGN LIMIT (not a coding bug; DESIGN.md assumes the plug is known): src_tracking '
-        'resets v every sample from the applied flows and places the split at the *known* '
-        'outlet maximum, so a plug it is not told about keeps v on the outlet segment; the '
-        'inlet never moves and tank 3 overflows at ~211 min, like pi_outlet. src and src_bias '
-        'handle the unknown plug through windup, with their usual delay.'))),
-])
+@pytest.mark.parametrize('structure', ['src', 'src_bias', 'src_tracking'])
 def test_unknown_plug_is_still_handled(structure):
     """The report's SRC needs no knowledge of the plug: the level rises, v winds through the
     split and the inlet takes over. A structure that overflows here depends on being told."""

@@ -70,3 +70,32 @@ def test_lockstep_n5_and_switching_scenario(tmp_path):
     assert len(system) == 360, "the scenario's 60 min of 10 s samples"
     assert_records_equal(system, read_record(tmp_path / 'sim' / 'timeseries.csv'), atol=1e-9,
                          what='N = 5 with switches')
+
+
+def test_lockstep_unmeasured_plug_leak_noise_and_model_error(tmp_path):
+    """What the controllers do not see plays the same over DDS: an unmeasured plug and a
+    leak (the plant-only disturbances topic), level noise (the same seed) and model error
+    (the controllers' area as a line parameter), equal to 1e-9 with the true and measured
+    levels and the leaks in the record."""
+    scenario = tmp_path / 'hidden.yaml'
+    scenario.write_text(
+        'name: hidden\nduration_min: 15\nevents:\n'
+        '  - {t_min: 5, kind: flow_max, target: 3, value: 3500}\n'
+        '  - {t_min: 5, kind: leak, target: 2, value: 300}\n')
+    args = ['--structure', 'src_bias', '--compare', 'src_tracking', '--scenario', scenario,
+            '--unmeasured', '--noise-m', 0.01, '--seed', 3, '--model-area-m2', 55.2655,
+            '--no-plot']
+    run_script('run_system.py', *args, '--out', tmp_path / 'system')
+    run_script('simulate.py', *args, '--out', tmp_path / 'sim')
+    for name in ('timeseries.csv', 'timeseries_src_tracking.csv'):
+        system = read_record(tmp_path / 'system' / name)
+        sim = read_record(tmp_path / 'sim' / name)
+        assert len(system) == 90
+        assert system.noisy and system.leaking, 'measured levels and leaks in the record'
+        assert max(row[3] for row in system.flow_maxima) == 9000.0 > min(
+            row[3] for row in system.flow_maxima), 'the plant applied the plug'
+        assert_records_equal(system, sim, atol=1e-9, what=f'hidden disturbances, {name}')
+        for column in ('measured_levels', 'leaks'):
+            np.testing.assert_allclose(np.array(getattr(system, column)),
+                                       np.array(getattr(sim, column)), rtol=0, atol=1e-9,
+                                       err_msg=f'{name}: {column}')

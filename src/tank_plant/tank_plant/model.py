@@ -161,6 +161,20 @@ def level_rates(params: LineParams, flows_kg_min: Sequence[float]) -> List[float
     return [(flows_kg_min[i] - flows_kg_min[i + 1]) / caps[i] for i in range(params.n_tanks)]
 
 
+def revealed_flow_maximum(setpoint_kg_min: Optional[float], applied_kg_min: float,
+                          tolerance_kg_min: float = 1e-6) -> float:
+    """The flow maximum the valve feedback reveals [kg/min]: the inverse of clipping.
+
+    The plant delivers ``min(setpoint, q_max)`` (:meth:`TankLine.clip_flows`), so a flow
+    delivered below its setpoint shows a limit at the delivered flow (a plug nobody
+    announced, or a tank that ran dry); one delivered as asked shows none (``inf``).
+    ``setpoint_kg_min`` None (nothing asked yet): ``inf``.
+    """
+    if setpoint_kg_min is not None and applied_kg_min < setpoint_kg_min - tolerance_kg_min:
+        return applied_kg_min
+    return math.inf
+
+
 @dataclass(frozen=True)
 class PlantEvent:
     """A physical limit reached: ``kind`` is 'overflow' or 'dry', ``tank`` is 1-based."""

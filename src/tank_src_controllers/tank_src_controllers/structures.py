@@ -50,6 +50,14 @@ Structures (names as in DESIGN.md):
     below its demand (a plug, or the downstream tank took the TPM), v is at the split and the
     next error moves the inlet at once: the TPM moves upstream tank by tank within samples.
 
+    A plug nobody announced (``measured: false``) is not in ``q_i^max``, but the valve
+    feedback shows it: an outlet delivered below the setpoint asked the sample before
+    reveals a limit at the delivered flow (tank_plant.model.revealed_flow_maximum). The split
+    then uses ``U1 = min(q_i^max, MV2_{i+1}, q_i^{revealed})``, so v sits at the split and
+    the inlet takes over at the next error, as with a known plug. While the outlet is at
+    that revealed limit the station keeps asking the valve fully open (``q_i^max``): a
+    cleared plug then shows at once (the flow follows the setpoint again).
+
     Because ``U1`` contains the downstream inlet demand, the outlet demand of a station on
     its inlet segment is the downstream's own demand; offering *that* to the downstream bias
     would close a loop in which two stations hold each other below capacity with both levels
@@ -70,7 +78,7 @@ import math
 from typing import Dict, Optional, Sequence, Tuple
 
 from tank_msgs_py.contract import Structure
-from tank_plant.model import LineParams
+from tank_plant.model import LineParams, revealed_flow_maximum
 
 from tank_src_controllers.pi import level_pi_tuning, PIController
 from tank_src_controllers.split_range import design_split_range, SplitRangeBlock
@@ -168,6 +176,9 @@ class _Law:
         """Outlet flow offered to the downstream bias update: the outlet demand."""
         return mv1
 
+    def asked(self, outlet_setpoint: float) -> None:
+        """The outlet setpoint this sample's selector sent to the valve."""
+
     def state(self) -> dict:
         return {'pi': self.pi.state()}
 
@@ -195,6 +206,15 @@ class _SplitRangeLaw(_Law):
         self.block = block
         self._applied_limits = (None, None)
         self._inlet_claimed = True
+        #: src_tracking: the outlet setpoint asked last sample (None: none since seeding).
+        self._asked_outlet: Optional[float] = None
+
+    def revealed_outlet_max(self, inputs: StationInputs) -> float:
+        """src_tracking: the outlet limit the valve feedback reveals (inf: none)."""
+        if self.name != SRC_TRACKING:
+            return INF
+        return revealed_flow_maximum(self._asked_outlet, inputs.applied_outlet,
+                                     FLOW_TOLERANCE_KG_MIN)
 
     def _limits(self, inputs: StationInputs):
         d = self.block.design
@@ -202,8 +222,12 @@ class _SplitRangeLaw(_Law):
             return None, None
         if self.name == SRC_BIAS:
             return (d.mv_max[0], inputs.available_inlet), None
-        available = (inputs.available_outlet, inputs.available_inlet)
+        available = (min(inputs.available_outlet, self.revealed_outlet_max(inputs)),
+                     inputs.available_inlet)
         return available, available
+
+    def asked(self, outlet_setpoint: float) -> None:
+        self._asked_outlet = outlet_setpoint
 
     def _v_for_applied(self, inputs):
         mv_max, split_max = self._limits(inputs)
@@ -218,6 +242,7 @@ class _SplitRangeLaw(_Law):
         super().seed(inputs, last_error)
         self._applied_limits = self._limits(inputs)
         self._inlet_claimed = True
+        self._asked_outlet = None
 
     def compute(self, inputs, dt_min):
         mv_max, split_max = self._limits(inputs)
@@ -235,6 +260,11 @@ class _SplitRangeLaw(_Law):
             self._applied_limits = (mv_max, split_max)
         v = self.pi.update(inputs.level_m, dt_min)
         mv1, mv2 = self.block.outputs(v, mv_max, split_max)
+        if (self.name == SRC_TRACKING and mv_max[0] < inputs.available_outlet
+                and mv1 >= mv_max[0] - FLOW_TOLERANCE_KG_MIN):
+            # At the revealed limit: ask the valve fully open, so that the feedback keeps
+            # showing the plug while it lasts and shows at once when it clears.
+            mv1 = inputs.outlet_max
         self._inlet_claimed = v > self.block.segment_starts(split_max)[1]
         if not self._inlet_claimed:
             # MV2 at rest claims nothing: a resting MV2 equals the bias, one sample old, and
@@ -244,19 +274,22 @@ class _SplitRangeLaw(_Law):
 
     def state(self) -> dict:
         return dict(super().state(), applied_limits=self._applied_limits,
-                    inlet_claimed=self._inlet_claimed)
+                    inlet_claimed=self._inlet_claimed, asked_outlet=self._asked_outlet)
 
     def restore(self, state: dict) -> None:
         super().restore(state)
         self._applied_limits = tuple(None if x is None else tuple(x)
                                      for x in state['applied_limits'])
         self._inlet_claimed = bool(state['inlet_claimed'])
+        self._asked_outlet = state.get('asked_outlet')
 
     def offer(self, inputs, mv1, v):
         if self.name == SRC_TRACKING:
             _, split_max = self._limits(inputs)
             if v >= self.block.segment_starts(split_max)[1]:
-                return min(inputs.outlet_max, inputs.available_inlet)
+                # What it can pass on: its outlet's limit (known or revealed) and its inlet.
+                return min(inputs.outlet_max, self.revealed_outlet_max(inputs),
+                           inputs.available_inlet)
         return mv1
 
 
@@ -332,8 +365,10 @@ class TankStation:
         # input it changes nothing (every flow is at most q_max).
         mv2 = min(mv2, self.q_max)
         p_term, i_term = law.pi.components
-        return StationOutput(mv1, mv2, select_outlet(inputs, mv1), select_inlet(inputs, mv2),
-                             law.offer(inputs, mv1, v), v, p_term, i_term)
+        out = StationOutput(mv1, mv2, select_outlet(inputs, mv1), select_inlet(inputs, mv2),
+                            law.offer(inputs, mv1, v), v, p_term, i_term)
+        law.asked(out.outlet_setpoint)
+        return out
 
 
 def station_inputs(tank: int, levels_m: Sequence[float], level_setpoints_m: Sequence[float],
