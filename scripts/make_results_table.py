@@ -4,8 +4,9 @@
     .venv/bin/python scripts/make_results_table.py              # SRC structures, N = 3
     .venv/bin/python scripts/make_results_table.py --with-mpc   # also the MPC (slow)
 
-Runs the in-process simulator (tank_sim.closed_loop.simulate) for each structure x scenario
-and tabulates tank_sim.metrics.compute_metrics. The MPC is included only with --with-mpc,
+Runs the in-process simulator (tank_sim.closed_loop.simulate) for each structure x scenario,
+each plug once measured (the report's case: the controllers are told) and once unmeasured
+(the plant alone has it), and tabulates tank_sim.metrics.compute_metrics side by side. The MPC is included only with --with-mpc,
 and only if tank_mpc.controller imports (it needs CasADi and takes minutes per run).
 """
 import argparse
@@ -36,16 +37,51 @@ def fmt_list(values, digits):
     return ' / '.join(f'{v:.{digits}f}' for v in values)
 
 
-def row(m):
-    tpm = m['tpm_response_min']
-    return ('| {structure} | {tpm} | {dev} | {iae} | {loss:.0f} | {tv} | {ov} | {dry} |'
+def fmt_tpm(tpm):
+    return 'never' if tpm is None else f'{tpm:.2f}'
+
+
+def row(m, u):
+    """One structure: measured | unmeasured for each metric (u None: nothing to hide)."""
+    def pair(key, fmt):
+        return fmt(m[key]) if u is None else f'{fmt(m[key])} \\| {fmt(u[key])}'
+    return ('| {structure} | {tpm} | {dev} | {iae} | {loss} | {tv} | {ov} |'
             .format(structure=m['structure'],
-                    tpm='never' if tpm is None else f'{tpm:.2f}',
-                    dev=fmt_list(m['max_abs_level_dev_m'], 3),
-                    iae=fmt_list(m['iae_level_m_min'], 2),
-                    loss=m['throughput_loss_kg'],
-                    tv=fmt_list(m['flow_total_variation'], 0),
-                    ov=len(m['overflow_events']), dry=len(m['dry_events'])))
+                    tpm=pair('tpm_response_min', fmt_tpm),
+                    dev=pair('max_abs_level_dev_m', lambda v: f'{max(v):.3f}'),
+                    iae=pair('iae_level_m_min', lambda v: f'{sum(v):.2f}'),
+                    loss=pair('throughput_loss_kg', lambda v: f'{v:.0f}'),
+                    tv=pair('flow_total_variation', lambda v: f'{sum(v):.0f}'),
+                    ov=pair('overflow_events', lambda v: str(len(v)))))
+
+
+def winners(results):
+    """Lines of the 'who wins where' section: lowest max level deviation per case."""
+    lines = []
+    for name, by_structure in results.items():
+        for case in ('measured', 'unmeasured'):
+            runs = {s: r[case] for s, r in by_structure.items() if r[case] is not None}
+            if not runs:
+                continue
+            dev = {s: max(m['max_abs_level_dev_m']) for s, m in runs.items()}
+            best = min(dev, key=dev.get)
+            worst = max(dev, key=dev.get)
+            tpm = runs[best]['tpm_response_min']
+            lines.append(f'- **{name}**, {case}: `{best}` (max |h-h_s| {dev[best]:.3f} m, TPM '
+                         f'after {fmt_tpm(tpm)} min, TV {sum(runs[best]["flow_total_variation"]):.0f}'
+                         f' kg/min); worst `{worst}` ({dev[worst]:.3f} m).')
+    lines += ['', 'Change of the TPM delay when the plugs are unmeasured (unmeasured minus measured, '
+              'min; the report\'s windup delays of `src` and `src_bias` are kept when 0):', '']
+    for name, by_structure in results.items():
+        cells = []
+        for s, r in by_structure.items():
+            m, u = r['measured'], r['unmeasured']
+            if u is None or m['tpm_response_min'] is None or u['tpm_response_min'] is None:
+                continue
+            cells.append(f'`{s}` {u["tpm_response_min"] - m["tpm_response_min"]:+.2f}')
+        if cells:
+            lines.append(f'- **{name}**: ' + ', '.join(cells))
+    return lines
 
 
 def build(structures, scenarios, n_tanks, duration, command):
@@ -63,22 +99,41 @@ def build(structures, scenarios, n_tanks, duration, command):
         f'10 s samples, {duration:g} min per run, metrics of `tank_sim.metrics` '
         f'(see docs/structures.md for the structures).',
         '',
-        'Columns: **TPM** = minutes from the first disturbance until q0 moves by more than '
-        '1 kg/min ("never": it does not move); **max |h-h_s|** and **IAE** per tank '
-        '(tank 1 / ... / N) in m and m min; **loss** = throughput lost against the line\'s '
-        'capacity min(flow maxima, TPM setpoint), kg; **TV** = total variation of each flow '
-        'q0 / ... / qN, kg/min; **ovf** / **dry** = overflow / dry-tank events.',
+        'Each cell is **measured \\| unmeasured**: the plugs of the scenario as the report '
+        'ran them (the controllers are told the new maximum) and the same plugs unmeasured '
+        '(`--unmeasured`: only the plant has them; the controllers see the levels and the '
+        'valve feedback). A single value: the scenario has no plug to hide (leaks are '
+        'always unmeasured). Columns: **TPM** = minutes from the first disturbance until q0 '
+        'moves by more than 1 kg/min ("never": it does not move); **max |h-h_s|** = the '
+        'largest level deviation of any tank, m (true levels, not the noisy readings); '
+        '**IAE** = summed over the tanks, m min; **loss** = throughput lost against the '
+        'line\'s true capacity min(flow maxima, TPM setpoint), kg; **TV** = total variation '
+        'of the flows summed over q0..qN, kg/min; **ovf** = overflow events.',
+        '',
+        'MPC rows (only with `--with-mpc`) are the MPC of this branch: on unmeasured '
+        'plugs it has no estimator here (the offset-free MPC of issue 11 item 4 is built '
+        'separately); regenerate after it is merged.',
     ]
+    results = {}
     for name in scenarios:
         scenario = load_scenario(name, params)
+        hidden = scenario.unmeasured()
+        has_plug = hidden != scenario
         lines += ['', f'## {name}', '', scenario.description.strip(), '',
                   '| structure | TPM [min] | max abs(h-h_s) [m] | IAE [m min] | loss [kg] '
-                  '| TV [kg/min] | ovf | dry |',
-                  '|---|---:|---|---|---:|---|---:|---:|']
+                  '| TV [kg/min] | ovf |',
+                  '|---|---:|---:|---:|---:|---:|---:|']
+        results[name] = {}
         for structure in structures:
-            record = simulate(params, structure, scenario, duration)
-            lines.append(row(compute_metrics(record)))
+            m = compute_metrics(simulate(params, structure, scenario, duration))
+            u = compute_metrics(simulate(params, structure, hidden, duration)) \
+                if has_plug else None
+            results[name][structure] = {'measured': m, 'unmeasured': u}
+            lines.append(row(m, u))
             print(f'{name:>18} {structure:>13} done', file=sys.stderr)
+    lines += ['', '## Who wins where', '',
+              'Lowest largest level deviation per scenario and case (generated from the '
+              'tables above):', ''] + winners(results)
     return '\n'.join(lines) + '\n'
 
 
