@@ -6,8 +6,9 @@
 
 Runs the in-process simulator (tank_sim.closed_loop.simulate) for each structure x scenario,
 each plug once measured (the report's case: the controllers are told) and once unmeasured
-(the plant alone has it), and tabulates tank_sim.metrics.compute_metrics side by side. The MPC is included only with --with-mpc,
-and only if tank_mpc.controller imports (it needs CasADi and takes minutes per run).
+(the plant alone has it), and tabulates tank_sim.metrics.compute_metrics side by side. The
+MPC is included only with --with-mpc, and only if tank_mpc.controller imports (it needs
+CasADi and takes minutes per run).
 """
 import argparse
 from pathlib import Path
@@ -67,11 +68,13 @@ def winners(results):
             best = min(dev, key=dev.get)
             worst = max(dev, key=dev.get)
             tpm = runs[best]['tpm_response_min']
+            tv = sum(runs[best]['flow_total_variation'])
             lines.append(f'- **{name}**, {case}: `{best}` (max |h-h_s| {dev[best]:.3f} m, TPM '
-                         f'after {fmt_tpm(tpm)} min, TV {sum(runs[best]["flow_total_variation"]):.0f}'
-                         f' kg/min); worst `{worst}` ({dev[worst]:.3f} m).')
-    lines += ['', 'Change of the TPM delay when the plugs are unmeasured (unmeasured minus measured, '
-              'min; the report\'s windup delays of `src` and `src_bias` are kept when 0):', '']
+                         f'after {fmt_tpm(tpm)} min, TV {tv:.0f} kg/min); worst `{worst}` '
+                         f'({dev[worst]:.3f} m).')
+    lines += ['', 'Change of the TPM delay when the plugs are unmeasured (unmeasured minus '
+              'measured, min; the report\'s windup delays of `src` and `src_bias` are kept '
+              'when 0):', '']
     for name, by_structure in results.items():
         cells = []
         for s, r in by_structure.items():

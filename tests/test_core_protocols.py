@@ -253,8 +253,8 @@ def test_missing_downstream_demand_is_substituted_after_the_deadline():
         'no downstream claim: the outlet is limited by its own demand and maximum only'
 
 
-@pytest.mark.parametrize('age_samples, held', [(1, True), (DEMAND_HOLD_SAMPLES, True),
-                                                (DEMAND_HOLD_SAMPLES + 1, False)])
+@pytest.mark.parametrize('age_samples, held', [
+    (1, True), (DEMAND_HOLD_SAMPLES, True), (DEMAND_HOLD_SAMPLES + 1, False)])
 def test_a_late_downstream_demand_is_replaced_by_its_newest_while_recent(age_samples, held):
     """Its newest demand stands in for a late one while the plant would hold its valves."""
     p = timed_station(2)

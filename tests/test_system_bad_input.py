@@ -58,17 +58,19 @@ LIMITS = codec.LineLimits.of(LineParams())
 CHECKS = {
     contract.FLOW_SETPOINTS: codec.unpack_setpoints,
     contract.CONDITIONS: codec.unpack_conditions,
+    contract.DISTURBANCES: codec.unpack_disturbances,
     contract.LEVELS: codec.unpack_levels,
     contract.APPLIED_FLOWS: codec.unpack_flows,
     contract.tank_topic(2): lambda data, limits: codec.unpack_demand(data, limits, 2),
     contract.CMD_STRUCTURE: lambda data, limits: codec.parse_structure(data),
     contract.CMD_FLOW_MAX: codec.parse_cmd_flow_max,
+    contract.CMD_LEAK: codec.parse_cmd_leak,
     contract.CMD_TPM_SETPOINT: codec.parse_cmd_tpm_setpoint,
     contract.CMD_LEVEL_SETPOINT: codec.parse_cmd_level_setpoint,
 }
 #: Topics whose first element is the sample stamp [s].
-STAMPED = {contract.FLOW_SETPOINTS, contract.CONDITIONS, contract.LEVELS,
-           contract.APPLIED_FLOWS, contract.tank_topic(2)}
+STAMPED = {contract.FLOW_SETPOINTS, contract.CONDITIONS, contract.DISTURBANCES,
+           contract.LEVELS, contract.APPLIED_FLOWS, contract.tank_topic(2)}
 
 # (case id, topic, type, data, node that must refuse it, key phrase of the reason)
 CASES = [
@@ -87,6 +89,10 @@ CASES = [
     ('conditions_structure', contract.CONDITIONS, Float64MultiArray,
      [0.0, 9.0, 4500.0, 9000.0, 9000.0, 9000.0, 9000.0, 4.0, 4.0, 4.0], 'src_tank_2',
      'structure code 9 outside'),
+    ('disturbances_length', contract.DISTURBANCES, Float64MultiArray, [0.0, 4500.0, 3500.0],
+     'plant', 'expected 8 values, got 3'),
+    ('disturbances_negative_leak', contract.DISTURBANCES, Float64MultiArray,
+     [0.0, 4500.0, 9000.0, 9000.0, 9000.0, 0.0, -3.0, 0.0], 'plant', 'negative flow'),
     ('levels_inf', contract.LEVELS, Float64MultiArray, [0.0, 4.0, INF, 4.0], 'src_tank_2',
      'not a finite number'),
     ('levels_length', contract.LEVELS, Float64MultiArray, [0.0, 4.0, 4.0], 'supervisor',
@@ -104,7 +110,13 @@ CASES = [
     ('cmd_flow_max_nan', contract.CMD_FLOW_MAX, Float64MultiArray, [3.0, NAN],
      'supervisor', 'not a finite number'),
     ('cmd_flow_max_length', contract.CMD_FLOW_MAX, Float64MultiArray, [3.0],
-     'supervisor', 'expected 2 values, got 1'),
+     'supervisor', 'got 1 values'),
+    ('cmd_flow_max_measured_flag', contract.CMD_FLOW_MAX, Float64MultiArray, [3.0, 3500.0, 0.5],
+     'supervisor', 'measured must be 1 or 0'),
+    ('cmd_leak_negative', contract.CMD_LEAK, Float64MultiArray, [2.0, -10.0], 'supervisor',
+     'negative flow'),
+    ('cmd_leak_tank', contract.CMD_LEAK, Float64MultiArray, [9.0, 10.0], 'supervisor',
+     'tank 9 outside 1..3'),
     ('cmd_tpm_inf', contract.CMD_TPM_SETPOINT, Float64, INF, 'supervisor',
      'not a finite number'),
     ('cmd_tpm_above_max', contract.CMD_TPM_SETPOINT, Float64, 20000.0, 'supervisor',
@@ -249,8 +261,8 @@ def injected_run(tmp, cases):
     try:
         with open(console, 'w') as sink:
             proc = subprocess.Popen(
-                [sys.executable, str(SCRIPTS / 'run_system.py'), *map(str, ARGS), '--hold', '--out',
-                 str(out), '--domain-id', str(unique_domain_id())],
+                [sys.executable, str(SCRIPTS / 'run_system.py'), *map(str, ARGS), '--hold',
+                 '--out', str(out), '--domain-id', str(unique_domain_id())],
                 env=env(), stdout=sink, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + WALL_LIMIT_S
         # The line holds before its first sample until this process has matched every

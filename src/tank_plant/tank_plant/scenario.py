@@ -31,8 +31,8 @@ controllers read. With ``measured: false`` it reaches the plant alone: the contr
 only through the levels and the valve feedback (the applied flows). A leak is always
 unmeasured. :class:`Conditions` is what the controllers are told (operator's knowledge),
 :class:`Disturbances` what the plant does (the truth); :class:`ScenarioPlayer` fires the
-events of a scenario at the first sample at or after their time. Loading checks every entry and refuses a
-malformed file with a :class:`ScenarioError` that names the file and the entry.
+events of a scenario at the first sample at or after their time. Loading checks every entry
+and refuses a malformed file with a :class:`ScenarioError` that names the file and the entry.
 """
 from __future__ import annotations
 
