@@ -80,7 +80,7 @@ def test_lockstep_timeout_names_the_missing_station(tmp_path):
             proc.stop()
     log = procs[0].output()
     assert code == 3, f'plant exit {code}:\n{log}'
-    # What the plant had at sample 0: the conditions, and station 3's q3. The stations
+    # What the plant had at sample 0: the conditions and disturbances, and station 3's q3. The stations
     # upstream of the gap (tank 1 waits for tank 2) did not answer: q0, q1 and q2 are missing.
     params = LineParams(n_tanks=3)
     gate = StepGate(params.n_flows, LOCKSTEP, params.nominal_flows(), LOCKSTEP_TIMEOUT_S)
@@ -88,6 +88,8 @@ def test_lockstep_timeout_names_the_missing_station(tmp_path):
     gate.add_conditions(0.0, codec.ConditionsMsg(
         0.0, Structure.SRC_TRACKING, 4500.0, tuple(params.default_flow_maxima()),
         (4.0,) * 3))
+    gate.add_disturbances(0.0, codec.DisturbancesMsg(
+        0.0, tuple(params.default_flow_maxima()), (0.0,) * 3))
     gate.add_setpoints(0.0, 3, [4500.0])
     expected = gate.describe_missing()
     assert 'src_node of tank 2' in expected and 'flow setpoints q0, q1, q2)' in expected
