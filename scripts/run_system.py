@@ -132,6 +132,12 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
         if name.startswith('src_tank_'):
             cmd += ['-r', f'__node:={name}']
         group.add(ManagedProcess(name, cmd, env, log_dir / f'{structure}_{name}.log'))
+    if args.live is not None:
+        # The live view: one more node, respawned like the others, outside the line's health.
+        bridge = dict(params.parameters(), dt_s=dt_s, port=args.live)
+        group.add(ManagedProcess('foxglove_bridge', command_for(resolve_executable(
+            'tank_foxglove', 'foxglove_bridge')) + ros_args(bridge), env,
+            log_dir / f'{structure}_foxglove_bridge.log'))
     # The start script watches the line as the supervisor does (same pure LineHealth), so
     # a lost supervisor is seen too; faults go to metrics.json.
     node_names = [name for name, *_ in specs]
@@ -362,6 +368,9 @@ def main(argv=None):
     parser.add_argument('--hold', action='store_true',
                         help='bring the line up, then wait for /tank_line/cmd/start from '
                              'outside before the first sample (attach tools first)')
+    parser.add_argument('--live', type=int, default=None, metavar='PORT',
+                        help='serve the topics to Foxglove on ws://127.0.0.1:PORT '
+                             '(tank_foxglove; 0: any free port, see its log)')
     parser.add_argument('--no-plot', action='store_true')
     disturbance_options.add_arguments(parser)
     args = parser.parse_args(argv)

@@ -1,0 +1,98 @@
+"""Which messages a Foxglove client may publish, and their validation (pure: no rclpy).
+
+A client (the Foxglove app's Publish panel, a script) first *advertises* a channel, naming a
+topic, a message encoding and a schema, then sends messages on it. The bridge forwards a
+message onto the ROS topic only when
+
+1. the topic is an operator command: ``/tank_line/cmd/structure``, ``cmd/flow_max``,
+   ``cmd/tpm_setpoint`` or ``cmd/level_setpoint`` (:data:`COMMANDS`); anything else, the
+   system's own streams and the start script's ``cmd/start``, is refused at the advertisement;
+2. the schema, if named, is the topic's type in the contract, and the encoding is ``json``
+   (what the Foxglove app sends for ros2msg schemas) or ``cdr``;
+3. the message passes the same check the supervisor makes of that topic (the codec's
+   ``parse_*`` functions, see :func:`check_command`).
+
+The supervisor stays the authority: it checks again and applies the command at the next
+sample. The bridge checks first so that the operator is told at once, in Foxglove, why a
+command was refused.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Dict
+
+from ros2_lite.api.interfaces import full_type_name
+from tank_msgs_py import codec, contract
+
+#: Message encodings a client may publish in (serverInfo's supportedEncodings).
+ENCODINGS = ('json', 'cdr')
+
+
+class Refused(ValueError):
+    """A client channel the bridge does not accept (the reason is the message)."""
+
+
+def _structure(data: Any, limits: codec.LineLimits) -> str:
+    return f'structure {codec.parse_structure(data)}'
+
+
+def _flow_max(data: Any, limits: codec.LineLimits) -> str:
+    index, value = codec.parse_cmd_flow_max(list(data), limits)
+    return f'q{index} maximum {value:g} kg/min'
+
+
+def _tpm_setpoint(data: Any, limits: codec.LineLimits) -> str:
+    return f'TPM setpoint {codec.parse_cmd_tpm_setpoint(data, limits):g} kg/min'
+
+
+def _level_setpoint(data: Any, limits: codec.LineLimits) -> str:
+    tank, value = codec.parse_cmd_level_setpoint(list(data), limits)
+    return f'tank {tank} level setpoint {value:g} m'
+
+
+#: The operator commands and their check of the message's ``data`` field: the description
+#: of the command, or codec.InvalidMessage with the reason.
+COMMANDS: Dict[str, Callable[[Any, codec.LineLimits], str]] = {
+    contract.CMD_STRUCTURE: _structure,
+    contract.CMD_FLOW_MAX: _flow_max,
+    contract.CMD_TPM_SETPOINT: _tpm_setpoint,
+    contract.CMD_LEVEL_SETPOINT: _level_setpoint,
+}
+
+
+@dataclass(frozen=True)
+class CommandChannel:
+    """An accepted client channel: the command topic, its ROS type and the encoding."""
+
+    topic: str
+    type_name: str
+    encoding: str
+
+
+def accept_channel(topic: str, encoding: str, schema_name: str) -> CommandChannel:
+    """The channel a client advertised, if it may publish; :class:`Refused` with why not."""
+    if topic not in COMMANDS:
+        raise Refused(f'client publish on {topic} refused: only the operator commands '
+                      f'{", ".join(COMMANDS)} are accepted')
+    type_name = contract.find_topic(topic).type
+    if schema_name:
+        try:
+            named = full_type_name(schema_name)
+        except ValueError:
+            named = schema_name
+        if named != type_name:
+            raise Refused(f'client publish on {topic} refused: schema {schema_name} is not '
+                          f'the topic\'s type {type_name}')
+    if encoding not in ENCODINGS:
+        raise Refused(f'client publish on {topic} refused: encoding {encoding!r} is not one '
+                      f'of {", ".join(ENCODINGS)}')
+    return CommandChannel(topic, type_name, encoding)
+
+
+def check_command(topic: str, data: Any, limits: codec.LineLimits) -> str:
+    """Check a command's ``data`` field as the supervisor does; return what it commands.
+
+    :raises codec.InvalidMessage: with the supervisor's reason (NaN, an index outside the
+        line, a flow above the maximum, an unknown structure, ...).
+    """
+    return COMMANDS[topic](data, limits)

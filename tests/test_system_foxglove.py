@@ -1,0 +1,197 @@
+"""The live view: ``run_system.py --live`` serves the line to a Foxglove WebSocket client.
+
+A client speaking the protocol's current subprotocol (``foxglove.sdk.v1``) connects to the
+bridge beside a short real-time run, as the Foxglove app does: it subscribes to the levels
+and the conditions, decodes the CDR payloads of the binary message frames with rclpy, and
+follows the server time. Then it advertises channels and publishes: a plug on
+``/tank_line/cmd/flow_max`` (JSON, as the app sends) and a TPM setpoint (CDR) must show in
+the conditions; a message on a system stream and an invalid plug must be refused (an error
+status to the client) and change nothing, neither on the wire nor in the run's record.
+"""
+import json
+import re
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Float64, Float64MultiArray
+from websockets.sync.client import connect
+
+from ros2_lite.api.domain import unique_domain_id
+from ros2_lite.api.interfaces import message_definition
+from system_helpers import env, read_record, SCRIPTS
+from tank_msgs_py import codec, contract
+from tank_plant.model import LineParams
+
+SUBPROTOCOL = 'foxglove.sdk.v1'
+DT_S = 10.0
+#: Binary opcodes of the protocol: server MessageData and Time, client MessageData.
+MESSAGE_DATA, TIME, CLIENT_MESSAGE_DATA = 0x01, 0x02, 0x01
+BOGUS_LEVEL_M = 7.5
+
+
+class FoxgloveClient:
+    """The protocol's client side, just what the test needs (spec: foxglove/ws-protocol)."""
+
+    def __init__(self, ws):
+        self.ws = ws
+        self.channels = {}      # topic -> advertised channel
+        self.statuses = []
+        self.times = []         # server time [ns]
+        self.frames = {}        # subscription id -> [(log time ns, payload)]
+        self.server_info = None
+
+    def receive(self, timeout_s=0.5):
+        """Receive one message (or nothing within ``timeout_s``) and file it."""
+        try:
+            message = self.ws.recv(timeout=timeout_s)
+        except TimeoutError:
+            return
+        if isinstance(message, bytes):
+            if message[0] == MESSAGE_DATA:
+                sub_id, log_time = struct.unpack_from('<IQ', message, 1)
+                self.frames.setdefault(sub_id, []).append((log_time, message[13:]))
+            elif message[0] == TIME:
+                self.times.append(struct.unpack_from('<Q', message, 1)[0])
+            return
+        op = json.loads(message)
+        if op['op'] == 'serverInfo':
+            self.server_info = op
+        elif op['op'] == 'advertise':
+            self.channels.update((c['topic'], c) for c in op['channels'])
+        elif op['op'] == 'status':
+            self.statuses.append(op)
+
+    def until(self, predicate, timeout_s, what):
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            self.receive()
+
+    def send(self, op, **fields):
+        self.ws.send(json.dumps(dict(op=op, **fields)))
+
+    def publish(self, channel_id, payload: bytes):
+        self.ws.send(struct.pack('<BI', CLIENT_MESSAGE_DATA, channel_id) + payload)
+
+
+def bridge_url(log_path, proc, timeout_s=60):
+    """The URL the bridge logged (it serves on a free port: --live 0)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        text = log_path.read_text() if log_path.exists() else ''
+        if found := re.search(r'serving \d+ topics on (ws://127\.0\.0\.1:\d+)', text):
+            return found.group(1)
+        time.sleep(0.05)
+    raise AssertionError(f'no bridge URL in {log_path}')
+
+
+def levels_stamps(client):
+    return [deserialize_message(p, Float64MultiArray).data[0]
+            for _t, p in client.frames.get(1, [])]
+
+
+def conditions(client, limits):
+    return [codec.unpack_conditions(deserialize_message(p, Float64MultiArray).data, limits)
+            for _t, p in client.frames.get(2, [])]
+
+
+def talk_to_the_bridge(client, limits):
+    """Watch the levels and the conditions, publish refused and valid commands."""
+    assert client.ws.subprotocol == SUBPROTOCOL
+    client.until(lambda: client.server_info and contract.CONDITIONS in client.channels,
+                 10, 'serverInfo and the channels')
+    info = client.server_info
+    assert {'clientPublish', 'time'} <= set(info['capabilities']), info
+    assert {'json', 'cdr'} <= set(info['supportedEncodings']), info
+    levels = client.channels[contract.LEVELS]
+    assert (levels['encoding'], levels['schemaName'], levels['schemaEncoding']) == (
+        'cdr', contract.FLOAT64_MULTI_ARRAY, 'ros2msg'), levels
+    assert levels['schema'] == message_definition(contract.FLOAT64_MULTI_ARRAY)[1]
+    assert '\nMSG: std_msgs/MultiArrayDimension\n' in levels['schema']
+    client.send('subscribe', subscriptions=[
+        {'id': 1, 'channelId': levels['id']},
+        {'id': 2, 'channelId': client.channels[contract.CONDITIONS]['id']}])
+    client.until(lambda: len(levels_stamps(client)) >= 5, 60, 'five levels samples')
+
+    # A system stream, an invalid plug (q1 above the line's maximum), then valid commands.
+    client.send('advertise', channels=[
+        {'id': 1, 'topic': contract.LEVELS, 'encoding': 'json',
+         'schemaName': contract.FLOAT64_MULTI_ARRAY},
+        {'id': 2, 'topic': contract.CMD_FLOW_MAX, 'encoding': 'json',
+         'schemaName': contract.FLOAT64_MULTI_ARRAY},
+        {'id': 3, 'topic': contract.CMD_TPM_SETPOINT, 'encoding': 'cdr',
+         'schemaName': contract.FLOAT64}])
+    client.until(lambda: client.statuses, 10, 'the refusal of the levels channel')
+    client.publish(1, json.dumps({'data': [0.0] + [BOGUS_LEVEL_M] * 3}).encode())
+    client.publish(2, json.dumps({'data': [1, 2 * limits.q_max_kg_min]}).encode())
+    client.until(lambda: len(client.statuses) >= 3, 10, 'three refusals')
+    refusals = [s['message'] for s in client.statuses]
+    assert all(s['level'] == 2 for s in client.statuses), client.statuses
+    assert f'client publish on {contract.LEVELS} refused' in refusals[0], refusals
+    # Refused for the supervisor's own reason (the codec's check of the topic).
+    with pytest.raises(codec.InvalidMessage) as reason:
+        codec.parse_cmd_flow_max([1, 2 * limits.q_max_kg_min], limits)
+    assert any(f'ignored {contract.CMD_FLOW_MAX}' in r and str(reason.value) in r
+               for r in refusals[1:]), (refusals, str(reason.value))
+    # As the Foxglove app publishes a ros2msg type: JSON with every field.
+    client.publish(2, json.dumps({'layout': {'dim': [], 'data_offset': 0},
+                                  'data': [2, 2500]}).encode())
+    client.publish(3, bytes(serialize_message(Float64(data=6000.0))))
+    client.until(lambda: any(c.flow_maxima[2] == 2500.0 and c.tpm_setpoint == 6000.0
+                             for c in conditions(client, limits)), 30,
+                 'the commands in the conditions')
+
+
+def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
+    limits = codec.LineLimits.of(LineParams(n_tanks=3))
+    out = tmp_path / 'run'
+    scenario = tmp_path / 'quiet.yaml'
+    scenario.write_text('name: quiet\nduration_min: 12\nevents: []\n')
+    console = open(tmp_path / 'console.txt', 'w')
+    proc = subprocess.Popen(
+        [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', 'src_tracking',
+         '--scenario', str(scenario), '--realtime', '--speed', '60', '--out', str(out),
+         '--no-plot', '--live', '0', '--domain-id', str(unique_domain_id())],
+        env=env(), stdout=console, stderr=subprocess.STDOUT)
+    try:
+        url = bridge_url(out / 'logs' / 'src_tracking_foxglove_bridge.log', proc)
+        with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
+            client = FoxgloveClient(ws)
+            talk_to_the_bridge(client, limits)
+        assert proc.wait(timeout=120) == 0, (tmp_path / 'console.txt').read_text()
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)   # run_system stops its nodes on SIGINT
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        console.close()
+
+    stamps = levels_stamps(client)
+    assert np.all(np.diff(stamps) > 0), f'levels stamps not increasing: {stamps}'
+    # The log time of a frame is the simulated time of the newest /clock tick, and the
+    # server time follows /clock: both within a sample of the data's own stamp.
+    for log_time, payload in client.frames[1]:
+        t_s = deserialize_message(payload, Float64MultiArray).data[0]
+        assert abs(log_time * 1e-9 - t_s) <= DT_S + 1e-9, (log_time, t_s)
+    assert np.all(np.diff(client.times) >= 0) and client.times[-1] >= stamps[-1] * 1e9 - 1e-3
+    # Nothing refused reached the line: no bogus level on the wire, q1's maximum never moved,
+    # and the run's record has the valid plug and setpoint only.
+    assert not any(BOGUS_LEVEL_M in deserialize_message(p, Float64MultiArray).data[1:]
+                   for _t, p in client.frames[1])
+    record = read_record(out / 'timeseries.csv')
+    maxima = np.array(record.flow_maxima)
+    np.testing.assert_allclose(maxima[:, 1], maxima[0, 1], rtol=0, atol=0,
+                               err_msg='q1 maximum changed by a refused command')
+    assert maxima[-1, 2] == 2500.0 and record.tpm_setpoint[-1] == 6000.0, (
+        maxima[-1], record.tpm_setpoint[-1])
+    log = (out / 'logs' / 'src_tracking_supervisor.log').read_text()
+    assert len(re.findall(r'command accepted: q\d maximum', log)) == 1, log
