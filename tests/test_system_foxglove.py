@@ -109,6 +109,9 @@ def talk_to_the_bridge(client, limits):
     info = client.server_info
     assert {'clientPublish', 'time'} <= set(info['capabilities']), info
     assert {'json', 'cdr'} <= set(info['supportedEncodings']), info
+    served = {t.name for t in contract.TOPICS} - {contract.TANK_DEMAND_PATTERN}
+    served |= {contract.tank_topic(i) for i in range(1, limits.n_tanks + 1)}
+    assert set(client.channels) == served
     levels = client.channels[contract.LEVELS]
     assert (levels['encoding'], levels['schemaName'], levels['schemaEncoding']) == (
         'cdr', contract.FLOAT64_MULTI_ARRAY, 'ros2msg'), levels

@@ -1,0 +1,85 @@
+"""What a Foxglove client may publish through the bridge (tank_foxglove.client_publish).
+
+Only the operator commands are accepted, and each is checked exactly as the supervisor checks
+its topic: the same codec function, so the same values pass and the same reasons refuse.
+"""
+import math
+
+import pytest
+
+from tank_foxglove.client_publish import accept_channel, check_command, COMMANDS, Refused
+from tank_msgs_py import codec, contract
+from tank_plant.model import LineParams
+
+LIMITS = codec.LineLimits.of(LineParams(n_tanks=3))
+SUPERVISOR_CHECKS = {
+    contract.CMD_STRUCTURE: lambda data: codec.parse_structure(data),
+    contract.CMD_FLOW_MAX: lambda data: codec.parse_cmd_flow_max(data, LIMITS),
+    contract.CMD_TPM_SETPOINT: lambda data: codec.parse_cmd_tpm_setpoint(data, LIMITS),
+    contract.CMD_LEVEL_SETPOINT: lambda data: codec.parse_cmd_level_setpoint(data, LIMITS),
+}
+
+
+def test_the_commands_are_the_cmd_topics_but_start():
+    cmd_topics = {t.name for t in contract.TOPICS if t.name.startswith('/tank_line/cmd/')}
+    assert set(COMMANDS) == cmd_topics - {contract.CMD_START}
+    assert set(COMMANDS) == set(SUPERVISOR_CHECKS)
+
+
+@pytest.mark.parametrize('topic', list(COMMANDS))
+@pytest.mark.parametrize('encoding', ['json', 'cdr'])
+def test_a_command_channel_is_accepted_with_its_type(topic, encoding):
+    type_name = contract.find_topic(topic).type
+    short = type_name.replace('/msg/', '/')
+    for schema_name in (type_name, short, ''):
+        channel = accept_channel(topic, encoding, schema_name)
+        assert (channel.topic, channel.type_name, channel.encoding) == (
+            topic, type_name, encoding)
+
+
+@pytest.mark.parametrize('topic', [t.name for t in contract.TOPICS if t.name not in COMMANDS]
+                         + [contract.tank_topic(2), '/chatter'])
+def test_every_other_topic_is_refused(topic):
+    with pytest.raises(Refused, match=f'client publish on {topic} refused: only the operator'):
+        accept_channel(topic, 'json', '')
+
+
+@pytest.mark.parametrize('schema_name, encoding, reason', [
+    ('std_msgs/msg/Float64', 'json', 'schema std_msgs/msg/Float64 is not the topic'),
+    ('not a type', 'json', 'schema not a type is not the topic'),
+    (contract.FLOAT64_MULTI_ARRAY, 'protobuf', "encoding 'protobuf' is not one of json, cdr"),
+])
+def test_a_wrong_schema_or_encoding_is_refused(schema_name, encoding, reason):
+    with pytest.raises(Refused, match=reason):
+        accept_channel(contract.CMD_FLOW_MAX, encoding, schema_name)
+
+
+CASES = [
+    (contract.CMD_STRUCTURE, 'src_tracking', 'structure src_tracking'),
+    (contract.CMD_STRUCTURE, 'pid', None),
+    (contract.CMD_FLOW_MAX, [2.0, 2500.0], 'q2 maximum 2500 kg/min'),
+    (contract.CMD_FLOW_MAX, [4.0, 2500.0], None),          # q4 on a line of 3 tanks
+    (contract.CMD_FLOW_MAX, [1.5, 2500.0], None),
+    (contract.CMD_FLOW_MAX, [1.0, -1.0], None),
+    (contract.CMD_FLOW_MAX, [1.0, math.nan], None),
+    (contract.CMD_FLOW_MAX, [1.0], None),
+    (contract.CMD_TPM_SETPOINT, 6000.0, 'TPM setpoint 6000 kg/min'),
+    (contract.CMD_TPM_SETPOINT, 1e5, None),
+    (contract.CMD_TPM_SETPOINT, math.inf, None),
+    (contract.CMD_LEVEL_SETPOINT, [3.0, 4.5], 'tank 3 level setpoint 4.5 m'),
+    (contract.CMD_LEVEL_SETPOINT, [0.0, 4.5], None),
+    (contract.CMD_LEVEL_SETPOINT, [1.0, 8.0], None),        # at the top of the tank
+]
+
+
+@pytest.mark.parametrize('topic, data, described', CASES)
+def test_a_command_is_checked_as_the_supervisor_checks_it(topic, data, described):
+    try:
+        SUPERVISOR_CHECKS[topic](data)
+    except codec.InvalidMessage as exc:
+        assert described is None, f'the supervisor refuses {data}: {exc}'
+        with pytest.raises(codec.InvalidMessage) as refused:
+            check_command(topic, data, LIMITS)
+        assert str(refused.value) == str(exc)
+    else:
+        assert check_command(topic, data, LIMITS) == described
