@@ -1,15 +1,22 @@
-"""What a Foxglove client may publish through the bridge (tank_foxglove.client_publish).
+"""What a Foxglove client may publish through the bridge (tank_foxglove.client_publish), and
+the layout shipped in docs/ (tank_foxglove.layout).
 
 Only the operator commands are accepted, and each is checked exactly as the supervisor checks
 its topic: the same codec function, so the same values pass and the same reasons refuse.
 """
+import json
 import math
+from pathlib import Path
+import re
 
 import pytest
 
 from tank_foxglove.client_publish import accept_channel, check_command, COMMANDS, Refused
+from tank_foxglove.layout import layout, layout_json
 from tank_msgs_py import codec, contract
 from tank_plant.model import LineParams
+
+ROOT = Path(__file__).resolve().parent.parent
 
 LIMITS = codec.LineLimits.of(LineParams(n_tanks=3))
 SUPERVISOR_CHECKS = {
@@ -83,3 +90,52 @@ def test_a_command_is_checked_as_the_supervisor_checks_it(topic, data, described
         assert str(refused.value) == str(exc)
     else:
         assert check_command(topic, data, LIMITS) == described
+
+
+# --- the layout in docs/ -------------------------------------------------------------------
+
+FIELDS = {contract.LEVELS: contract.levels_fields, contract.APPLIED_FLOWS: contract.flows_fields,
+          contract.APPLIED_MAXIMA: contract.maxima_fields,
+          contract.CONDITIONS: contract.conditions_fields}
+
+
+def panel_ids(node):
+    """Every panel id a mosaic tree refers to (tabs included)."""
+    if isinstance(node, str):
+        return [node]
+    return panel_ids(node['first']) + panel_ids(node['second'])
+
+
+def test_the_shipped_layout_is_the_generated_one():
+    shipped = (ROOT / 'docs' / 'foxglove_layout.json').read_text()
+    assert shipped == layout_json(3), 'docs/foxglove_layout.json is stale: run ' \
+                                      'scripts/make_foxglove_layout.py'
+
+
+@pytest.mark.parametrize('n_tanks', [1, 3, 5])
+def test_every_series_plots_the_field_its_label_names(n_tanks):
+    config = layout(n_tanks)['configById']
+    paths = [p for c in config.values() for p in c.get('paths', [])]
+    assert len(paths) == 2 * n_tanks + 2 * (n_tanks + 1) + 3 + 1
+    for path in paths:
+        found = re.fullmatch(r'(/[\w/]+)\.data\[(\d+)\]', path['value'])
+        assert found, path
+        topic, index = found.group(1), int(found.group(2))
+        field = FIELDS[topic](n_tanks)[index]
+        assert path['label'].split(' ')[0] in (contract.column_name(field), 'structure'), (
+            path, field)
+    levels = [p['label'] for p in config['Plot!levels']['paths']]
+    assert levels[-2:] == [f'h{n_tanks} [m]', f'h{n_tanks}_sp [m]']
+
+
+def test_the_layout_shows_every_panel_once_and_publishes_valid_commands():
+    doc = layout(3)
+    config = doc['configById']
+    shown = [i for tab in config[doc['layout']]['tabs'] for i in panel_ids(tab['layout'])]
+    assert sorted(shown + [doc['layout']]) == sorted(config)
+    publish = [c for key, c in config.items() if key.startswith('Publish!')]
+    assert sorted(c['topicName'] for c in publish) == sorted(COMMANDS)
+    for c in publish:
+        assert c['datatype'] == contract.find_topic(c['topicName']).type
+        check_command(c['topicName'], json.loads(c['value'])['data'], LIMITS)
+    assert config['DiagnosticSummary!health']['topicToRender'] == contract.HEALTH
