@@ -5,8 +5,9 @@ bridge beside a short real-time run, as the Foxglove app does: it subscribes to 
 and the conditions, decodes the CDR payloads of the binary message frames with rclpy, and
 follows the server time. Then it advertises channels and publishes: a plug on
 ``/tank_line/cmd/flow_max`` (JSON, as the app sends) and a TPM setpoint (CDR) must show in
-the conditions; a message on a system stream and an invalid plug must be refused (an error
-status to the client) and change nothing, neither on the wire nor in the run's record.
+the conditions; a message on a system stream, an invalid plug and payloads that do not decode
+must be refused (an error status to the client) and change nothing, neither on the wire nor in
+the run's record.
 """
 import json
 import re
@@ -142,6 +143,11 @@ def talk_to_the_bridge(client, limits):
         codec.parse_cmd_flow_max([1, 2 * limits.q_max_kg_min], limits)
     assert any(f'ignored {contract.CMD_FLOW_MAX}' in r and str(reason.value) in r
                for r in refusals[1:]), (refusals, str(reason.value))
+    # Payloads that do not decode are refused too, and the bridge carries on.
+    client.publish(2, b'{"data": [2, ')
+    client.publish(3, b'\x00\x01\x00\x00garbage')
+    client.until(lambda: len(client.statuses) >= 5, 10, 'five refusals')
+    assert all('cannot decode' in s['message'] for s in client.statuses[3:]), client.statuses
     # As the Foxglove app publishes a ros2msg type: JSON with every field.
     client.publish(2, json.dumps({'layout': {'dim': [], 'data_offset': 0},
                                   'data': [2, 2500]}).encode())
