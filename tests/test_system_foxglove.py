@@ -7,9 +7,10 @@ follows the server time. Then it advertises channels and publishes: a plug on
 ``/tank_line/cmd/flow_max`` (JSON, as the app sends) and a TPM setpoint (CDR) must show in
 the conditions; a message on a system stream, an invalid plug and payloads that do not decode
 must be refused (an error status to the client) and change nothing, neither on the wire nor in
-the run's record.
+the run's record. Killed, the bridge is respawned by run_system and serves the line again.
 """
 import json
+import os
 import re
 import signal
 import struct
@@ -81,15 +82,41 @@ class FoxgloveClient:
         self.ws.send(struct.pack('<BI', CLIENT_MESSAGE_DATA, channel_id) + payload)
 
 
-def bridge_url(log_path, proc, timeout_s=60):
-    """The URL the bridge logged (it serves on a free port: --live 0)."""
+def bridge_url(log_path, proc, run=1, timeout_s=60):
+    """The URL the bridge logged in its ``run``-th run (it serves on a free port: --live 0)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:
         text = log_path.read_text() if log_path.exists() else ''
-        if found := re.search(r'serving \d+ topics on (ws://127\.0\.0\.1:\d+)', text):
-            return found.group(1)
+        urls = re.findall(r'serving \d+ topics on (ws://127\.0\.0\.1:\d+)', text)
+        if len(urls) >= run:
+            return urls[run - 1]
         time.sleep(0.05)
-    raise AssertionError(f'no bridge URL in {log_path}')
+    raise AssertionError(f'no URL of run {run} of the bridge in {log_path}')
+
+
+def bridge_status(out):
+    """The bridge's entry in processes.json (pid, restarts), None before it is written."""
+    try:
+        return json.loads((out / 'processes.json').read_text()).get('foxglove_bridge')
+    except (OSError, ValueError):
+        return None
+
+
+def kill_and_follow_the_respawn(out, proc, after_s):
+    """SIGKILL the bridge: run_system starts it again, and it serves newer samples."""
+    os.kill(bridge_status(out)['pid'], signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while (bridge_status(out) or {}).get('restarts', 0) < 1:
+        assert time.monotonic() < deadline and proc.poll() is None, 'bridge not respawned'
+        time.sleep(0.05)
+    url = bridge_url(out / 'logs' / 'src_tracking_foxglove_bridge.log', proc, run=2)
+    with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
+        client = FoxgloveClient(ws)
+        client.until(lambda: contract.LEVELS in client.channels, 10, 'the levels channel')
+        client.send('subscribe', subscriptions=[
+            {'id': 1, 'channelId': client.channels[contract.LEVELS]['id']}])
+        client.until(lambda: any(t > after_s for t in levels_stamps(client)), 30,
+                     'levels after the respawn')
 
 
 def levels_stamps(client):
@@ -173,6 +200,7 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
         with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
             client = FoxgloveClient(ws)
             talk_to_the_bridge(client, limits)
+        kill_and_follow_the_respawn(out, proc, max(levels_stamps(client)))
         assert proc.wait(timeout=120) == 0, (tmp_path / 'console.txt').read_text()
     finally:
         if proc.poll() is None:
