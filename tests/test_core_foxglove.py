@@ -11,7 +11,8 @@ import re
 
 import pytest
 
-from tank_foxglove.client_publish import accept_channel, check_command, COMMANDS, Refused
+from tank_foxglove.client_publish import accept_channel, check_command, ClientChannels, \
+    COMMANDS, Refused
 from tank_foxglove.layout import layout, layout_json
 from tank_msgs_py import codec, contract
 from tank_plant.model import LineParams
@@ -90,6 +91,21 @@ def test_a_command_is_checked_as_the_supervisor_checks_it(topic, data, described
         assert str(refused.value) == str(exc)
     else:
         assert check_command(topic, data, LIMITS) == described
+
+
+def test_client_channels_remember_what_was_accepted_per_client():
+    channels = ClientChannels()
+    plug = channels.advertise(1, 7, contract.CMD_FLOW_MAX, 'json', contract.FLOAT64_MULTI_ARRAY)
+    assert channels.lookup(1, 7) == plug
+    with pytest.raises(Refused, match='not advertised'):
+        channels.lookup(2, 7)                  # another client's channel 7
+    with pytest.raises(Refused):
+        channels.advertise(1, 8, contract.LEVELS, 'json', contract.FLOAT64_MULTI_ARRAY)
+    with pytest.raises(Refused, match=f'channel 8: client publish on {contract.LEVELS} refused'):
+        channels.lookup(1, 8)
+    channels.unadvertise(1, 7)
+    with pytest.raises(Refused, match='not advertised'):
+        channels.lookup(1, 7)
 
 
 # --- the layout in docs/ -------------------------------------------------------------------

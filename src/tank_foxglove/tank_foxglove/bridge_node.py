@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import sys
-import threading
 
 import foxglove
 from foxglove.websocket import Capability, ServerListener, StatusLevel
@@ -34,7 +33,7 @@ from rosgraph_msgs.msg import Clock
 
 from ros2_lite.api.interfaces import get_message, message_definition
 from ros2_lite.api.message import set_message_fields
-from tank_foxglove.client_publish import accept_channel, check_command, COMMANDS, ENCODINGS, \
+from tank_foxglove.client_publish import check_command, ClientChannels, COMMANDS, ENCODINGS, \
     Refused
 from tank_msgs_py import codec, contract
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param
@@ -73,7 +72,8 @@ class _Listener(ServerListener):
         self.bridge.on_client_advertise(client.id, channel)
 
     def on_client_unadvertise(self, client, client_channel_id: int) -> None:
-        self.bridge.on_client_unadvertise(client.id, client_channel_id)
+        # Also called for each of its channels when a client disconnects.
+        self.bridge.client_channels.unadvertise(client.id, client_channel_id)
 
     def on_message_data(self, client, client_channel_id: int, data: bytes) -> None:
         self.bridge.on_client_message(client.id, client_channel_id, data)
@@ -86,9 +86,7 @@ class FoxgloveBridge(Node):
         p = declare_parameters(self, PARAMETERS)
         self.limits = codec.LineLimits.of(LineParams.from_parameters(p))
         self.clock_ns = 0
-        self.lock = threading.Lock()
-        # (client id, client channel id) -> CommandChannel, or the reason it was refused.
-        self.client_channels = {}
+        self.client_channels = ClientChannels()
         self.channels = {}
         self.fox_context = foxglove.Context()
         for topic, type_name in served_topics(self.limits.n_tanks):
@@ -140,26 +138,19 @@ class FoxgloveBridge(Node):
 
     def on_client_advertise(self, client_id: int, channel) -> None:
         try:
-            accepted = accept_channel(channel.topic, channel.encoding, channel.schema_name)
+            self.client_channels.advertise(client_id, channel.id, channel.topic,
+                                           channel.encoding, channel.schema_name)
         except Refused as exc:
-            accepted = str(exc)
-            self.refuse(accepted)
+            self.refuse(str(exc))
         else:
             self.get_logger().info(f'client {client_id} may publish on {channel.topic} '
                                    f'({channel.encoding})')
-        with self.lock:
-            self.client_channels[(client_id, channel.id)] = accepted
-
-    def on_client_unadvertise(self, client_id: int, channel_id: int) -> None:
-        with self.lock:
-            self.client_channels.pop((client_id, channel_id), None)
 
     def on_client_message(self, client_id: int, channel_id: int, data: bytes) -> None:
-        with self.lock:
-            channel = self.client_channels.get((client_id, channel_id))
-        if channel is None or isinstance(channel, str):
-            self.refuse(f'ignored a message of client {client_id} on channel {channel_id}: '
-                        + (channel or 'not advertised'))
+        try:
+            channel = self.client_channels.lookup(client_id, channel_id)
+        except Refused as exc:
+            self.refuse(str(exc))
             return
         msg_class = get_message(channel.type_name)
         try:

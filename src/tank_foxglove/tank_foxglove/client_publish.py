@@ -19,7 +19,8 @@ command was refused.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, Dict
+import threading
+from typing import Any, Callable, Dict, Tuple, Union
 
 from ros2_lite.api.interfaces import full_type_name
 from tank_msgs_py import codec, contract
@@ -96,3 +97,41 @@ def check_command(topic: str, data: Any, limits: codec.LineLimits) -> str:
         line, a flow above the maximum, an unknown structure, ...).
     """
     return COMMANDS[topic](data, limits)
+
+
+class ClientChannels:
+    """The channels the clients advertised: accepted, or refused with the reason.
+
+    Keyed by (client id, channel id): each client numbers its own channels. Thread-safe,
+    as foxglove-sdk calls its listener from its own threads.
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._channels: Dict[Tuple[int, int], Union[CommandChannel, str]] = {}
+
+    def advertise(self, client_id: int, channel_id: int, topic: str, encoding: str,
+                  schema_name: str) -> CommandChannel:
+        """Accept the channel (:func:`accept_channel`), or remember why not and raise."""
+        try:
+            accepted = accept_channel(topic, encoding, schema_name)
+        except Refused as exc:
+            with self._lock:
+                self._channels[(client_id, channel_id)] = str(exc)
+            raise
+        with self._lock:
+            self._channels[(client_id, channel_id)] = accepted
+        return accepted
+
+    def unadvertise(self, client_id: int, channel_id: int) -> None:
+        with self._lock:
+            self._channels.pop((client_id, channel_id), None)
+
+    def lookup(self, client_id: int, channel_id: int) -> CommandChannel:
+        """The accepted channel a message came on; :class:`Refused` for any other."""
+        with self._lock:
+            channel = self._channels.get((client_id, channel_id), 'not advertised')
+        if isinstance(channel, str):
+            raise Refused(f'ignored a message of client {client_id} on its channel '
+                          f'{channel_id}: {channel}')
+        return channel
