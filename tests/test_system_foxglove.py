@@ -8,6 +8,7 @@ follows the server time. Then it advertises channels and publishes: a plug on
 the conditions; a message on a system stream, an invalid plug and payloads that do not decode
 must be refused (an error status to the client) and change nothing, neither on the wire nor in
 the run's record. Killed, the bridge is respawned by run_system and serves the line again.
+Beside a lockstep run it changes nothing: the record equals simulate.py's.
 """
 import json
 import os
@@ -26,7 +27,7 @@ from websockets.sync.client import connect
 
 from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.interfaces import message_definition
-from system_helpers import env, read_record, SCRIPTS
+from system_helpers import assert_records_equal, env, read_record, run_script, SCRIPTS
 from tank_msgs_py import codec, contract
 from tank_plant.model import LineParams
 
@@ -232,3 +233,15 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
         maxima[-1], record.tpm_setpoint[-1])
     log = (out / 'logs' / 'src_tracking_supervisor.log').read_text()
     assert len(re.findall(r'command accepted: q\d maximum', log)) == 1, log
+
+
+def test_lockstep_with_the_bridge_equals_in_process(tmp_path):
+    """The bridge only listens: with --live, a lockstep run still equals simulate.py."""
+    args = ['--structure', 'src_bias', '--scenario', 'q1_plug', '--duration', 20, '--no-plot']
+    run_script('run_system.py', *args, '--live', 0, '--out', tmp_path / 'system')
+    run_script('simulate.py', *args, '--out', tmp_path / 'sim')
+    assert_records_equal(read_record(tmp_path / 'system' / 'timeseries.csv'),
+                         read_record(tmp_path / 'sim' / 'timeseries.csv'), atol=1e-9,
+                         what='lockstep with --live against simulate.py')
+    log = tmp_path / 'system' / 'logs' / 'src_bias_foxglove_bridge.log'
+    assert re.search(r'serving \d+ topics on ws://127\.0\.0\.1:\d+', log.read_text()), log
