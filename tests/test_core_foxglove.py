@@ -25,12 +25,13 @@ SUPERVISOR_CHECKS = {
     contract.CMD_FLOW_MAX: lambda data: codec.parse_cmd_flow_max(data, LIMITS),
     contract.CMD_TPM_SETPOINT: lambda data: codec.parse_cmd_tpm_setpoint(data, LIMITS),
     contract.CMD_LEVEL_SETPOINT: lambda data: codec.parse_cmd_level_setpoint(data, LIMITS),
+    contract.CMD_START: lambda data: None,     # the plant starts on any Empty
 }
 
 
-def test_the_commands_are_the_cmd_topics_but_start():
+def test_the_commands_are_the_cmd_topics():
     cmd_topics = {t.name for t in contract.TOPICS if t.name.startswith('/tank_line/cmd/')}
-    assert set(COMMANDS) == cmd_topics - {contract.CMD_START}
+    assert set(COMMANDS) == cmd_topics
     assert set(COMMANDS) == set(SUPERVISOR_CHECKS)
 
 
@@ -77,6 +78,7 @@ CASES = [
     (contract.CMD_LEVEL_SETPOINT, [3.0, 4.5], 'tank 3 level setpoint 4.5 m'),
     (contract.CMD_LEVEL_SETPOINT, [0.0, 4.5], None),
     (contract.CMD_LEVEL_SETPOINT, [1.0, 8.0], None),        # at the top of the tank
+    (contract.CMD_START, None, 'start of the line'),
 ]
 
 
@@ -153,5 +155,5 @@ def test_the_layout_shows_every_panel_once_and_publishes_valid_commands():
     assert sorted(c['topicName'] for c in publish) == sorted(COMMANDS)
     for c in publish:
         assert c['datatype'] == contract.find_topic(c['topicName']).type
-        check_command(c['topicName'], json.loads(c['value'])['data'], LIMITS)
+        check_command(c['topicName'], json.loads(c['value']).get('data'), LIMITS)
     assert config['DiagnosticSummary!health']['topicToRender'] == contract.HEALTH

@@ -1,14 +1,14 @@
 """The live view: ``run_system.py --live`` serves the line to a Foxglove WebSocket client.
 
 A client speaking the protocol's current subprotocol (``foxglove.sdk.v1``) connects to the
-bridge beside a short real-time run, as the Foxglove app does: it subscribes to the levels
-and the conditions, decodes the CDR payloads of the binary message frames with rclpy, and
-follows the server time. Then it advertises channels and publishes: a plug on
-``/tank_line/cmd/flow_max`` (JSON, as the app sends) and a TPM setpoint (CDR) must show in
-the conditions; a message on a system stream, an invalid plug and payloads that do not decode
-must be refused (an error status to the client) and change nothing, neither on the wire nor in
-the run's record. Killed, the bridge is respawned by run_system and serves the line again.
-Beside a lockstep run it changes nothing: the record equals simulate.py's.
+bridge beside a short real-time run, as the Foxglove app does. It starts the line (held by
+``--hold`` until then), subscribes to the levels and the conditions, decodes the CDR payloads
+of the binary message frames with rclpy, and follows the server time. It publishes a plug on
+``/tank_line/cmd/flow_max`` (JSON, as the app sends) and a TPM setpoint (CDR), which must show
+in the conditions; a message on a system stream, an invalid plug and payloads that do not
+decode must be refused (an error status to the client) and change nothing, neither on the wire
+nor in the run's record. Killed, the bridge is respawned by run_system and serves the line
+again. Beside a lockstep run it changes nothing: the record equals simulate.py's.
 """
 import json
 import os
@@ -130,8 +130,8 @@ def conditions(client, limits):
             for _t, p in client.frames.get(2, [])]
 
 
-def talk_to_the_bridge(client, limits):
-    """Watch the levels and the conditions, publish refused and valid commands."""
+def talk_to_the_bridge(client, limits, held):
+    """Start the held line, watch it, publish refused and valid commands."""
     assert client.ws.subprotocol == SUBPROTOCOL
     client.until(lambda: client.server_info and contract.CONDITIONS in client.channels,
                  10, 'serverInfo and the channels')
@@ -146,20 +146,25 @@ def talk_to_the_bridge(client, limits):
         'cdr', contract.FLOAT64_MULTI_ARRAY, 'ros2msg'), levels
     assert levels['schema'] == message_definition(contract.FLOAT64_MULTI_ARRAY)[1]
     assert '\nMSG: std_msgs/MultiArrayDimension\n' in levels['schema']
-    client.send('subscribe', subscriptions=[
-        {'id': 1, 'channelId': levels['id']},
-        {'id': 2, 'channelId': client.channels[contract.CONDITIONS]['id']}])
-    client.until(lambda: len(levels_stamps(client)) >= 5, 60, 'five levels samples')
-
-    # A system stream, an invalid plug (q1 above the line's maximum), then valid commands.
+    # A system stream, the start, an invalid plug (q1 above the line's maximum), then valid
+    # commands.
     client.send('advertise', channels=[
         {'id': 1, 'topic': contract.LEVELS, 'encoding': 'json',
          'schemaName': contract.FLOAT64_MULTI_ARRAY},
         {'id': 2, 'topic': contract.CMD_FLOW_MAX, 'encoding': 'json',
          'schemaName': contract.FLOAT64_MULTI_ARRAY},
         {'id': 3, 'topic': contract.CMD_TPM_SETPOINT, 'encoding': 'cdr',
-         'schemaName': contract.FLOAT64}])
+         'schemaName': contract.FLOAT64},
+        {'id': 4, 'topic': contract.CMD_START, 'encoding': 'json',
+         'schemaName': contract.EMPTY}])
     client.until(lambda: client.statuses, 10, 'the refusal of the levels channel')
+    # The line is held (--hold) until someone starts it: here, the Foxglove client.
+    client.until(held, 60, 'the line up and held')
+    client.publish(4, b'{}')
+    client.send('subscribe', subscriptions=[
+        {'id': 1, 'channelId': levels['id']},
+        {'id': 2, 'channelId': client.channels[contract.CONDITIONS]['id']}])
+    client.until(lambda: len(levels_stamps(client)) >= 5, 60, 'five levels samples')
     client.publish(1, json.dumps({'data': [0.0] + [BOGUS_LEVEL_M] * 3}).encode())
     client.publish(2, json.dumps({'data': [1, 2 * limits.q_max_kg_min]}).encode())
     client.until(lambda: len(client.statuses) >= 3, 10, 'three refusals')
@@ -194,13 +199,14 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', 'src_tracking',
          '--scenario', str(scenario), '--realtime', '--speed', '60', '--out', str(out),
-         '--no-plot', '--live', '0', '--domain-id', str(unique_domain_id())],
+         '--no-plot', '--hold', '--live', '0', '--domain-id', str(unique_domain_id())],
         env=env(), stdout=console, stderr=subprocess.STDOUT)
     try:
         url = bridge_url(out / 'logs' / 'src_tracking_foxglove_bridge.log', proc)
         with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
             client = FoxgloveClient(ws)
-            talk_to_the_bridge(client, limits)
+            talk_to_the_bridge(client, limits,
+                               held=lambda: 'holding' in (tmp_path / 'console.txt').read_text())
         kill_and_follow_the_respawn(out, proc, max(levels_stamps(client)))
         assert proc.wait(timeout=120) == 0, (tmp_path / 'console.txt').read_text()
     finally:

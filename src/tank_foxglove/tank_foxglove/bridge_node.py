@@ -14,7 +14,7 @@ What it serves (foxglove-sdk's server, subprotocol ``foxglove.sdk.v1``):
 * the server time (capability ``time``): every ``/clock`` tick, so that Foxglove's
   timeline follows the simulated time at any speed.
 * client publish (capability ``clientPublish``, encodings ``json`` and ``cdr``) on the
-  operator command topics only, checked as the supervisor checks them
+  operator command topics only (``/tank_line/cmd/...``), checked as the supervisor checks them
   (tank_foxglove.client_publish); a valid command is published on the ROS topic with the
   contract's QoS, a refused one is logged and reported to the clients as an error status.
 
@@ -163,12 +163,12 @@ class FoxgloveBridge(Node):
                         f'its {channel.encoding} payload ({exc})')
             return
         try:
-            what = check_command(channel.topic, msg.data, self.limits)
+            what = check_command(channel.topic, getattr(msg, 'data', None), self.limits)
         except codec.InvalidMessage as exc:
             self.refuse(f'ignored {channel.topic} from client {client_id}: {exc}')
             return
         self.command_pubs[channel.topic].publish(msg)
-        self.get_logger().info(f'forwarded {what} from client {client_id} to the supervisor')
+        self.get_logger().info(f'forwarded {what} from client {client_id} on {channel.topic}')
 
     def destroy_node(self):
         # No callback of the server may reach a node being destroyed.

@@ -5,16 +5,18 @@ topic, a message encoding and a schema, then sends messages on it. The bridge fo
 message onto the ROS topic only when
 
 1. the topic is an operator command: ``/tank_line/cmd/structure``, ``cmd/flow_max``,
-   ``cmd/tpm_setpoint`` or ``cmd/level_setpoint`` (:data:`COMMANDS`); anything else, the
-   system's own streams and the start script's ``cmd/start``, is refused at the advertisement;
+   ``cmd/tpm_setpoint``, ``cmd/level_setpoint``, or ``cmd/start`` (which starts a line
+   brought up with ``run_system.py --hold``; the plant ignores it once started), see
+   :data:`COMMANDS`; anything else, the system's own streams, is refused at the
+   advertisement;
 2. the schema, if named, is the topic's type in the contract, and the encoding is ``json``
    (what the Foxglove app sends for ros2msg schemas) or ``cdr``;
 3. the message passes the same check the supervisor makes of that topic (the codec's
    ``parse_*`` functions, see :func:`check_command`).
 
-The supervisor stays the authority: it checks again and applies the command at the next
-sample. The bridge checks first so that the operator is told at once, in Foxglove, why a
-command was refused.
+The supervisor (the plant for the start) stays the authority: it checks again and applies the
+command at the next sample. The bridge checks first so that the operator is told at once, in
+Foxglove, why a command was refused.
 """
 from __future__ import annotations
 
@@ -51,13 +53,18 @@ def _level_setpoint(data: Any, limits: codec.LineLimits) -> str:
     return f'tank {tank} level setpoint {value:g} m'
 
 
-#: The operator commands and their check of the message's ``data`` field: the description
-#: of the command, or codec.InvalidMessage with the reason.
+def _start(data: Any, limits: codec.LineLimits) -> str:
+    return 'start of the line'   # std_msgs/Empty: nothing to check, as the plant checks nothing
+
+
+#: The operator commands and their check of the message's ``data`` field (None for the
+#: start's Empty): the description of the command, or codec.InvalidMessage with the reason.
 COMMANDS: Dict[str, Callable[[Any, codec.LineLimits], str]] = {
     contract.CMD_STRUCTURE: _structure,
     contract.CMD_FLOW_MAX: _flow_max,
     contract.CMD_TPM_SETPOINT: _tpm_setpoint,
     contract.CMD_LEVEL_SETPOINT: _level_setpoint,
+    contract.CMD_START: _start,
 }
 
 

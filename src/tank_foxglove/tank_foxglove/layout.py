@@ -9,7 +9,7 @@ maxima the plant applied (``q_j``, ``q_j_max`` [kg/min]); the TPM setpoint with 
 ``q0`` and the outflow ``qN`` [kg/min]; the active structure (its code in the conditions,
 and the name); the line's health (``/tank_line/health``). Tab *Commands*: one Publish panel
 per operator command, prefilled with an example (a plug, a structure switch, a TPM and a
-level setpoint), which the bridge checks and forwards to the supervisor.
+level setpoint, the start of a held line), which the bridge checks and forwards.
 
 Every series is plotted against the receive time, which the bridge sets to the simulated
 time of the newest ``/clock`` tick.
@@ -94,6 +94,7 @@ def layout(n_tanks: int) -> Dict[str, object]:
         'Publish!tpm': publish('TPM setpoint', contract.CMD_TPM_SETPOINT, {'data': 6000.0}),
         'Publish!level': publish('level setpoint', contract.CMD_LEVEL_SETPOINT,
                                  {'data': [1, 4.0]}),
+        'Publish!start': publish('start (run_system.py --hold)', contract.CMD_START, {}),
     }
     line = split(
         split('Plot!levels', 'Plot!flows', 'column'),
@@ -102,7 +103,8 @@ def layout(n_tanks: int) -> Dict[str, object]:
               'DiagnosticSummary!health', 'column', 60.0),
         'row', 60.0)
     commands = split(split('Publish!flow_max', 'Publish!structure', 'row'),
-                     split('Publish!tpm', 'Publish!level', 'row'), 'column')
+                     split('Publish!tpm', split('Publish!level', 'Publish!start', 'row'),
+                           'row', 33.0), 'column')
     config['Tab!main'] = {'activeTabIdx': 0, 'tabs': [{'title': 'Line', 'layout': line},
                                                       {'title': 'Commands',
                                                        'layout': commands}]}
