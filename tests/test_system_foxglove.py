@@ -8,7 +8,8 @@ of the binary message frames with rclpy, and follows the server time. It publish
 in the conditions; a message on a system stream, an invalid plug and payloads that do not
 decode must be refused (an error status to the client) and change nothing, neither on the wire
 nor in the run's record. Killed, the bridge is respawned by run_system and serves the line
-again. Beside a lockstep run it changes nothing: the record equals simulate.py's.
+again. Beside a lockstep run it changes nothing: the record equals simulate.py's. Alone, its
+server time is /clock, and /clock going back starts a new session.
 """
 import json
 import os
@@ -21,14 +22,18 @@ import time
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
 from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, Float64MultiArray
 from websockets.sync.client import connect
 
 from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.interfaces import message_definition
-from system_helpers import assert_records_equal, env, read_record, run_script, SCRIPTS
+from system_helpers import assert_records_equal, env, LevelsWatcher, node_process, read_record, \
+    run_script, SCRIPTS
 from tank_msgs_py import codec, contract
+from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
 
 SUBPROTOCOL = 'foxglove.sdk.v1'
@@ -251,3 +256,34 @@ def test_lockstep_with_the_bridge_equals_in_process(tmp_path):
                          what='lockstep with --live against simulate.py')
     log = tmp_path / 'system' / 'logs' / 'src_bias_foxglove_bridge.log'
     assert re.search(r'serving \d+ topics on ws://127\.0\.0\.1:\d+', log.read_text()), log
+
+
+def test_the_server_time_is_the_clock_and_a_new_run_a_new_session(tmp_path):
+    """The bridge alone (``ros2 run``): /clock ticks are the server time, and /clock going
+    back (the plant started afresh) starts a new session, so clients drop the old run."""
+    watcher = LevelsWatcher()
+    clock = watcher.node.create_publisher(Clock, contract.CLOCK_TOPIC,
+                                          topic_qos(contract.CLOCK_TOPIC))
+    bridge = node_process('foxglove_bridge', 'tank_foxglove', 'foxglove_bridge', {'port': 0},
+                          tmp_path)
+    try:
+        with bridge:
+            url = bridge_url(tmp_path / 'foxglove_bridge.log', bridge)
+            deadline = time.monotonic() + 30
+            while clock.get_subscription_count() == 0:
+                assert time.monotonic() < deadline, 'the bridge never subscribed to /clock'
+                watcher.executor.spin_once(timeout_sec=0.02)
+            with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
+                client = FoxgloveClient(ws)
+                client.until(lambda: client.server_info, 10, 'serverInfo')
+                first_session = client.server_info['sessionId']
+                for t_s in (100, 110):
+                    clock.publish(Clock(clock=Time(sec=t_s)))
+                client.until(lambda: client.times[-2:] == [100 * 10**9, 110 * 10**9], 10,
+                             'the server time of both ticks')
+                clock.publish(Clock(clock=Time(sec=0)))
+                client.until(lambda: client.server_info['sessionId'] != first_session, 10,
+                             'a new session')
+                client.until(lambda: client.times[-1] == 0, 10, 'the server time back at 0')
+    finally:
+        watcher.close()

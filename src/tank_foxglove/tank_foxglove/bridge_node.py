@@ -12,7 +12,8 @@ What it serves (foxglove-sdk's server, subprotocol ``foxglove.sdk.v1``):
   serialized bytes the subscription receives are sent unchanged; each message's log time is
   the newest simulated time (``/clock``), 0 before the first tick.
 * the server time (capability ``time``): every ``/clock`` tick, so that Foxglove's
-  timeline follows the simulated time at any speed.
+  timeline follows the simulated time at any speed. When ``/clock`` goes back (a plant
+  started afresh), a new session: clients drop the old run's data.
 * client publish (capability ``clientPublish``, encodings ``json`` and ``cdr``) on the
   operator command topics only (``/tank_line/cmd/...``), checked as the supervisor checks them
   (tank_foxglove.client_publish); a valid command is published on the ROS topic with the
@@ -126,7 +127,14 @@ class FoxgloveBridge(Node):
             except Exception as exc:  # a malformed sample: logged, never fatal
                 self.get_logger().error(f'ignored {topic}: {exc}', throttle_duration_sec=1.0)
             else:
-                self.clock_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+                now_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+                if now_ns < self.clock_ns:
+                    # A new run (the plant started afresh): clients drop what they hold,
+                    # or their plots would draw the new run over the old one.
+                    self.get_logger().info(f'{topic} went back to t = {now_ns * 1e-9:g} s: '
+                                           'new session')
+                    self.server.clear_session()
+                self.clock_ns = now_ns
                 self.server.broadcast_time(self.clock_ns)
         self.channels[topic].log(bytes(data), log_time=self.clock_ns)
 
