@@ -23,6 +23,7 @@ LIMITS = codec.LineLimits.of(LineParams(n_tanks=3))
 SUPERVISOR_CHECKS = {
     contract.CMD_STRUCTURE: lambda data: codec.parse_structure(data),
     contract.CMD_FLOW_MAX: lambda data: codec.parse_cmd_flow_max(data, LIMITS),
+    contract.CMD_LEAK: lambda data: codec.parse_cmd_leak(data, LIMITS),
     contract.CMD_TPM_SETPOINT: lambda data: codec.parse_cmd_tpm_setpoint(data, LIMITS),
     contract.CMD_LEVEL_SETPOINT: lambda data: codec.parse_cmd_level_setpoint(data, LIMITS),
     contract.CMD_START: lambda data: None,     # the plant starts on any Empty
@@ -66,12 +67,17 @@ def test_a_wrong_schema_or_encoding_is_refused(schema_name, encoding, reason):
 CASES = [
     (contract.CMD_STRUCTURE, 'src_tracking', 'structure src_tracking'),
     (contract.CMD_STRUCTURE, 'pid', None),
-    (contract.CMD_FLOW_MAX, [2.0, 2500.0], 'q2 maximum 2500 kg/min'),
+    (contract.CMD_FLOW_MAX, [2.0, 2500.0], 'q2 maximum 2500 kg/min (measured)'),
+    (contract.CMD_FLOW_MAX, [2.0, 2500.0, 0.0], 'q2 maximum 2500 kg/min (unmeasured)'),
+    (contract.CMD_FLOW_MAX, [2.0, 2500.0, 0.5], None),
     (contract.CMD_FLOW_MAX, [4.0, 2500.0], None),          # q4 on a line of 3 tanks
     (contract.CMD_FLOW_MAX, [1.5, 2500.0], None),
     (contract.CMD_FLOW_MAX, [1.0, -1.0], None),
     (contract.CMD_FLOW_MAX, [1.0, math.nan], None),
     (contract.CMD_FLOW_MAX, [1.0], None),
+    (contract.CMD_LEAK, [2.0, 300.0], 'tank 2 leak 300 kg/min'),
+    (contract.CMD_LEAK, [0.0, 300.0], None),
+    (contract.CMD_LEAK, [2.0, -1.0], None),
     (contract.CMD_TPM_SETPOINT, 6000.0, 'TPM setpoint 6000 kg/min'),
     (contract.CMD_TPM_SETPOINT, 1e5, None),
     (contract.CMD_TPM_SETPOINT, math.inf, None),
@@ -113,6 +119,7 @@ def test_client_channels_remember_what_was_accepted_per_client():
 # --- the layout in docs/ -------------------------------------------------------------------
 
 FIELDS = {contract.LEVELS: contract.levels_fields, contract.APPLIED_FLOWS: contract.flows_fields,
+          contract.TRUE_LEVELS: contract.true_levels_fields,
           contract.APPLIED_MAXIMA: contract.maxima_fields,
           contract.CONDITIONS: contract.conditions_fields}
 
@@ -134,7 +141,7 @@ def test_the_shipped_layout_is_the_generated_one():
 def test_every_series_plots_the_field_its_label_names(n_tanks):
     config = layout(n_tanks)['configById']
     paths = [p for c in config.values() for p in c.get('paths', [])]
-    assert len(paths) == 2 * n_tanks + 2 * (n_tanks + 1) + 3 + 1
+    assert len(paths) == 3 * n_tanks + 2 * (n_tanks + 1) + 3 + 1
     for path in paths:
         found = re.fullmatch(r'(/[\w/]+)\.data\[(\d+)\]', path['value'])
         assert found, path
@@ -143,7 +150,7 @@ def test_every_series_plots_the_field_its_label_names(n_tanks):
         assert path['label'].split(' ')[0] in (contract.column_name(field), 'structure'), (
             path, field)
     levels = [p['label'] for p in config['Plot!levels']['paths']]
-    assert levels[-2:] == [f'h{n_tanks} [m]', f'h{n_tanks}_sp [m]']
+    assert levels[-3:] == [f'h{n_tanks} [m]', f'h{n_tanks}_true [m]', f'h{n_tanks}_sp [m]']
 
 
 def test_the_layout_shows_every_panel_once_and_publishes_valid_commands():

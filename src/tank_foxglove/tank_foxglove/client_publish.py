@@ -5,10 +5,10 @@ topic, a message encoding and a schema, then sends messages on it. The bridge fo
 message onto the ROS topic only when
 
 1. the topic is an operator command: ``/tank_line/cmd/structure``, ``cmd/flow_max``,
-   ``cmd/tpm_setpoint``, ``cmd/level_setpoint``, or ``cmd/start`` (which starts a line
-   brought up with ``run_system.py --hold``; the plant ignores it once started), see
-   :data:`COMMANDS`; anything else, the system's own streams, is refused at the
-   advertisement;
+   ``cmd/leak``, ``cmd/tpm_setpoint``, ``cmd/level_setpoint``, or ``cmd/start`` (which
+   starts a line brought up with ``run_system.py --hold``; the plant ignores it once
+   started), see :data:`COMMANDS`; anything else, the system's own streams, is refused at
+   the advertisement;
 2. the schema, if named, is the topic's type in the contract, and the encoding is ``json``
    (what the Foxglove app sends for ros2msg schemas) or ``cdr``;
 3. the message passes the same check the supervisor makes of that topic (the codec's
@@ -40,8 +40,13 @@ def _structure(data: Any, limits: codec.LineLimits) -> str:
 
 
 def _flow_max(data: Any, limits: codec.LineLimits) -> str:
-    index, value = codec.parse_cmd_flow_max(list(data), limits)
-    return f'q{index} maximum {value:g} kg/min'
+    index, value, measured = codec.parse_cmd_flow_max(list(data), limits)
+    return f'q{index} maximum {value:g} kg/min ({"" if measured else "un"}measured)'
+
+
+def _leak(data: Any, limits: codec.LineLimits) -> str:
+    tank, value = codec.parse_cmd_leak(list(data), limits)
+    return f'tank {tank} leak {value:g} kg/min'
 
 
 def _tpm_setpoint(data: Any, limits: codec.LineLimits) -> str:
@@ -62,6 +67,7 @@ def _start(data: Any, limits: codec.LineLimits) -> str:
 COMMANDS: Dict[str, Callable[[Any, codec.LineLimits], str]] = {
     contract.CMD_STRUCTURE: _structure,
     contract.CMD_FLOW_MAX: _flow_max,
+    contract.CMD_LEAK: _leak,
     contract.CMD_TPM_SETPOINT: _tpm_setpoint,
     contract.CMD_LEVEL_SETPOINT: _level_setpoint,
     contract.CMD_START: _start,

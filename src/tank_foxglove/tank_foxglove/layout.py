@@ -4,12 +4,13 @@
 N with ``--tanks``). It is the app's own layout file format (what *Export layout* writes
 and *Import layout* reads): panel configurations by id and a mosaic tree of splits and tabs.
 
-Tab *Line*: levels against their setpoints (``h_i``, ``h_i_sp`` [m]); flows against the
+Tab *Line*: levels against their setpoints (measured ``h_i``, true ``h_i_true`` and
+``h_i_sp`` [m]); flows against the
 maxima the plant applied (``q_j``, ``q_j_max`` [kg/min]); the TPM setpoint with the inflow
 ``q0`` and the outflow ``qN`` [kg/min]; the active structure (its code in the conditions,
 and the name); the line's health (``/tank_line/health``). Tab *Commands*: one Publish panel
-per operator command, prefilled with an example (a plug, a structure switch, a TPM and a
-level setpoint, the start of a held line), which the bridge checks and forwards.
+per operator command, prefilled with an example (a plug, a leak, a structure switch, a TPM
+and a level setpoint, the start of a held line), which the bridge checks and forwards.
 
 Every series is plotted against the receive time, which the bridge sets to the simulated
 time of the newest ``/clock`` tick.
@@ -59,12 +60,14 @@ def layout(n_tanks: int) -> Dict[str, object]:
     if n_tanks < 1:
         raise ValueError(f'a line has at least one tank, not {n_tanks}')
     levels, flows = contract.levels_fields(n_tanks), contract.flows_fields(n_tanks)
+    true_levels = contract.true_levels_fields(n_tanks)
     maxima, conditions = contract.maxima_fields(n_tanks), contract.conditions_fields(n_tanks)
     tanks, pipes = range(1, n_tanks + 1), range(n_tanks + 1)
     config = {
-        'Plot!levels': plot('Levels against setpoints [m]', [
+        'Plot!levels': plot('Levels (measured, true) against setpoints [m]', [
             s for i in tanks for s in (
                 series(contract.LEVELS, levels, f'h{i}_m'),
+                series(contract.TRUE_LEVELS, true_levels, f'h{i}_true_m'),
                 series(contract.CONDITIONS, conditions, f'h{i}_sp_m'))]),
         'Plot!flows': plot('Flows against the applied maxima [kg/min]', [
             s for j in pipes for s in (
@@ -91,6 +94,7 @@ def layout(n_tanks: int) -> Dict[str, object]:
                                     {'data': [n_tanks, 3500.0]}),
         'Publish!structure': publish('structure', contract.CMD_STRUCTURE,
                                      {'data': contract.Structure.SRC_TRACKING.value}),
+        'Publish!leak': publish('leak (unmeasured)', contract.CMD_LEAK, {'data': [1, 300.0]}),
         'Publish!tpm': publish('TPM setpoint', contract.CMD_TPM_SETPOINT, {'data': 6000.0}),
         'Publish!level': publish('level setpoint', contract.CMD_LEVEL_SETPOINT,
                                  {'data': [1, 4.0]}),
@@ -102,7 +106,8 @@ def layout(n_tanks: int) -> Dict[str, object]:
                                       'row', 75.0), 'column', 60.0),
               'DiagnosticSummary!health', 'column', 60.0),
         'row', 60.0)
-    commands = split(split('Publish!flow_max', 'Publish!structure', 'row'),
+    commands = split(split('Publish!flow_max', split('Publish!leak', 'Publish!structure', 'row'),
+                           'row', 33.0),
                      split('Publish!tpm', split('Publish!level', 'Publish!start', 'row'),
                            'row', 33.0), 'column')
     config['Tab!main'] = {'activeTabIdx': 0, 'tabs': [{'title': 'Line', 'layout': line},
