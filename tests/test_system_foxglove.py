@@ -108,6 +108,29 @@ def bridge_status(out):
         return None
 
 
+def stop_leftovers(out, domain_id):
+    """SIGTERM the nodes run_system left running (none, unless it failed to stop them).
+
+    By PID from processes.json, and only a process that is still one of this run's nodes:
+    this venv's Python in the run's ROS domain (a PID may have been reused since).
+    """
+    left = []
+    try:
+        status = json.loads((out / 'processes.json').read_text())
+    except (OSError, ValueError):
+        return left
+    for name, entry in status.items():
+        try:
+            cmdline = open(f"/proc/{entry['pid']}/cmdline", 'rb').read()
+            environ = open(f"/proc/{entry['pid']}/environ", 'rb').read().split(b'\0')
+        except OSError:
+            continue
+        if sys.prefix.encode() in cmdline and f'ROS_DOMAIN_ID={domain_id}'.encode() in environ:
+            os.kill(entry['pid'], signal.SIGTERM)
+            left.append(name)
+    return left
+
+
 def kill_and_follow_the_respawn(out, proc, after_s):
     """SIGKILL the bridge: run_system starts it again, and it serves newer samples."""
     os.kill(bridge_status(out)['pid'], signal.SIGKILL)
@@ -201,10 +224,11 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
     scenario = tmp_path / 'quiet.yaml'
     scenario.write_text('name: quiet\nduration_min: 12\nevents: []\n')
     console = open(tmp_path / 'console.txt', 'w')
+    domain_id = unique_domain_id()
     proc = subprocess.Popen(
         [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', 'src_tracking',
          '--scenario', str(scenario), '--realtime', '--speed', '60', '--out', str(out),
-         '--no-plot', '--hold', '--live', '0', '--domain-id', str(unique_domain_id())],
+         '--no-plot', '--hold', '--live', '0', '--domain-id', str(domain_id)],
         env=env(), stdout=console, stderr=subprocess.STDOUT)
     try:
         url = bridge_url(out / 'logs' / 'src_tracking_foxglove_bridge.log', proc)
@@ -223,6 +247,8 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
                 proc.kill()
                 proc.wait()
         console.close()
+        leftovers = stop_leftovers(out, domain_id)
+    assert not leftovers, f'run_system left {leftovers} running'
 
     stamps = levels_stamps(client)
     assert np.all(np.diff(stamps) > 0), f'levels stamps not increasing: {stamps}'
