@@ -80,7 +80,7 @@ def test_lockstep_timeout_names_the_missing_station(tmp_path):
             proc.stop()
     log = procs[0].output()
     assert code == 3, f'plant exit {code}:\n{log}'
-    # What the plant had at sample 0: the conditions and disturbances, and station 3's q3. The stations
+    # What the plant had at sample 0: conditions, disturbances and station 3's q3. The stations
     # upstream of the gap (tank 1 waits for tank 2) did not answer: q0, q1 and q2 are missing.
     params = LineParams(n_tanks=3)
     gate = StepGate(params.n_flows, LOCKSTEP, params.nominal_flows(), LOCKSTEP_TIMEOUT_S)
