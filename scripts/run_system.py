@@ -12,23 +12,31 @@ plant, records levels, flows and conditions from the topics, stops every process
 SIGTERM and writes DIR/timeseries.csv, DIR/metrics.json and DIR/plot.png, as
 ``simulate.py`` does. Each run uses its own ROS_DOMAIN_ID (unless --domain-id is given) and
 localhost-only discovery. Node logs go to DIR/logs/.
+
+The run is a one-host deployment (ros2_lite.api.deployment) built from the arguments and run
+by the same code as ``scripts/run_host.py`` runs one host of a deployment file: this script's
+process is that host's coordinator (start gate, recording, end of the run, outputs).
 """
 import argparse
+from dataclasses import dataclass, replace
 import json
 import os
 from pathlib import Path
 import shutil
+import signal
 import sys
 import time
 
-from ros2_lite.api.ament import (command_for, DISCOVERY_VARIABLES, resolve_executable, ros_args,
-                                 ros_environment)
+from ros2_lite.api.ament import AMENT_PREFIX_PATH, command_for, resolve_executable
+from ros2_lite.api.deployment import (Deployment, DeploymentError, DISCOVERY_VARIABLES,
+                                      discovery_environment, Discovery, Host, NodeSpec)
 from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.processes import DEAD, LOST, ManagedProcess, ProcessGroup, RESTARTED
 from ros2_lite.api.respawn import NO_RESPAWN, RespawnPolicy
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.contract import ERROR, OK, STALE, Structure, STRUCTURES
+from tank_msgs_py.param_table import LINE_PARAMETERS
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
 from tank_sim import disturbance_options
@@ -79,10 +87,6 @@ def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
              ('supervisor', 'tank_supervisor', 'supervisor_node', supervisor)]
     specs += [(f'src_tank_{i}', 'tank_src_controllers', 'src_node', dict(station, tank=i))
               for i in range(1, n + 1)]
-    if args.state_dir is not None:
-        # Each node continues from its own checkpoint when it is respawned.
-        for name, _package, _executable, parameters in specs:
-            parameters['state_file'] = str(args.state_dir / f'{name}.json')
     if structure is Structure.MPC:
         mpc = dict(common, **dict(args.mpc_param))
         if args.realtime:
@@ -91,11 +95,145 @@ def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
     return specs
 
 
-def recorder_process(structure, args, bag_dir, log_dir, env):
+PACKAGES = {'plant_node': 'tank_plant', 'supervisor_node': 'tank_supervisor',
+            'src_node': 'tank_src_controllers', 'mpc_node': 'tank_mpc'}
+
+
+def line_deployment(structure, args, params, scenario_path, dt_s, domain_id,
+                    scenario=None) -> Deployment:
+    """The one-host deployment of a run of this script (localhost discovery)."""
+    nodes = tuple(NodeSpec(name, package, executable, parameters)
+                  for name, package, executable, parameters in
+                  node_specs(structure, args, params, scenario_path, dt_s, scenario))
+    policy = NO_RESPAWN if args.no_respawn else RespawnPolicy(
+        restart='on-failure', respawn_delay_s=args.respawn_delay, max_restarts=args.max_restarts)
+    return Deployment(hosts=(Host('localhost', nodes, coordinator=True),),
+                      discovery=Discovery(domain_id=domain_id), respawn=policy,
+                      name=f'run_system_{structure}')
+
+
+@dataclass(frozen=True)
+class LineRun:
+    """What the coordinator of a deployment runs: read from its plant's and supervisor's
+    parameters (the nodes' own defaults where the deployment gives none)."""
+
+    structure: Structure
+    scenario: object            # tank_plant.scenario.Scenario
+    params: LineParams
+    dt_s: float
+    duration_min: float
+    realtime: bool
+    speed: float
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration_min * 60.0 / self.dt_s))
+
+
+def line_run(deployment: Deployment) -> LineRun:
+    """The line run of ``deployment``; DeploymentError if it has no single plant/supervisor."""
+    found = {}
+    for executable in ('plant_node', 'supervisor_node'):
+        nodes = deployment.nodes_by_executable(executable)
+        if len(nodes) != 1:
+            raise DeploymentError(f'{deployment.name}: the coordinator needs exactly one '
+                                  f'{executable} in the deployment, found {len(nodes)}')
+        found[executable] = nodes[0].parameters
+    plant, supervisor = found['plant_node'], found['supervisor_node']
+    line = dict({p.name: p.default for p in LINE_PARAMETERS}, **plant)
+    try:
+        params = LineParams.from_parameters(line)
+        structure = Structure.parse(str(supervisor.get('structure', Structure.SRC_BIAS)))
+        scenario = load_scenario(str(supervisor['scenario']), params)
+    except KeyError:
+        raise DeploymentError(f'{deployment.name}: the supervisor needs a scenario '
+                              'parameter') from None
+    except (ValueError, ScenarioError) as exc:
+        raise DeploymentError(f'{deployment.name}: {exc}') from None
+    if plant.get('autostart', True) is not False:
+        raise DeploymentError(f'{deployment.name}: the plant needs autostart: false, so that '
+                              'it waits for the start gate of the coordinator')
+    duration_min = float(plant.get('duration_min', 0.0))
+    if not duration_min > 0.0:
+        raise DeploymentError(f'{deployment.name}: the plant needs duration_min > 0 for the '
+                              'run to end')
+    return LineRun(structure, scenario, params, float(line['dt_s']), duration_min,
+                   plant.get('mode', 'lockstep') == 'realtime', float(plant.get('speed', 1.0)))
+
+
+def join_graph(env: dict) -> None:
+    """Make this process join the graph of its children (before its first ROS context)."""
+    for key in DISCOVERY_VARIABLES + (AMENT_PREFIX_PATH,):
+        if key in env:
+            os.environ[key] = env[key]
+        else:
+            os.environ.pop(key, None)
+
+
+def start_host(deployment: Deployment, host_name: str, out: Path, log_dir: Path,
+               log_prefix: str = '', state_dir: Path | None = None) -> ProcessGroup:
+    """Start the processes of one host of ``deployment`` in a ProcessGroup (respawned by the
+    deployment's policy, DIR/processes.json). With ``state_dir`` each node saves its
+    checkpoint there (``state_file``) and continues from it when it is respawned; the
+    directory is emptied first, as checkpoints of another run must not be continued from.
+    """
+    if state_dir is not None:
+        shutil.rmtree(state_dir, ignore_errors=True)
+        state_dir.mkdir(parents=True)
+        host = deployment.host(host_name)
+        nodes = tuple(replace(n, parameters=dict(
+            {'state_file': str(state_dir / f'{n.name}.json')}, **n.parameters))
+            for n in host.nodes)
+        deployment = replace(deployment, hosts=tuple(
+            replace(h, nodes=nodes) if h.name == host_name else h for h in deployment.hosts))
+    group = ProcessGroup(status_path=out / 'processes.json', policy=deployment.respawn)
+    for spec in deployment.host_processes(
+            host_name, lambda package, exe: command_for(resolve_executable(package, exe))):
+        group.add(ManagedProcess(spec.name, spec.cmd, spec.env,
+                                 log_dir / f'{log_prefix}{spec.name}.log'))
+    group.start()
+    return group
+
+
+def poll_group(group: ProcessGroup, label: str) -> list:
+    """The group's new events, printed; RunFailed when a process is dead for good."""
+    events = group.poll()
+    for event in events:
+        print(f'  {label}: {event}', flush=True)
+        if event.kind == DEAD:
+            tail = '\n'.join(group[event.name].output().splitlines()[-5:])
+            raise RunFailed(f'{event.name} exited with status {event.exit_code} '
+                            f'({event.reason}):\n{tail}')
+    return events
+
+
+def serve(deployment: Deployment, host_name: str, out: Path, log_dir: Path,
+          state_dir: Path | None = None) -> None:
+    """Start, watch and respawn a host's processes until SIGTERM or SIGINT (not a coordinator:
+    the coordinator's host gates the start and ends the run)."""
+    stop = []
+    previous = {sig: signal.signal(sig, lambda *_: stop.append(True))
+                for sig in (signal.SIGTERM, signal.SIGINT)}
+    group = None
+    try:
+        group = start_host(deployment, host_name, out, log_dir, state_dir=state_dir)
+        print(f'  {host_name}: started {", ".join(p.name for p in group)}', flush=True)
+        while not stop:
+            poll_group(group, host_name)
+            time.sleep(0.05)
+    finally:
+        if group is not None:
+            group.stop_all(timeout_s=max(group.stop_timeout_s, STOP_S_PER_NODE * len(group)))
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def recorder_process(line, bag_dir, storage, log_path, env):
     """`ros2 bag record` of every system topic, and the topics it must be subscribed to."""
-    topics = list(RECORDED_TOPICS) + [contract.tank_topic(i) for i in range(1, args.tanks + 1)]
+    n_tanks, structure = line.params.n_tanks, line.structure
+    topics = list(RECORDED_TOPICS) + [contract.tank_topic(i) for i in range(1, n_tanks + 1)]
     ros2 = str(Path(sys.executable).parent / 'ros2')
-    cmd = [ros2, 'bag', 'record', '-o', str(bag_dir), '-s', args.storage] + topics
+    cmd = [ros2, 'bag', 'record', '-o', str(bag_dir), '-s', storage] + topics
     # Topics with a publisher from the start; command topics get one only when used.
     needed = [contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
               contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.DISTURBANCES,
@@ -103,11 +241,33 @@ def recorder_process(structure, args, bag_dir, log_dir, env):
     if structure is Structure.MPC:
         needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS]
     else:
-        needed += [contract.tank_topic(i) for i in range(1, args.tanks + 1)]
-    return ManagedProcess('bag_record', cmd, env, log_dir / f'{structure}_bag_record.log'), needed
+        needed += [contract.tank_topic(i) for i in range(1, n_tanks + 1)]
+    return ManagedProcess('bag_record', cmd, env, log_path), needed
 
 
-def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
+@dataclass(frozen=True)
+class RunOptions:
+    """How the coordinator runs: outputs in ``out``, the bag (None: none), the run's wall
+    limit (None: from the duration), node checkpoints in ``state_dir`` (None: none);
+    ``hold``: bring the line up, then wait for /tank_line/cmd/start from outside."""
+
+    out: Path
+    record: Path | None = None
+    storage: str = 'mcap'
+    timeout: float | None = None
+    state_dir: Path | None = None
+    log_prefix: str = ''
+    hold: bool = False
+
+
+def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOptions,
+             log_dir: Path):
+    """Run ``line`` as the coordinator on host ``host_name`` of ``deployment``; its record.
+
+    Starts this host's processes, waits until every node of the deployment (on any host)
+    beats and has matched its peers, starts the plant, records the run from the topics and
+    stops this host's processes at the end.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -115,33 +275,14 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
     from tank_msgs_py.ros_diagnostics import matched_endpoints
     from tank_msgs_py.ros_qos import topic_qos
 
-    dt_s = args.dt
-    steps = int(round(args.duration * 60.0 / dt_s))
+    structure, params, dt_s, steps = line.structure, line.params, line.dt_s, line.steps
     limits = codec.LineLimits.of(params)
     assembler = RecordAssembler(params.n_tanks, dt_s)
-    specs = node_specs(structure, args, params, scenario_path, dt_s, scenario)
-    policy = NO_RESPAWN if args.no_respawn else RespawnPolicy(
-        restart='on-failure', respawn_delay_s=args.respawn_delay, max_restarts=args.max_restarts)
-    group = ProcessGroup(status_path=args.out / 'processes.json', policy=policy)
-    if args.state_dir is not None:
-        # Checkpoints of another run must not be continued from.
-        shutil.rmtree(args.state_dir, ignore_errors=True)
-        args.state_dir.mkdir(parents=True)
-    for name, package, executable, parameters in specs:
-        cmd = command_for(resolve_executable(package, executable)) + ros_args(parameters)
-        if name.startswith('src_tank_'):
-            cmd += ['-r', f'__node:={name}']
-        group.add(ManagedProcess(name, cmd, env, log_dir / f'{structure}_{name}.log'))
-    if args.live is not None:
-        # The live view: one more node, respawned like the others, outside the line's health.
-        bridge = dict(params.parameters(), dt_s=dt_s, port=args.live)
-        group.add(ManagedProcess('foxglove_bridge', command_for(resolve_executable(
-            'tank_foxglove', 'foxglove_bridge')) + ros_args(bridge), env,
-            log_dir / f'{structure}_foxglove_bridge.log'))
-    # The start script watches the line as the supervisor does (same pure LineHealth), so
-    # a lost supervisor is seen too; faults go to metrics.json.
-    node_names = [name for name, *_ in specs]
-    health = LineHealth([n for n in node_names if n != 'bag_record'], params.n_tanks, dt_s)
+    env = discovery_environment(deployment.discovery)
+    # The coordinator watches the line as the supervisor does (same pure LineHealth), every
+    # node of every host, so a lost supervisor is seen too; faults go to metrics.json.
+    node_names = [n.name for n in deployment.nodes]
+    health = LineHealth(node_names, params.n_tanks, dt_s)
     faults = FaultLog(watched_by_health=health.expected)
     newest = {'t_s': 0.0, 'structure': str(structure)}
 
@@ -197,7 +338,7 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                              topic_qos(contract.DIAGNOSTICS))
     start_pub = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
     external_start = []
-    if args.hold:
+    if opts.hold:
         node.create_subscription(Empty, contract.CMD_START, external_start.append,
                                  topic_qos(contract.CMD_START))
     executor = SingleThreadedExecutor()
@@ -210,25 +351,22 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
         # the data streams and the health sees nodes stale that are not.
         spin_ready(executor)
         now = time.monotonic()
-        for event in group.poll():
-            print(f'  {structure}: {event}', flush=True)
+        for event in poll_group(group, structure):
             if event.kind == LOST:
                 # Fault times are on time.monotonic(), one clock for all processes here.
                 faults.lost(event.name, newest['t_s'], now)
             elif event.kind == RESTARTED:
                 faults.restarted(event.name, newest['t_s'])
-            elif event.kind == DEAD:
-                tail = '\n'.join(group[event.name].output().splitlines()[-5:])
-                raise RunFailed(f'{event.name} exited with status {event.exit_code} '
-                                f'({event.reason}):\n{tail}')
         if started:
             lost = set(health.lost(now, health.expected))
             for name in health.expected:
                 faults.health(name, ERROR if name in lost else OK, newest['t_s'], now)
 
     started = False
+    group = None
     try:
-        group.start()
+        group = start_host(deployment, host_name, opts.out, log_dir, opts.log_prefix,
+                           opts.state_dir)
         # Ready means beating: a node's heartbeat starts when it spins, after its
         # constructor (the MPC builds its solver there) and its subscriptions are made.
         up_since = time.monotonic()
@@ -252,10 +390,11 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                                 + '\n  '.join(unmatched[:10]) + more)
         print(f'  {structure}: {len(node_names)} nodes up and matched after '
               f'{time.monotonic() - up_since:.1f} s', flush=True)
-        if args.record:
-            bag_dir = args.record / structure if len(args.structures) > 1 else args.record
-            bag_dir.parent.mkdir(parents=True, exist_ok=True)
-            recorder, needed = recorder_process(structure, args, bag_dir, log_dir, env)
+        if opts.record:
+            opts.record.parent.mkdir(parents=True, exist_ok=True)
+            recorder, needed = recorder_process(line, opts.record, opts.storage,
+                                                log_dir / f'{opts.log_prefix}bag_record.log',
+                                                env)
             group.add(recorder, start=True)
             # A respawned recorder continues the same bag (the next split file, one
             # metadata.yaml): from now on its command appends.
@@ -266,7 +405,7 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
                 if time.monotonic() > deadline:
                     raise RunFailed(f'bag recorder not subscribed within {READY_TIMEOUT_S:g}'
                                     f' s:\n{recorder.output()[-2000:]}')
-        if args.hold:
+        if opts.hold:
             # Held: someone else starts the line (their tools attached and matched first).
             print(f'  {structure}: holding; start with: ros2 topic pub --once '
                   f'{contract.CMD_START} std_msgs/msg/Empty', flush=True)
@@ -278,14 +417,15 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
         wall_start = time.monotonic()
         last_report = wall_start
         # Real time: the run's own length; lockstep: far more than it ever takes.
-        run_s = args.duration * 60.0 / args.speed if args.realtime else 20.0 * args.duration
-        wall_limit = args.timeout or 60.0 + run_s
+        run_s = (line.duration_min * 60.0 / line.speed if line.realtime
+                 else 20.0 * line.duration_min)
+        wall_limit = opts.timeout or 60.0 + run_s
         while not assembler.complete(steps):
             watch()
             now = time.monotonic()
             if now - last_report >= 5.0:
                 done = assembler.last_complete_sample()
-                print(f'  {structure}: t = {done * dt_s / 60.0:.0f}/{args.duration:g} min '
+                print(f'  {structure}: t = {done * dt_s / 60.0:.0f}/{line.duration_min:g} min '
                       f'({now - wall_start:.0f} s)', flush=True)
                 last_report = now
             if now - wall_start > wall_limit:
@@ -299,22 +439,25 @@ def run_once(structure, args, params, scenario, scenario_path, log_dir, env):
             if time.monotonic() > deadline:
                 raise RunFailed('no heartbeat of the plant after the last sample')
     finally:
-        # The recorder first, so it finalises a complete bag while the nodes are still up.
-        if 'bag_record' in group:
-            group.stop('bag_record', timeout_s=30.0)
-        # Dozens of nodes shut their participants down at once on a few cores: give them time,
-        # as one killed midway can leave a shared-memory port that wedges later runs.
-        codes = group.stop_all(timeout_s=max(group.stop_timeout_s, STOP_S_PER_NODE * len(specs)))
+        codes = {}
+        if group is not None:
+            # The recorder first, so it finalises a complete bag while the nodes are still up.
+            if 'bag_record' in group:
+                group.stop('bag_record', timeout_s=30.0)
+            # Dozens of nodes shut their participants down at once on a few cores: give them
+            # time, as one killed midway can leave a shared-memory port that wedges later runs.
+            codes = group.stop_all(timeout_s=max(group.stop_timeout_s,
+                                                 STOP_S_PER_NODE * len(group)))
         executor.shutdown()
         node.destroy_node()
     failed = [(name, c) for name, c in codes.items() if c not in (0, None, -15)]
     if failed:
         print(f'warning: exit codes at stop: {failed}', file=sys.stderr)
-    record = assembler.build(structure, scenario.name, steps)
+    record = assembler.build(structure, line.scenario.name, steps)
     record.faults = faults.as_list()
     record.stale_setpoint_samples = json.loads(plant_report['stale_setpoint_samples'])
     print(f'  {structure}: {steps} samples in {wall:.1f} s wall '
-          f'({args.duration * 60.0 / wall:.0f}x real time)')
+          f'({line.duration_min * 60.0 / wall:.0f}x real time)')
     return record
 
 
@@ -382,7 +525,6 @@ def main(argv=None):
         structures = [Structure.parse(s) for s in structures]
     except ValueError as exc:
         parser.error(str(exc))
-    args.structures = structures
     if args.tanks < 1:
         parser.error('--tanks must be at least 1')
     params = LineParams(n_tanks=args.tanks)
@@ -396,11 +538,10 @@ def main(argv=None):
     params = params.with_model_area(scenario.model_area_m2)
     args.duration = args.duration or scenario.duration_min or DEFAULT_DURATION_MIN
     domain = args.domain_id if args.domain_id is not None else unique_domain_id()
-    env = ros_environment(domain)
+    deployments = [line_deployment(s, args, params, scenario_path, args.dt, domain, scenario)
+                   for s in structures]
     # This process joins the same isolated graph as its children.
-    for key in DISCOVERY_VARIABLES + ('AMENT_PREFIX_PATH',):
-        if key in env:
-            os.environ[key] = env[key]
+    join_graph(discovery_environment(deployments[0].discovery))
     log_dir = args.out / 'logs'
     log_dir.mkdir(parents=True, exist_ok=True)
     import rclpy
@@ -409,9 +550,16 @@ def main(argv=None):
           f'{args.duration:g} min, {"realtime x%g" % args.speed if args.realtime else "lockstep"},'
           f' ROS_DOMAIN_ID={domain}', flush=True)
     try:
-        records = [run_once(s, args, params, scenario, scenario_path, log_dir, env)
-                   for s in structures]
-    except RunFailed as exc:
+        records = []
+        for structure, deployment in zip(structures, deployments):
+            bag_dir = None if args.record is None else (
+                args.record / structure if len(structures) > 1 else args.record)
+            opts = RunOptions(out=args.out, record=bag_dir, storage=args.storage,
+                              timeout=args.timeout, state_dir=args.state_dir,
+                              log_prefix=f'{structure}_', hold=args.hold)
+            records.append(run_once(deployment, 'localhost', line_run(deployment), opts,
+                                    log_dir))
+    except (RunFailed, DeploymentError) as exc:
         print(f'run_system.py: {exc}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -1,0 +1,57 @@
+# Plant + supervisor / stations / MPC + standbys on three hosts, in real time (x60), the MPC
+# structure with the stations as its fallback. Multicast discovery on the hosts' subnet.
+#   scripts/run_host.py deploy/three_hosts.yaml --host plant --out out/plant --record out/bag
+#   scripts/run_host.py deploy/three_hosts.yaml --host stations --out out/stations
+#   scripts/run_host.py deploy/three_hosts.yaml --host control --out out/control
+# The standbys (`role: standby`) compute every sample silently from the same inputs and take
+# over when their primary is lost (hot standby, issue 10 item 2: the `role` parameter comes
+# with that work; a node without it would run the standby as a second primary).
+name: three_hosts
+discovery:
+  domain_id: 44
+  range: subnet
+respawn: {restart: on-failure, respawn_delay_s: 0.5, max_restarts: 5}
+parameters:
+  n_tanks: 3
+  dt_s: 10.0
+  use_sim_time: true
+hosts:
+  - name: plant
+    address: 10.77.0.1
+    coordinator: true
+    nodes:
+      - name: plant
+        package: tank_plant
+        executable: plant_node
+        parameters: {mode: realtime, speed: 60.0, duration_min: 30.0, autostart: false}
+      - name: supervisor
+        package: tank_supervisor
+        executable: supervisor_node
+        parameters: {structure: mpc, scenario: q3_plug, with_mpc: true,
+                     fallback_on_lost_heartbeat: true}
+  - name: stations
+    address: 10.77.0.2
+    nodes:
+      # A neighbour's demand is replaced after half a sample period (10 s / 60 / 2).
+      - {name: src_tank_1, package: tank_src_controllers, executable: src_node,
+         parameters: {structure: src_tracking, tank: 1, neighbour_timeout_s: 0.0833}}
+      - {name: src_tank_2, package: tank_src_controllers, executable: src_node,
+         parameters: {structure: src_tracking, tank: 2, neighbour_timeout_s: 0.0833}}
+      - {name: src_tank_3, package: tank_src_controllers, executable: src_node,
+         parameters: {structure: src_tracking, tank: 3, neighbour_timeout_s: 0.0833}}
+  - name: control
+    address: 10.77.0.3
+    nodes:
+      - {name: mpc, package: tank_mpc, executable: mpc_node,
+         parameters: {conditions_timeout_s: 0.0833}}
+      - {name: mpc_standby, package: tank_mpc, executable: mpc_node,
+         parameters: {conditions_timeout_s: 0.0833, role: standby}}
+      - {name: src_tank_1_standby, package: tank_src_controllers, executable: src_node,
+         parameters: {structure: src_tracking, tank: 1, neighbour_timeout_s: 0.0833,
+                      role: standby}}
+      - {name: src_tank_2_standby, package: tank_src_controllers, executable: src_node,
+         parameters: {structure: src_tracking, tank: 2, neighbour_timeout_s: 0.0833,
+                      role: standby}}
+      - {name: src_tank_3_standby, package: tank_src_controllers, executable: src_node,
+         parameters: {structure: src_tracking, tank: 3, neighbour_timeout_s: 0.0833,
+                      role: standby}}

@@ -1,0 +1,35 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!--
+  Discovery across hosts (Fast DDS 2.14): UDPv4 on every interface, no shared memory.
+
+  Used by ros2_lite.api.deployment for the ranges subnet and server (discovery server), with
+  ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET: the rmw leaves the participant's discovery as Fast DDS
+  has it (multicast announcements on 239.255.0.1, port 7400 + 250 * domain), adds
+  ROS_STATIC_PEERS as unicast initial peers, and Fast DDS turns every participant into a
+  client of the server named in ROS_DISCOVERY_SERVER.
+
+  No shared-memory transport: two "hosts" in network namespaces of one machine share /dev/shm,
+  and Fast DDS would carry their data through it, so cutting the link between them would not
+  cut the data (the partition test needs the link to be the only path); and a process
+  SIGKILLed while it uses a shared-memory port can leave the port locked (see
+  fastdds_localhost.xml). Between processes on one host the data then goes over UDP on the
+  host's interfaces, about as fast for the line's small messages.
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>udp_only</transport_id>
+        <type>UDPv4</type>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="udp_discovery" is_default_profile="true">
+      <rtps>
+        <useBuiltinTransports>false</useBuiltinTransports>
+        <userTransports>
+          <transport_id>udp_only</transport_id>
+        </userTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
