@@ -15,10 +15,11 @@ Schema (keys not listed are errors, so a typo is not silently ignored)::
       domain_id: 42                 # ROS_DOMAIN_ID 0..232 (optional: the environment's, or
                                     # run_host.py --domain-id)
       range: subnet                 # localhost | subnet | off (ROS_AUTOMATIC_DISCOVERY_RANGE)
-      static_peers: [10.77.0.2]     # ROS_STATIC_PEERS (unicast peers; range subnet only)
       server: {host: plant_host, port: 11811}   # a Fast DDS discovery server instead of
                                     # multicast: started on that host, ROS_DISCOVERY_SERVER
-                                    # for every process (range must be subnet, no static_peers)
+                                    # for every process (range must be subnet)
+      # static_peers: [10.77.0.2]   # or, without a server: ROS_STATIC_PEERS (unicast peers
+                                    # added to multicast discovery; range subnet only)
     respawn:                        # optional: RespawnPolicy fields for every node
       restart: on-failure           # no | on-failure | always
       respawn_delay_s: 0.5

@@ -53,3 +53,32 @@ def unique_domain_id() -> int:
     raise RuntimeError(
         f'All ROS domain ids {FIRST_DOMAIN_ID}..{LAST_DOMAIN_ID} are in use by other processes '
         f'(locks in {_LOCK_DIR})')
+
+
+# pid -> (second domain id, open lock fd), see another_domain_id.
+_second: dict[int, tuple[int, int]] = {}
+
+
+def another_domain_id() -> int:
+    """Return a second ROS_DOMAIN_ID held by this process, never :func:`unique_domain_id`'s.
+
+    For a test that puts a participant on a domain other than its own line's, without
+    landing on the domain of another concurrent run. Claimed like the first, for the life
+    of the process; the same on every call.
+
+    :raises RuntimeError: when all other ids are held by other live processes.
+    """
+    pid = os.getpid()
+    if pid in _second:
+        return _second[pid][0]
+    own = unique_domain_id()
+    for domain_id in _candidates(pid + 1):
+        if domain_id == own:
+            continue
+        fd = _try_claim(domain_id)
+        if fd is not None:
+            _second[pid] = (domain_id, fd)
+            return domain_id
+    raise RuntimeError(
+        f'No second ROS domain id free in {FIRST_DOMAIN_ID}..{LAST_DOMAIN_ID} '
+        f'(locks in {_LOCK_DIR})')

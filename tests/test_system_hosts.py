@@ -1,0 +1,90 @@
+"""The line across hosts: deploy/ files run by scripts/run_host.py in network namespaces.
+
+Each host of a deployment file is a Linux network namespace with the file's address, on one
+bridged subnet (tests/netns_helpers.py); every host runs ``run_host.py FILE --host NAME`` in
+its namespace, so the nodes of different hosts reach each other only over the veth links,
+through DDS discovery on that network (multicast, or the Fast DDS discovery server).
+
+Truth: the in-process simulator (scripts/simulate.py) of the same structure, scenario and
+duration. Equality to 1e-9 on every column of every sample means the distributed line on
+several hosts computed what the pure core computes in one process: every station got every
+sample's levels and its neighbours' demands, across the links, in the protocol's order.
+
+Needs root for ``ip netns``; where it is missing the tests skip, saying why (``pytest -rs``).
+"""
+import json
+
+import pytest
+
+from netns_helpers import network_for, start_hosts, stop_hosts, unavailable
+from ros2_lite.api.deployment import load_deployment
+from ros2_lite.api.domain import unique_domain_id
+from system_helpers import assert_records_equal, env, read_record, ROOT, run_script
+
+WHY_NOT = unavailable()
+pytestmark = pytest.mark.skipif(WHY_NOT is not None,
+                                reason=f'network namespaces unavailable: {WHY_NOT}')
+#: Wall seconds for a whole lockstep run across hosts (60 simulated minutes normally take
+#: well under 30 s; a loaded 2-core machine is slower).
+RUN_LIMIT_S = 240.0
+
+
+def run_across_hosts(tmp_path, name):
+    """Run deploy/NAME.yaml, one namespace per host; the coordinator's record and outputs.
+
+    With a discovery server the hosts get no multicast route: the line can only come
+    together through the server (unicast), so a run that passes shows the server works.
+    """
+    path = ROOT / 'deploy' / f'{name}.yaml'
+    deployment = load_deployment(path)
+    coordinator = deployment.coordinator.name
+    out = tmp_path / 'hosts'
+    out.mkdir()
+    multicast = deployment.discovery.server_host is None
+    with network_for(deployment, multicast) as network:
+        processes = start_hosts(network, deployment, path, out, env(), unique_domain_id())
+        try:
+            code = processes[coordinator].wait(RUN_LIMIT_S)
+            others = {h: p.poll() for h, p in processes.items() if h != coordinator}
+        finally:
+            stop_hosts(processes)
+    console = {h: (out / f'{h}.log').read_text() for h in processes}
+    assert code == 0, f'coordinator {coordinator} exited with {code}:\n{console[coordinator]}'
+    # The other hosts ran their nodes the whole run (a host whose run_host.py ended early
+    # would have ended its nodes).
+    assert all(c is None for c in others.values()), (
+        f'a host ended before the run did: {others}\n{console}')
+    return deployment, out, console
+
+
+def line_of(deployment):
+    """The simulate.py arguments of the deployment's run (from its supervisor and plant)."""
+    supervisor = deployment.nodes_by_executable('supervisor_node')[0].parameters
+    plant = deployment.nodes_by_executable('plant_node')[0].parameters
+    return ['--structure', supervisor['structure'], '--scenario', supervisor['scenario'],
+            '--duration', plant['duration_min'], '--tanks', plant['n_tanks'], '--no-plot']
+
+
+@pytest.mark.parametrize('name', ['two_hosts', 'discovery_server'])
+def test_lockstep_across_hosts_equals_in_process(tmp_path, name):
+    deployment, out, console = run_across_hosts(tmp_path, name)
+    coordinator = deployment.coordinator.name
+    run_script('simulate.py', *line_of(deployment), '--out', tmp_path / 'sim')
+    system = read_record(out / coordinator / 'timeseries.csv')
+    sim = read_record(tmp_path / 'sim' / 'timeseries.csv')
+    assert len(system) == 360, "the file's 60 min of 10 s samples"
+    assert_records_equal(system, sim, atol=1e-9, what=f'deploy/{name}.yaml across hosts')
+    # Each host ran its own nodes (and the server host the discovery server), none restarted.
+    for host in deployment.hosts:
+        status = json.loads((out / host.name / 'processes.json').read_text())
+        expected = {n.name for n in host.nodes}
+        if deployment.discovery.server_host == host.name:
+            expected.add('discovery_server')
+        assert set(status) == expected, f'{host.name}: {status}'
+        assert all(s['restarts'] == 0 for s in status.values()), f'{host.name}: {status}'
+    # No process exited. (The coordinator's health may log a node ERROR for zero samples
+    # when a sample's levels overtake a station's answer to the one before on the network:
+    # the record above shows that no sample went without its answers.)
+    structure = deployment.nodes_by_executable('supervisor_node')[0].parameters['structure']
+    faults = json.loads((out / coordinator / 'metrics.json').read_text())[structure]['faults']
+    assert not [f for f in faults if f['exited']], f'{faults}\n{console[coordinator]}'
