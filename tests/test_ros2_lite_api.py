@@ -429,6 +429,17 @@ def test_unique_domain_id_is_stable_and_not_shared_with_another_process():
     assert int(other.stdout) != mine
 
 
+def test_another_domain_id_is_a_second_claimed_id():
+    mine, second = domain.unique_domain_id(), domain.another_domain_id()
+    assert second != mine and domain.another_domain_id() == second
+    # Held against other processes too: neither is handed to a child as its first id.
+    other = subprocess.run(
+        [sys.executable, '-c',
+         'from ros2_lite.api.domain import unique_domain_id; print(unique_domain_id())'],
+        capture_output=True, text=True, check=True, timeout=30)
+    assert int(other.stdout) not in (mine, second)
+
+
 SLEEPER = textwrap.dedent('''\
     import signal, sys, time
     if sys.argv[1] == 'ignore':

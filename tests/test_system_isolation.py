@@ -20,7 +20,6 @@ import time
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from ros2_lite.api.domain import another_domain_id, unique_domain_id

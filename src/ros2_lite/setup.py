@@ -14,8 +14,8 @@ setup(
     packages=find_packages(exclude=['test']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
-        ('share/' + PACKAGE, ['package.xml', 'config/fastdds_localhost.xml',
-                                 'config/fastdds_udp.xml']),
+        ('share/' + PACKAGE,
+         ['package.xml', 'config/fastdds_localhost.xml', 'config/fastdds_udp.xml']),
     ],
     # rosbags is the only dependency that is not a ROS package; it writes and reads bags.
     install_requires=['setuptools', 'pyyaml', 'rosbags'],

@@ -36,23 +36,29 @@ def _try_claim(domain_id: int) -> int | None:
     return fd
 
 
+def _claim(claimed: dict, start: int) -> int:
+    """The id held in ``claimed`` for this process, else the first free one from ``start``."""
+    pid = os.getpid()
+    if pid in claimed:
+        return claimed[pid][0]
+    os.makedirs(_LOCK_DIR, mode=0o777, exist_ok=True)
+    for domain_id in _candidates(start):
+        # An id this process holds already is locked against itself too: never taken twice.
+        fd = _try_claim(domain_id)
+        if fd is not None:
+            claimed[pid] = (domain_id, fd)
+            return domain_id
+    raise RuntimeError(
+        f'All ROS domain ids {FIRST_DOMAIN_ID}..{LAST_DOMAIN_ID} are in use by other processes '
+        f'(locks in {_LOCK_DIR})')
+
+
 def unique_domain_id() -> int:
     """Return this process's ROS_DOMAIN_ID in 1..101, the same on every call.
 
     :raises RuntimeError: when all ids are held by other live processes.
     """
-    pid = os.getpid()
-    if pid in _claimed:
-        return _claimed[pid][0]
-    os.makedirs(_LOCK_DIR, mode=0o777, exist_ok=True)
-    for domain_id in _candidates(pid):
-        fd = _try_claim(domain_id)
-        if fd is not None:
-            _claimed[pid] = (domain_id, fd)
-            return domain_id
-    raise RuntimeError(
-        f'All ROS domain ids {FIRST_DOMAIN_ID}..{LAST_DOMAIN_ID} are in use by other processes '
-        f'(locks in {_LOCK_DIR})')
+    return _claim(_claimed, os.getpid())
 
 
 # pid -> (second domain id, open lock fd), see another_domain_id.
@@ -68,17 +74,5 @@ def another_domain_id() -> int:
 
     :raises RuntimeError: when all other ids are held by other live processes.
     """
-    pid = os.getpid()
-    if pid in _second:
-        return _second[pid][0]
-    own = unique_domain_id()
-    for domain_id in _candidates(pid + 1):
-        if domain_id == own:
-            continue
-        fd = _try_claim(domain_id)
-        if fd is not None:
-            _second[pid] = (domain_id, fd)
-            return domain_id
-    raise RuntimeError(
-        f'No second ROS domain id free in {FIRST_DOMAIN_ID}..{LAST_DOMAIN_ID} '
-        f'(locks in {_LOCK_DIR})')
+    unique_domain_id()
+    return _claim(_second, os.getpid() + 1)
