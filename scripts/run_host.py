@@ -21,12 +21,17 @@ deployment file.
 import argparse
 from dataclasses import replace
 from pathlib import Path
+import signal
 import sys
 
 from ros2_lite.api.deployment import DeploymentError, discovery_environment, load_deployment
 
 from run_system import (join_graph, line_run, RunFailed, run_once, RunOptions, serve)
 from tank_sim.outputs import write_outputs
+
+
+def interrupt(_signum, _frame):
+    raise KeyboardInterrupt
 
 
 def main(argv=None):
@@ -72,6 +77,8 @@ def main(argv=None):
         if not host.coordinator:
             serve(deployment, host.name, args.out, log_dir, state_dir)
             return 0
+        # SIGTERM ends the run as Ctrl-C does: this host's nodes are stopped, not orphaned.
+        signal.signal(signal.SIGTERM, interrupt)
         join_graph(env)
         import rclpy
         rclpy.init()
