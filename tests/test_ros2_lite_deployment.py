@@ -73,7 +73,7 @@ def test_one_host_example_is_what_run_system_runs():
         # run_system.py spells them out. Every value the file gives is run_system's.
         assert {k: a.parameters[k] for k in b.parameters} == b.parameters, a.name
         assert set(a.parameters) - set(b.parameters) <= {
-            'areas_m2', 'heights_m', 'q_max_kg_min', 'speed'}, a.name
+            'areas_m2', 'heights_m', 'model_areas_m2', 'q_max_kg_min', 'speed'}, a.name
         assert LineParams.from_parameters(a.parameters) == LineParams.from_parameters(
             dict(b.parameters, **{k: v for k, v in LineParams().parameters().items()
                                   if k not in b.parameters})), a.name

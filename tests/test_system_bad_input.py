@@ -251,8 +251,12 @@ def injected_runs(tmp_path_factory):
     return run
 
 
-def injected_run(tmp, cases):
-    """One run with ``cases`` injected: its exit status, output, record and /rosout."""
+def injected_run(tmp, cases, also=None):
+    """One run with ``cases`` injected: its exit status, output, record and /rosout.
+
+    ``also``: another sender (``matched()``, ``publish()``) that the held line waits for
+    and that publishes in the same loop (tests/test_system_isolation.py's intruder).
+    """
     context = Context()
     rclpy.init(context=context, domain_id=unique_domain_id())
     out, console = tmp / 'run', tmp / 'run_system.out'
@@ -267,12 +271,15 @@ def injected_run(tmp, cases):
         deadline = time.monotonic() + WALL_LIMIT_S
         # The line holds before its first sample until this process has matched every
         # receiver of its cases and hears every node's /rosout; then it starts the line.
-        while not injector.matched(NODES) and proc.poll() is None:
+        while not (injector.matched(NODES) and (also is None or also.matched())) \
+                and proc.poll() is None:
             injector.executor.spin_once(timeout_sec=0.05)
             assert time.monotonic() < deadline, (
                 f'injector not matched within {WALL_LIMIT_S:g} s: {injector.unmatched(NODES)}')
         injector.start_line()
         while proc.poll() is None and time.monotonic() < deadline:
+            if also is not None:
+                also.publish()
             injector.publish_pending()
             injector.executor.spin_once(timeout_sec=0.01)
         proc.wait(timeout=60)

@@ -11,22 +11,20 @@ run of scripts/run_system.py (the run of tests/test_system_bad_input.py, its ARG
 
 and the record equals the in-process simulation bit for bit. The control: the same intruder
 on the line's own domain does change the record (so the first run shows isolation, not
-commands without effect). docs/deployment.md, "Security", says what this covers.
+commands without effect). As in bad_input, the line is brought up held (``--hold``) and
+started once the injector (and, on the line's domain, the intruder) is matched.
+docs/deployment.md, "Security", says what this covers.
 """
-import subprocess
-import sys
-import time
-
 import numpy as np
 import rclpy
 from rclpy.context import Context
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from ros2_lite.api.domain import another_domain_id, unique_domain_id
-from system_helpers import assert_records_equal, env, read_record, run_script, SCRIPTS
+from system_helpers import assert_records_equal, read_record, run_script
 from tank_msgs_py import contract
 from tank_msgs_py.ros_qos import topic_qos
-from test_system_bad_input import ARGS, CASES, group_of, Injector, make_message, WALL_LIMIT_S
+from test_system_bad_input import ARGS, CASES, group_of, injected_run, make_message
 
 #: Valid commands that change the run of ARGS (src_tracking, q3 plug) at once.
 INTRUSIONS = [(contract.CMD_FLOW_MAX, Float64MultiArray, [1.0, 2000.0]),
@@ -48,6 +46,11 @@ class Intruder:
         self.sent = 0
         self.most_matched = 0   # the most subscribers any intruding publisher ever had
 
+    def matched(self):
+        """Ready: every publisher matched (on the line's domain), or not waited for."""
+        return not self.wait_match or all(p.get_subscription_count() > 0
+                                          for p, _t, _d in self.publishers)
+
     def publish(self):
         for publisher, msg_type, data in self.publishers:
             matched = publisher.get_subscription_count()
@@ -61,49 +64,21 @@ class Intruder:
         rclpy.try_shutdown(context=self.context)
 
 
-def run_with(tmp, intruder_domain, inject_malformed):
-    """One run of ARGS with the intruder (and the malformed commands); what happened."""
-    line_domain = unique_domain_id()
-    intruder = Intruder(intruder_domain, wait_match=intruder_domain == line_domain)
-    injector = None
-    if inject_malformed:
-        context = Context()
-        rclpy.init(context=context, domain_id=line_domain)
-        injector = Injector(context, [c for c in CASES if group_of(c[0]) == 'commands'])
-    out, console = tmp / 'run', tmp / 'run_system.out'
-    proc = None
+def run_with(tmp, intruder_domain):
+    """bad_input's held run of ARGS with its command cases and the intruder; what happened."""
+    intruder = Intruder(intruder_domain, wait_match=intruder_domain == unique_domain_id())
     try:
-        with open(console, 'w') as sink:
-            proc = subprocess.Popen(
-                [sys.executable, str(SCRIPTS / 'run_system.py'), *map(str, ARGS), '--out',
-                 str(out), '--domain-id', str(line_domain)],
-                env=env(), stdout=sink, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + WALL_LIMIT_S
-        while proc.poll() is None and time.monotonic() < deadline:
-            intruder.publish()
-            if injector is not None:
-                injector.publish_pending()
-                injector.executor.spin_once(timeout_sec=0.01)
-            else:
-                time.sleep(0.01)
-        proc.wait(timeout=60)
+        run = injected_run(tmp, [c for c in CASES if group_of(c[0]) == 'commands'], intruder)
     finally:
-        if proc is not None and proc.poll() is None:
-            proc.terminate()
-            proc.wait(timeout=30)
         intruder.close()
-        if injector is not None:
-            injector.close()
-            rclpy.try_shutdown(context=context)
-    output = console.read_text()
-    assert proc.returncode == 0, f'run failed ({proc.returncode}):\n{output}'
-    return read_record(out / 'timeseries.csv'), intruder, injector
+    assert run['returncode'] == 0, f'run failed ({run["returncode"]}):\n{run["output"]}'
+    return run['record'], intruder, run['injector']
 
 
 def test_another_domain_and_malformed_commands_change_nothing(tmp_path):
     run_script('simulate.py', *ARGS, '--out', tmp_path / 'sim')
     clean = read_record(tmp_path / 'sim' / 'timeseries.csv')
-    record, intruder, injector = run_with(tmp_path, another_domain_id(), True)
+    record, intruder, injector = run_with(tmp_path, another_domain_id())
     assert intruder.sent > 0
     assert intruder.most_matched == 0, 'a subscriber on the line matched the other domain'
     unsent = [case for case, n in injector.sent.items() if n == 0]
@@ -118,7 +93,7 @@ def test_another_domain_and_malformed_commands_change_nothing(tmp_path):
 def test_the_same_commands_on_the_lines_domain_do_change_it(tmp_path):
     run_script('simulate.py', *ARGS, '--out', tmp_path / 'sim')
     clean = read_record(tmp_path / 'sim' / 'timeseries.csv')
-    record, intruder, _ = run_with(tmp_path, unique_domain_id(), False)
+    record, intruder, _ = run_with(tmp_path, unique_domain_id())
     assert intruder.sent > 0, 'the supervisor never matched the intruder on its own domain'
     assert len(record) == len(clean)
     q0 = np.array(record.flows)[:, 0]
