@@ -105,6 +105,11 @@ def line_deployment(structure, args, params, scenario_path, dt_s, domain_id,
     nodes = tuple(NodeSpec(name, package, executable, parameters)
                   for name, package, executable, parameters in
                   node_specs(structure, args, params, scenario_path, dt_s, scenario))
+    if getattr(args, 'live', None) is not None:
+        # The live view: one more node, respawned like the others, outside the line's health.
+        nodes += (NodeSpec('foxglove_bridge', 'tank_foxglove', 'foxglove_bridge',
+                           dict(params.parameters(), dt_s=dt_s, port=args.live),
+                           watched=False),)
     policy = NO_RESPAWN if args.no_respawn else RespawnPolicy(
         restart='on-failure', respawn_delay_s=args.respawn_delay, max_restarts=args.max_restarts)
     return Deployment(hosts=(Host('localhost', nodes, coordinator=True),),
@@ -181,9 +186,10 @@ def start_host(deployment: Deployment, host_name: str, out: Path, log_dir: Path,
         shutil.rmtree(state_dir, ignore_errors=True)
         state_dir.mkdir(parents=True)
         host = deployment.host(host_name)
+        # The line's nodes; tools (watched: false) keep no state of the line.
         nodes = tuple(replace(n, parameters=dict(
             {'state_file': str(state_dir / f'{n.name}.json')}, **n.parameters))
-            for n in host.nodes)
+            if n.watched else n for n in host.nodes)
         deployment = replace(deployment, hosts=tuple(
             replace(h, nodes=nodes) if h.name == host_name else h for h in deployment.hosts))
     group = ProcessGroup(status_path=out / 'processes.json', policy=deployment.respawn)
@@ -281,7 +287,7 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     env = discovery_environment(deployment.discovery)
     # The coordinator watches the line as the supervisor does (same pure LineHealth), every
     # node of every host, so a lost supervisor is seen too; faults go to metrics.json.
-    node_names = [n.name for n in deployment.nodes]
+    node_names = [n.name for n in deployment.nodes if n.watched]
     health = LineHealth(node_names, params.n_tanks, dt_s)
     faults = FaultLog(watched_by_health=health.expected)
     newest = {'t_s': 0.0, 'structure': str(structure)}

@@ -108,6 +108,8 @@ def test_one_host_example_is_what_run_system_runs():
     (lambda d: d.update(discovery={'server': {'host': 'nowhere'}}), "no host 'nowhere'"),
     (lambda d: d.update(discovery={'server': {'host': 'a'}}), 'give it an address'),
     (lambda d: d.update(respawn={'restart': 'sometimes'}), 'respawn: restart must be one of'),
+    (lambda d: d['hosts'][0]['nodes'][0].update(watched='no'), 'hosts[0].nodes[0].watched: '
+                                                               'expected true or false'),
 ])
 def test_an_invalid_file_names_the_key(edit, where):
     data = minimal()

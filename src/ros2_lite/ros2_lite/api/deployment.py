@@ -35,6 +35,8 @@ Schema (keys not listed are errors, so a typo is not silently ignored)::
             executable: plant_node
             parameters: {mode: lockstep}    # over the common ones
             ros_args: []            # optional extra ``--ros-args`` words
+            watched: true           # false: a tool (e.g. a bridge), respawned like the
+                                    # nodes but not in the start gate or the line's health
 
 Exactly one host is the coordinator: the only host, or the one marked ``coordinator: true``
 (required when there are several). Parameter values are YAML scalars or lists of scalars.
@@ -105,6 +107,8 @@ class NodeSpec:
     executable: str
     parameters: dict = field(default_factory=dict)
     ros_args: tuple[str, ...] = ()
+    #: Part of the line: the coordinator's start gate waits for it, its health watches it.
+    watched: bool = True
 
     def arguments(self) -> list[str]:
         """``--ros-args -p ... -r __node:=NAME ...``: what follows the executable's path."""
@@ -284,17 +288,20 @@ def _respawn(value) -> RespawnPolicy:
 
 
 def _node(value, where: str, common: dict) -> NodeSpec:
-    value = _mapping(value, where, {'name', 'package', 'executable', 'parameters', 'ros_args'},
-                     {'name', 'package', 'executable'})
+    value = _mapping(value, where, {'name', 'package', 'executable', 'parameters', 'ros_args',
+                                    'watched'}, {'name', 'package', 'executable'})
     extra = value.get('ros_args') or []
     if not isinstance(extra, list) or not all(isinstance(a, str) for a in extra):
         _fail(f'{where}.ros_args', 'expected a list of strings')
+    watched = value.get('watched', True)
+    if not isinstance(watched, bool):
+        _fail(f'{where}.watched', f'expected true or false, got {watched!r}')
     return NodeSpec(name=_string(value['name'], f'{where}.name', _NODE_NAME),
                     package=_string(value['package'], f'{where}.package', _NODE_NAME),
                     executable=_string(value['executable'], f'{where}.executable'),
                     parameters=dict(common, **_parameters(value.get('parameters'),
                                                           f'{where}.parameters')),
-                    ros_args=tuple(extra))
+                    ros_args=tuple(extra), watched=watched)
 
 
 def parse_deployment(data, name: str = 'deployment') -> Deployment:
