@@ -4,4 +4,6 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$root/scripts/bootstrap.sh"
 cd "$root"
-exec .venv/bin/python -m pytest -q tests src "$@"
+# -rs: the summary names every skipped test and why (e.g. the tests across network
+# namespaces where ip netns needs root), so the output says which tests ran.
+exec .venv/bin/python -m pytest -q -rs tests src "$@"

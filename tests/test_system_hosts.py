@@ -3,7 +3,8 @@
 Each host of a deployment file is a Linux network namespace with the file's address, on one
 bridged subnet (tests/netns_helpers.py); every host runs ``run_host.py FILE --host NAME`` in
 its namespace, so the nodes of different hosts reach each other only over the veth links,
-through DDS discovery on that network (multicast, or the Fast DDS discovery server).
+through DDS discovery on that network: multicast, the Fast DDS discovery server, or static
+peers (the last two with every multicast packet between the hosts dropped).
 
 Truth: the in-process simulator (scripts/simulate.py) of the same structure, scenario and
 duration. Equality to 1e-9 on every column of every sample means the distributed line on
@@ -15,6 +16,7 @@ Needs root for ``ip netns``; where it is missing the tests skip, saying why (``p
 import json
 
 import pytest
+import yaml
 
 from netns_helpers import network_for, start_hosts, stop_hosts, unavailable
 from ros2_lite.api.deployment import load_deployment
@@ -29,18 +31,25 @@ pytestmark = pytest.mark.skipif(WHY_NOT is not None,
 RUN_LIMIT_S = 240.0
 
 
-def run_across_hosts(tmp_path, name):
+def run_across_hosts(tmp_path, name, discovery=None):
     """Run deploy/NAME.yaml, one namespace per host; the coordinator's record and outputs.
 
-    With a discovery server the hosts get no multicast route: the line can only come
-    together through the server (unicast), so a run that passes shows the server works.
+    ``discovery`` replaces the file's discovery section. Unless discovery is by multicast,
+    every multicast packet between the hosts is dropped: the line can only come together
+    by unicast (the discovery server, static peers), so a run that passes shows that works.
     """
     path = ROOT / 'deploy' / f'{name}.yaml'
+    if discovery is not None:
+        data = yaml.safe_load(path.read_text())
+        data['discovery'] = discovery
+        path = tmp_path / f'{name}_edited.yaml'
+        path.write_text(yaml.safe_dump(data))
     deployment = load_deployment(path)
     coordinator = deployment.coordinator.name
     out = tmp_path / 'hosts'
     out.mkdir()
-    multicast = deployment.discovery.server_host is None
+    multicast = (deployment.discovery.server_host is None
+                 and not deployment.discovery.static_peers)
     with network_for(deployment, multicast) as network:
         processes = start_hosts(network, deployment, path, out, env(), unique_domain_id())
         try:
@@ -65,9 +74,15 @@ def line_of(deployment):
             '--duration', plant['duration_min'], '--tanks', plant['n_tanks'], '--no-plot']
 
 
-@pytest.mark.parametrize('name', ['two_hosts', 'discovery_server'])
-def test_lockstep_across_hosts_equals_in_process(tmp_path, name):
-    deployment, out, console = run_across_hosts(tmp_path, name)
+#: ROS_STATIC_PEERS instead of multicast: each host names both addresses.
+STATIC_PEERS = {'range': 'subnet', 'static_peers': ['10.77.0.1', '10.77.0.2']}
+
+
+@pytest.mark.parametrize('name, discovery', [
+    ('two_hosts', None), ('discovery_server', None), ('two_hosts', STATIC_PEERS)],
+    ids=['multicast', 'discovery_server', 'static_peers'])
+def test_lockstep_across_hosts_equals_in_process(tmp_path, name, discovery):
+    deployment, out, console = run_across_hosts(tmp_path, name, discovery)
     coordinator = deployment.coordinator.name
     run_script('simulate.py', *line_of(deployment), '--out', tmp_path / 'sim')
     system = read_record(out / coordinator / 'timeseries.csv')

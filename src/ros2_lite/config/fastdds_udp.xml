@@ -8,6 +8,11 @@
   ROS_STATIC_PEERS as unicast initial peers, and Fast DDS turns every participant into a
   client of the server named in ROS_DISCOVERY_SERVER.
 
+  maxInitialPeersRange 120, as in fastdds_localhost.xml: a static peer (ROS_STATIC_PEERS) is
+  announced to on the ports of participant indices 0..119 of that host, not Fast DDS's
+  default 0..3, so a host with more than four ROS processes is found without multicast too;
+  120 keeps the announcements inside the domain's block of 250 ports.
+
   No shared-memory transport: two "hosts" in network namespaces of one machine share /dev/shm,
   and Fast DDS would carry their data through it, so cutting the link between them would not
   cut the data (the partition test needs the link to be the only path); and a process
@@ -21,6 +26,7 @@
       <transport_descriptor>
         <transport_id>udp_only</transport_id>
         <type>UDPv4</type>
+        <maxInitialPeersRange>120</maxInitialPeersRange>
       </transport_descriptor>
     </transport_descriptors>
     <participant profile_name="udp_discovery" is_default_profile="true">
