@@ -551,6 +551,7 @@ def main(argv=None):
     log_dir = args.out / 'logs'
     log_dir.mkdir(parents=True, exist_ok=True)
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     rclpy.init()
     print(f'run_system: {", ".join(structures)} on {scenario.name}, {args.tanks} tanks, '
           f'{args.duration:g} min, {"realtime x%g" % args.speed if args.realtime else "lockstep"},'
@@ -568,7 +569,8 @@ def main(argv=None):
     except (RunFailed, DeploymentError) as exc:
         print(f'run_system.py: {exc}', file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # Ctrl-C or SIGTERM (rclpy's handlers shut the context down): the nodes are stopped.
         print('run_system.py: interrupted, nodes stopped', file=sys.stderr)
         return 130
     finally:
