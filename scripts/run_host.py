@@ -26,12 +26,9 @@ import sys
 
 from ros2_lite.api.deployment import DeploymentError, discovery_environment, load_deployment
 
-from run_system import (join_graph, line_run, RunFailed, run_once, RunOptions, serve)
+from run_system import (interrupt, join_graph, line_run, RunFailed, run_once, RunOptions,
+                        serve)
 from tank_sim.outputs import write_outputs
-
-
-def interrupt(_signum, _frame):
-    raise KeyboardInterrupt
 
 
 def main(argv=None):

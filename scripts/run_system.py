@@ -485,6 +485,16 @@ def key_value(text):
     return name, value
 
 
+def interrupt(_signum, _frame):
+    """SIGTERM ends a run as Ctrl-C does: the nodes are stopped, not orphaned.
+
+    Installed before rclpy.init(), whose own handlers call it after shutting the context
+    down; without it, rclpy passes SIGTERM on to the default action and this process dies
+    with its children still running.
+    """
+    raise KeyboardInterrupt
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--structure', required=True, choices=STRUCTURES)
@@ -552,6 +562,7 @@ def main(argv=None):
     log_dir.mkdir(parents=True, exist_ok=True)
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    signal.signal(signal.SIGTERM, interrupt)
     rclpy.init()
     print(f'run_system: {", ".join(structures)} on {scenario.name}, {args.tanks} tanks, '
           f'{args.duration:g} min, {"realtime x%g" % args.speed if args.realtime else "lockstep"},'
