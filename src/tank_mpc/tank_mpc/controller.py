@@ -13,6 +13,10 @@ current bounds ``0..maximum``. Before any good solve it holds the previous flows
 Consecutive failures are counted in ``consecutive_failures``; once
 ``settings.failures_until_failed`` are reached in a row the result reports ``failed`` (the
 caller should switch to another control structure); a good solve resets the count.
+
+:class:`LineMpc` regulates from the state it is given. The offset-free MPC
+(tank_mpc.offset_free) gives it estimated levels, disturbances and flow bounds instead of
+the measured levels and the conditions' maxima.
 """
 from __future__ import annotations
 
@@ -25,6 +29,7 @@ import numpy as np
 
 from tank_plant.model import LineParams
 
+from .estimator import Estimate
 from .formulation import CollocationMpc
 from .problem import Plan, ProblemData, flow_setpoint
 from .qp import StructuredQpMpc
@@ -55,7 +60,12 @@ class MpcResult:
     consecutive_failures: int = 0
     """Failed solves in a row, this one included."""
     flow_setpoint_kg_min: float = math.nan
-    """u_s used in the cost: the lowest of the TPM setpoint and the flows' maxima."""
+    """u_s used in the cost: the lowest of the TPM setpoint and the flows' maxima (with a
+    disturbance: the throughput of the flow targets, tank_mpc.problem)."""
+    flow_bounds_kg_min: Optional[List[float]] = None
+    """Upper bound of each flow in this sample's problem [kg/min]."""
+    estimate: Optional[Estimate] = field(default=None, repr=False)
+    """The estimator's state after this sample's measurement (offset-free MPC only)."""
     planned_flows_kg_min: Optional[np.ndarray] = field(default=None, repr=False)
     """N x (n+1) plan the flows were taken from (None when holding the previous flows)."""
     planned_levels_m: Optional[np.ndarray] = field(default=None, repr=False)
@@ -137,7 +147,8 @@ class LineMpc:
         return a
 
     def problem_data(self, levels_m, prev_flows_kg_min, flow_maxima_kg_min,
-                     tpm_setpoint_kg_min, level_setpoints_m) -> ProblemData:
+                     tpm_setpoint_kg_min, level_setpoints_m,
+                     disturbance_kg_min=None) -> ProblemData:
         """Check the inputs of :meth:`step` and assemble one sample's problem data."""
         p = self.params
         n, m = p.n_tanks, p.n_flows
@@ -146,6 +157,8 @@ class LineMpc:
         q_max = self._vector('flow_maxima_kg_min', flow_maxima_kg_min, m)
         h_s = self._vector('level_setpoints_m', level_setpoints_m, n)
         tpm = self._vector('tpm_setpoint_kg_min', [tpm_setpoint_kg_min], 1)[0]
+        d = (None if disturbance_kg_min is None
+             else self._vector('disturbance_kg_min', disturbance_kg_min, n))
         if np.any(q_max < p.q_min_kg_min) or np.any(q_max > p.q_max_kg_min):
             raise ValueError(f'flow_maxima_kg_min must lie in {p.q_min_kg_min}..'
                              f'{p.q_max_kg_min} kg/min, got {q_max.tolist()}')
@@ -153,12 +166,13 @@ class LineMpc:
             raise ValueError(f'tpm_setpoint_kg_min must lie in {p.q_min_kg_min}..'
                              f'{p.q_max_kg_min} kg/min, got {tpm}')
         return ProblemData(levels_m=h0, prev_flows_kg_min=q_prev, flow_upper_kg_min=q_max,
-                           flow_setpoint_kg_min=flow_setpoint(q_max, tpm),
-                           level_setpoints_m=h_s)
+                           flow_setpoint_kg_min=flow_setpoint(q_max, tpm, d),
+                           level_setpoints_m=h_s, disturbance_kg_min=d)
 
     def step(self, levels_m: Sequence[float], prev_flows_kg_min: Sequence[float],
              flow_maxima_kg_min: Sequence[float], tpm_setpoint_kg_min: float,
-             level_setpoints_m: Sequence[float]) -> MpcResult:
+             level_setpoints_m: Sequence[float],
+             disturbance_kg_min: Optional[Sequence[float]] = None) -> MpcResult:
         """Solve one sample and return the flows q_0..q_N to apply [kg/min].
 
         ``levels_m``: measured levels (n); ``prev_flows_kg_min``: flows applied in the
@@ -167,10 +181,12 @@ class LineMpc:
         ``tpm_setpoint_kg_min``: the throughput setpoint; it enters the cost through
         u_s = min(TPM setpoint, flow maxima) and bounds nothing: q_0 is bounded by its maximum
         only (decided against the reference numbers, see tank_mpc.problem);
-        ``level_setpoints_m``: h_s (n). Raises ValueError on wrong shapes or values.
+        ``level_setpoints_m``: h_s (n); ``disturbance_kg_min``: the unmeasured outflow out of
+        each tank (n) the prediction and the flow targets allow for (None: none, the
+        report's problem; tank_mpc.problem). Raises ValueError on wrong shapes or values.
         """
         data = self.problem_data(levels_m, prev_flows_kg_min, flow_maxima_kg_min,
-                                 tpm_setpoint_kg_min, level_setpoints_m)
+                                 tpm_setpoint_kg_min, level_setpoints_m, disturbance_kg_min)
         budget = self.settings.time_budget_s
         start = self.clock()
         try:
@@ -207,6 +223,7 @@ class LineMpc:
             cost=float(plan.cost) if ok else math.nan, fallback_used=not ok,
             failed=self.failed, consecutive_failures=self.consecutive_failures,
             flow_setpoint_kg_min=data.flow_setpoint_kg_min,
+            flow_bounds_kg_min=[float(q) for q in data.flow_upper_kg_min],
             planned_flows_kg_min=None if source is None else source.flows_kg_min,
             planned_levels_m=None if source is None else source.levels_m)
         self.last_result = result

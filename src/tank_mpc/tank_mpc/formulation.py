@@ -22,8 +22,10 @@ whole element because the collocated level is linear in time on this model.
 
 Bounds: ``0 <= u_k <= u_max`` for each flow, ``s >= 0``.
 
-Parameters of the NLP (``p``): ``h_0`` (n), ``u_prev`` (n+1), ``u_s`` (1), ``h_s`` (n);
-the flow maxima enter as variable bounds, so changing a plug never rebuilds anything.
+Parameters of the NLP (``p``): ``h_0`` (n), ``u_prev`` (n+1), ``u_s`` (1), ``h_s`` (n),
+``d`` (n, the estimated unmeasured outflows: the rate is ``f(h, u + D)`` and the flow targets
+``u_s - D``, see tank_mpc.problem); the flow maxima enter as variable bounds, so changing a
+plug never rebuilds anything.
 
 Flows are scaled by ``q_max`` of the line and the cost by ``1e-3`` inside the NLP, so IPOPT
 sees numbers of order one; the reported cost is in the units of eq. 32.
@@ -46,7 +48,7 @@ import numpy as np
 from tank_plant.model import LineParams
 
 from .collocation import radau_collocation_matrix
-from .problem import Plan, ProblemData, plan_cost, shift
+from .problem import Plan, ProblemData, disturbance_offset_matrix, plan_cost, shift
 from .settings import MpcSettings
 
 #: Cost scaling inside the NLP (divides eq. 32); the reported cost is unscaled.
@@ -83,13 +85,18 @@ class CollocationMpc:
         u = self._flow_scale * u_scaled
         h_pts = [w[m + c * n:m + (c + 1) * n, :] for c in range(k_pts)]
         slack = w[m + n * k_pts:, :] if soft else None
-        p = ca.SX.sym('p', n + m + 1 + n)
-        h0, u_prev, u_s, h_s = p[:n], p[n:n + m], p[n + m], p[n + m + 1:]
+        p = ca.SX.sym('p', n + m + 1 + n + n)
+        h0, u_prev, u_s, h_s = p[:n], p[n:n + m], p[n + m], p[n + m + 1:n + m + 1 + n]
+        # The disturbance as a flow offset D_j = d_1 + ... + d_j (tank_mpc.problem).
+        offset_matrix = ca.sparsify(ca.DM(disturbance_offset_matrix(n)))
+        flow_offset = ca.mtimes(offset_matrix, p[n + m + 1 + n:])
+        u_targets = u_s - flow_offset
 
         h_end = h_pts[-1]
         h_start = ca.horzcat(h0, h_end[:, :-1])
         rate = self.level_rate.map(big_n)
-        rates = [rate(h_pts[c], u) for c in range(k_pts)]
+        u_model = u + ca.repmat(flow_offset, 1, big_n)
+        rates = [rate(h_pts[c], u_model) for c in range(k_pts)]
         constraints = []
         for c in range(k_pts):
             rhs = h_start + settings.dt_min * sum(coll[c, j] * rates[j] for j in range(k_pts))
@@ -103,7 +110,8 @@ class CollocationMpc:
         du = u - ca.horzcat(u_prev, u[:, :-1])
         dev = h_end - ca.repmat(h_s, 1, big_n)
         cost = (ca.sum2(ca.sum1(ca.repmat(ca.DM(q_w), 1, big_n) * dev ** 2))
-                + ca.sum2(ca.sum1(ca.repmat(ca.DM(w_w), 1, big_n) * (u - u_s) ** 2))
+                + ca.sum2(ca.sum1(ca.repmat(ca.DM(w_w), 1, big_n)
+                                  * (u - ca.repmat(u_targets, 1, big_n)) ** 2))
                 + ca.sum2(ca.sum1(ca.repmat(ca.DM(r_w), 1, big_n) * du ** 2)))
         if soft:
             cost += (settings.level_slack_linear_weight * ca.sum2(ca.sum1(slack))
@@ -185,8 +193,10 @@ class CollocationMpc:
         ubx[:m, :] = (data.flow_upper_kg_min / self._flow_scale)[:, None]
         if self._n_slack:
             lbx[m + n * self._k:, :] = 0.0
+        d = (np.zeros(n) if data.disturbance_kg_min is None
+             else np.asarray(data.disturbance_kg_min, dtype=float))
         p = np.concatenate([data.levels_m, data.prev_flows_kg_min,
-                            [data.flow_setpoint_kg_min], data.level_setpoints_m])
+                            [data.flow_setpoint_kg_min], data.level_setpoints_m, d])
         x0, lam_x0, lam_g0 = self._initial_guess(data)
         args = dict(x0=x0, p=p, lbx=lbx.reshape(-1, order='F'), ubx=ubx.reshape(-1, order='F'),
                     lbg=self._lbg, ubg=self._ubg)

@@ -10,7 +10,7 @@ constant over interval ``k = 0..N-1`` (length ``dt``) and ``h_{k+1}`` the levels
         + \sum_i \rho_1 s_{i,k+1} + \rho_2 s_{i,k+1}^2
 
 subject to the model ``dh/dt = B u`` from :class:`tank_plant.model.LineParams` (collocated
-in tank_mpc.formulation, exact in tank_mpc.qp), ``h_0`` = the measured levels,
+in tank_mpc.formulation, exact in tank_mpc.qp), ``h_0`` = the measured (or estimated) levels,
 ``\Delta u_0 = u_0 - u_{prev}`` (the flows applied in the previous sample),
 ``\Delta u_k = u_k - u_{k-1}``, ``0 <= u_k <= u_max`` (each flow's maximum, plugs
 included) and, with soft level bounds, ``-s <= h <= height + s``, ``s >= 0``.
@@ -31,6 +31,23 @@ it at the nominal operating point, an interior-point solver keeps it a little in
 becomes 4402.39 / 4401.44 / 4397.17, off the reference's 4401.5 and 4397.3 at their printed
 precision. And the soft TPM setpoint lets the MPC refill a line that is below its level
 setpoints with a brief q_0 above the setpoint, which the report's formulation allows.
+
+Unmeasured disturbances (offset-free MPC, tank_mpc.estimator)
+--------------------------------------------------------------
+With an estimated unmeasured outflow ``d_i`` [kg/min] out of each tank (a leak is
+``d_i > 0``; model error shows up as a ``d`` of either sign), tank i's balance is
+``dh_i/dt = (q_{i-1} - q_i - d_i) / (rho A_i)``. With the cumulative disturbance
+``D_j = d_1 + ... + d_j`` (``D_0 = 0``, :func:`disturbance_flow_offset`) this is
+``dh/dt = B (u + D)`` exactly (``(B D)_i = (D_{i-1} - D_i) / (rho A_i) = -d_i / (rho A_i)``),
+so both formulations predict with ``u + D`` in place of ``u``. The steady states of that model
+are ``q_j = T - D_j`` for one throughput ``T`` (what enters at the inlet, minus what left
+upstream of pipe j), so the flow targets of the W term are ``u_{s,j} = u_s - D_j``
+(``ProblemData.flow_targets_kg_min``) with ``u_s = T = min(TPM setpoint, min_j(q_j^max + D_j))``
+(:func:`flow_setpoint`): the largest throughput whose targets respect every maximum. The
+targets are then an equilibrium of the prediction model with ``h = h_s``, so a constant
+disturbance leaves no steady-state level offset (the cost's minimum is a steady state of the
+model at the setpoints). With ``d = 0`` everything above is the report's problem, to the bit
+(``D = 0`` is added and subtracted exactly).
 """
 from __future__ import annotations
 
@@ -58,6 +75,19 @@ class ProblemData:
     """u_s: the lowest of the flows' setpoints."""
     level_setpoints_m: np.ndarray
     """h_s: one per tank."""
+    disturbance_kg_min: Optional[np.ndarray] = None
+    """d: estimated unmeasured outflow out of each tank [kg/min] (None: zero, the report's
+    problem)."""
+
+    @property
+    def flow_offset_kg_min(self) -> np.ndarray:
+        """D: the disturbance as a flow offset, ``D_j = d_1 + ... + d_j`` (module docstring)."""
+        return disturbance_flow_offset(self.disturbance_kg_min, len(self.prev_flows_kg_min))
+
+    @property
+    def flow_targets_kg_min(self) -> np.ndarray:
+        """u_{s,j} = u_s - D_j: the flows of the steady state at throughput u_s [kg/min]."""
+        return self.flow_setpoint_kg_min - self.flow_offset_kg_min
 
 
 @dataclass
@@ -76,9 +106,28 @@ class Plan:
     """N x n level-bound violations s_1..s_N (None without soft bounds)."""
 
 
-def flow_setpoint(flow_maxima_kg_min, tpm_setpoint_kg_min: float) -> float:
-    """u_s: the lowest of the TPM setpoint and the flows' maxima [kg/min]."""
-    return float(min(float(tpm_setpoint_kg_min), float(np.min(flow_maxima_kg_min))))
+def disturbance_offset_matrix(n_tanks: int) -> np.ndarray:
+    """S ((N+1) x N), ``S[j, i] = 1`` for ``i < j``: ``D = S d`` (module docstring)."""
+    return np.tril(np.ones((n_tanks + 1, n_tanks)), -1)
+
+
+def disturbance_flow_offset(disturbance_kg_min, n_flows: int) -> np.ndarray:
+    """D_j = d_1 + ... + d_j for j = 0..N (D_0 = 0) [kg/min]; zeros for ``None``."""
+    if disturbance_kg_min is None:
+        return np.zeros(n_flows)
+    return disturbance_offset_matrix(n_flows - 1) @ np.asarray(disturbance_kg_min, dtype=float)
+
+
+def flow_setpoint(flow_maxima_kg_min, tpm_setpoint_kg_min: float,
+                  disturbance_kg_min=None) -> float:
+    """u_s: the lowest of the TPM setpoint and the flows' maxima [kg/min].
+
+    With a disturbance ``d`` (module docstring): ``min(TPM setpoint, min_j(q_j^max + D_j))``,
+    the largest throughput whose steady-state flows ``u_s - D_j`` respect every maximum.
+    """
+    maxima = np.asarray(flow_maxima_kg_min, dtype=float)
+    maxima = maxima + disturbance_flow_offset(disturbance_kg_min, maxima.size)
+    return float(min(float(tpm_setpoint_kg_min), float(np.min(maxima))))
 
 
 def discrete_model(params: LineParams, dt_min: float) -> Tuple[np.ndarray, np.ndarray]:
@@ -105,7 +154,7 @@ def plan_cost(settings: MpcSettings, params: LineParams, data: ProblemData,
     h = np.asarray(levels_m, dtype=float)[1:]
     du = np.diff(np.vstack([data.prev_flows_kg_min, u]), axis=0)
     cost = (np.sum(q_w * (h - data.level_setpoints_m) ** 2)
-            + np.sum(w_w * (u - data.flow_setpoint_kg_min) ** 2)
+            + np.sum(w_w * (u - data.flow_targets_kg_min) ** 2)
             + np.sum(r_w * du ** 2))
     if slacks_m is not None:
         # Clipped at 0: IPOPT relaxes bounds by ~1e-8, which is no violation to pay for.

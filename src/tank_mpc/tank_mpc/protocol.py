@@ -6,6 +6,9 @@ returns ``None`` (wait), :class:`~tank_msgs_py.sync.Idle` (an SRC structure is
 active: only listen) or an :class:`MpcReply`. The MPC answers the newest complete sample; a
 plan made before another structure ran is stale, so the first MPC sample after one that the
 MPC did not compute starts from a reset controller (no warm start from an old plan).
+A LineMpc whose settings ask for it (``offset_free``, the default) runs behind the
+estimator of tank_mpc.offset_free: the levels and applied flows fed here are what it
+estimates from.
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ from tank_msgs_py.contract import Structure
 from tank_msgs_py.sync import APPLIED, Idle, LEVELS, LineInputs
 
 from tank_mpc.controller import LineMpc, MpcResult
+from tank_mpc.offset_free import offset_free
 
 
 @dataclass(frozen=True)
@@ -34,7 +38,7 @@ class MpcProtocol(LineInputs):
 
     def __init__(self, mpc: LineMpc, dt_s: float, conditions_timeout_s: float = 0.0):
         super().__init__(conditions_timeout_s)
-        self.mpc = mpc
+        self.mpc = offset_free(mpc)
         self.dt_s = dt_s
         self._last_computed: Optional[int] = None
 

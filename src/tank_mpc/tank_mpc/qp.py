@@ -98,7 +98,8 @@ import numpy as np
 
 from tank_plant.model import LineParams
 
-from .problem import Plan, ProblemData, discrete_model, plan_cost, shift
+from .problem import (Plan, ProblemData, discrete_model, disturbance_offset_matrix,
+                      plan_cost, shift)
 from .settings import MpcSettings
 
 #: Cost scaling inside the QP (multiplies eq. 32); the reported cost is unscaled.
@@ -211,10 +212,15 @@ def ocp_layout(n_tanks: int, n_flows: int, horizon_steps: int, n_slacks: int) ->
         soft_rows=row_start[k, None] + np.asarray(nx[1:])[:, None] + np.arange(ns))
 
 
-def _data_slices(n: int, m: int) -> Dict[str, slice]:
-    """Where each field of ProblemData sits in the data vector of the QP's functions."""
+def _data_slices(n: int, m: int, disturbance: bool = False) -> Dict[str, slice]:
+    """Where each field of ProblemData sits in the data vector of the QP's functions.
+
+    With ``disturbance`` the vector ends with ``d`` (n values), else ``d = 0`` is built in.
+    """
     sizes = (('levels_m', n), ('prev_flows_kg_min', m), ('flow_upper_kg_min', m),
              ('flow_setpoint_kg_min', 1), ('level_setpoints_m', n))
+    if disturbance:
+        sizes += (('disturbance_kg_min', n),)
     ends = np.cumsum([size for _, size in sizes])
     return {name: slice(int(end - size), int(end)) for (name, size), end in zip(sizes, ends)}
 
@@ -299,14 +305,16 @@ def _put(vector: ca.SX, index: np.ndarray, values) -> None:
 
 
 def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSettings,
-                     weights, level_bounds: bool) -> ca.Function:
+                     weights, level_bounds: bool, disturbance: bool = False) -> ca.Function:
     r"""SX function from a sample's data (ProblemData packed) to ``g, lbx, ubx, lba, uba``.
 
     With ``u_c = u_max / 2``, ``h_c = h_max / 2``, ``h~_0 = h_0 - h_c``,
-    ``p~_0 = (u_prev - u_c) / \sigma`` and ``o = B_d u_c`` (level change per interval at
-    ``u_c``):
+    ``p~_0 = (u_prev - u_c) / \sigma``, the disturbance's flow offset ``D`` and the flow
+    targets ``u_{s,j} = u_s - D_j`` (tank_mpc.problem; ``D = 0`` unless ``disturbance``, which
+    appends ``d`` to the data) and ``o = B_d (u_c + D)`` (level change per interval at
+    ``u_c``, disturbance included):
 
-    * ``g``: ``-2cQ (h_s - h_c)`` on each ``h``, ``-2c\sigma W (u_s - u_c)`` on each ``u``,
+    * ``g``: ``-2cQ (h_s - h_c)`` on each ``h``, ``-2c\sigma W (u_{s,j} - u_c)`` on each ``u``,
       plus ``-2c\sigma^2 R p~_0`` on ``u_0``, ``c \rho_1`` on each slack;
     * flows ``-u_c/\sigma <= u~ <= u_c/\sigma``; levels ``-h_c <= h~ <= h_max - h_c`` with
       ``level_bounds``; slacks ``>= 0``;
@@ -323,15 +331,22 @@ def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSetting
     heights = ca.DM(params.heights_m)
     h_c = heights / 2.0
 
-    where = _data_slices(n, m)
-    data = ca.SX.sym('data', where['level_setpoints_m'].stop)
+    where = _data_slices(n, m, disturbance)
+    data = ca.SX.sym('data', max(w.stop for w in where.values()))
     h0, u_prev = data[where['levels_m']], data[where['prev_flows_kg_min']]
     u_max, u_s = data[where['flow_upper_kg_min']], data[where['flow_setpoint_kg_min']]
     h_s = data[where['level_setpoints_m']]
     u_c = u_max / 2.0
     h0_c = h0 - h_c
     p0 = (u_prev - u_c) / sigma
-    offset = ca.mtimes(ca.DM(bd), u_c)
+    if disturbance:
+        # D_j = d_1 + ... + d_j: a lower triangular sum (tank_mpc.problem).
+        cumulative = ca.sparsify(ca.DM(disturbance_offset_matrix(n)))
+        flow_offset = ca.mtimes(cumulative, data[where['disturbance_kg_min']])
+        offset = ca.mtimes(ca.DM(bd), u_c + flow_offset)
+        u_s = u_s - flow_offset
+    else:
+        offset = ca.mtimes(ca.DM(bd), u_c)
 
     nv, na = layout.n_variables, layout.n_constraints
     g = ca.SX.zeros(nv)
@@ -408,7 +423,7 @@ def plan_function(name: str, solver: ca.Function, data_fn: ca.Function, hess: ca
     the scaled cost per metre; ``x0`` the initial guess in the solver's variables.
     """
     sigma = params.q_max_kg_min
-    where = _data_slices(params.n_tanks, params.n_flows)
+    where = _data_slices(params.n_tanks, params.n_flows)    # the leading fields only
     data = ca.MX.sym('data', data_fn.size1_in(0))
     x0 = ca.MX.sym('x0', layout.n_variables)
     g, lbx, ubx, lba, uba = data_fn(data)
@@ -483,11 +498,12 @@ class LineQp:
         #: Wall time of CasADi's solver set-up [s], most of the build (its hpipm interface
         #: assembles the block patterns of all N stages one by one: it grows with N^2).
         self.solver_setup_s = time.perf_counter() - start
-        data_fn = qp_data_function(self.layout, params, settings, weights, self.level_bounds)
+        data_fn = qp_data_function(self.layout, params, settings, weights, self.level_bounds,
+                                   disturbance=True)
         self.plan_fn = plan_function('line_mpc_plan' + suffix, self.solver, data_fn,
                                      self.hess, self.amat, self.layout, params,
                                      self.level_bounds)
-        self._data_slices = _data_slices(n, m)
+        self._data_slices = _data_slices(n, m, disturbance=True)
         self._level_center = np.asarray(params.heights_m) / 2.0
         # Evaluated in place on arrays allocated once (the buffer keeps raw pointers to them:
         # they must live as long as it and never be reallocated).
@@ -521,7 +537,8 @@ class LineQp:
         """Solve for one sample; ``guess`` = (flows N x m, levels (N+1) x n) or None."""
         packed = self._inputs[0]
         for field_name, where in self._data_slices.items():
-            packed[where] = getattr(data, field_name)
+            value = getattr(data, field_name)
+            packed[where] = 0.0 if value is None else value    # no disturbance: d = 0
         self._set_guess(data, guess)
         self._evaluate()
         stats = self._buffer.stats()

@@ -83,6 +83,39 @@ class MpcSettings:
     solver_options: Dict[str, Any] = field(default_factory=dict)
     """Extra options merged into the solver's options (CasADi plugin dictionary)."""
 
+    offset_free: bool = True
+    """Estimate before solving (tank_mpc.offset_free, tank_mpc.estimator): the levels and an
+    unmeasured outflow per tank with a Kalman filter on the disturbance-augmented model, the
+    MPC predicting with the estimated disturbance towards targets that cancel it, and the
+    capacity of flows delivered below their setpoints (unmeasured plugs) as their bounds.
+    False: the report's MPC, on the measured levels and the conditions' maxima alone."""
+
+    level_noise_m: float = 0.01
+    """Kalman filter: standard deviation of the level measurement noise [m] (R)."""
+
+    level_process_noise_m: float = 1e-3
+    """Kalman filter: standard deviation of the unexplained level change per sample [m]."""
+
+    disturbance_noise_kg_min: float = 2.0
+    """Kalman filter: standard deviation of the disturbance's random-walk step per sample
+    [kg/min]: how fast an unmeasured outflow is expected to change."""
+
+    initial_disturbance_std_kg_min: float = 200.0
+    """Kalman filter: standard deviation of the disturbance when the estimator starts
+    (reset) [kg/min]; the level starts at its measurement with the measurement's variance."""
+
+    capacity_tolerance_kg_min: float = 1.0
+    """Capacity estimate: a flow delivered this much below its setpoint reveals its maximum
+    [kg/min]."""
+
+    capacity_hold_min: float = 30.0
+    """Capacity estimate: minutes an estimated maximum is kept without new evidence before
+    it is relaxed to the conditions' maximum (which probes whether the plug has gone)."""
+
+    capacity_dry_level_m: float = 0.05
+    """Capacity estimate: an outflow short of its setpoint while its tank's level is at or
+    below this [m] is the tank running dry, not a plug, and reveals nothing."""
+
     def __post_init__(self):
         if int(self.horizon_steps) != self.horizon_steps or self.horizon_steps < 1:
             raise ValueError(f'horizon_steps must be a positive integer, got '
@@ -119,6 +152,16 @@ class MpcSettings:
                              f'{self.collocation_degree!r}')
         if not (math.isfinite(self.tolerance) and self.tolerance > 0):
             raise ValueError(f'tolerance must be finite and positive, got {self.tolerance!r}')
+        for name in ('level_noise_m', 'initial_disturbance_std_kg_min',
+                     'capacity_tolerance_kg_min', 'capacity_hold_min'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be finite and positive, got {value!r}')
+        for name in ('level_process_noise_m', 'disturbance_noise_kg_min',
+                     'capacity_dry_level_m'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f'{name} must be finite and >= 0, got {value!r}')
 
     @property
     def solver_name(self) -> str:
