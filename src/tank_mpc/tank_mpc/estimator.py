@@ -66,12 +66,19 @@ tries to open the valve more but nothing happens to the flow" (report, section 3
 delivered (:class:`CapacityEstimate`):
 
 * ``s_j - a_j > tol`` (``capacity_tolerance_kg_min``): the flow's maximum is at most ``a_j``;
-  the estimate becomes ``a_j`` and its age 0. Not for an outflow ``q_j`` (j >= 1) whose tank j
-  is at or below ``capacity_dry_level_m``: an empty tank cannot deliver, the pipe may be fine;
-* an estimate is dropped when a flow above it by more than ``tol`` is delivered (the
-  restriction has gone), and after ``capacity_hold_min`` without new evidence: the MPC then
-  plans with the conditions' maximum again and asks for more, which either is delivered (the
-  plug cleared) or re-establishes the estimate one sample later (a probe every hold time).
+  the evidence ``c_j`` becomes ``a_j`` and its age 0. Not for an outflow ``q_j`` (j >= 1)
+  whose tank j is at or below ``capacity_dry_level_m``: an empty tank cannot deliver, the
+  pipe may be fine;
+* the estimate is ``c_j`` for ``capacity_hold_min`` after the evidence, then it rises at
+  ``capacity_probe_rate_kg_min2`` (kg/min per minute): the MPC, whose bottleneck flow sits on
+  its bound, asks a little more each sample (a probe of a few kg/min), which either is short
+  again (new evidence, ``c_j`` confirmed) or is delivered;
+* a flow delivered above ``c_j`` by more than ``tol`` (the probe passed, or more) drops the
+  estimate: the restriction has gone (a cleared plug), the conditions' maximum holds again.
+
+Probing gently keeps a standing plug from disturbing the line (a probe moves u_s by about
+``rate dt`` for one sample) while a cleared plug is found within ``capacity_hold_min`` plus
+``tol / (rate dt)`` samples.
 
 The MPC bounds each flow by the smaller of the conditions' maximum (what the operator knows)
 and this estimate. A measured plug is in the conditions, so the MPC never asks for more than
@@ -182,18 +189,27 @@ class CapacityEstimate:
     """Maxima of flows delivered below their setpoints (module docstring, 2) [kg/min]."""
 
     def __init__(self, n_tanks: int, dt_min: float, tolerance_kg_min: float,
-                 hold_min: float, dry_level_m: float):
+                 hold_min: float, probe_rate_kg_min2: float, dry_level_m: float):
         self.n_flows = n_tanks + 1
+        self.dt_min = float(dt_min)
         self.tolerance = float(tolerance_kg_min)
         self.hold_samples = max(1, int(math.ceil(hold_min / dt_min - 1e-9)))
+        self.probe_step = float(probe_rate_kg_min2) * self.dt_min
         self.dry_level_m = float(dry_level_m)
         self.reset()
 
     def reset(self) -> None:
         """Forget every estimate."""
-        self.capacities = np.full(self.n_flows, np.inf)
-        #: Samples since each estimate was last confirmed.
+        #: c_j: the last flow delivered short of its setpoint (inf: no evidence).
+        self.evidence = np.full(self.n_flows, np.inf)
+        #: Samples since each evidence.
         self.ages = np.zeros(self.n_flows, dtype=int)
+
+    @property
+    def capacities(self) -> np.ndarray:
+        """The estimated maxima: c_j, rising by ``probe_step`` per sample after the hold."""
+        probing = np.maximum(self.ages - self.hold_samples, 0)
+        return self.evidence + self.probe_step * probing
 
     def update(self, asked_kg_min: Optional[np.ndarray], applied_kg_min: np.ndarray,
                levels_m: np.ndarray) -> np.ndarray:
@@ -207,27 +223,26 @@ class CapacityEstimate:
         short = np.asarray(asked_kg_min, dtype=float) - applied > self.tolerance
         # An outflow q_j (j >= 1) from an empty tank j is short for want of liquid.
         short[1:] &= np.asarray(levels_m, dtype=float) > self.dry_level_m
-        known = np.isfinite(self.capacities) & ~short
+        known = np.isfinite(self.evidence) & ~short
         self.ages[known] += 1
-        expired = known & ((applied > self.capacities + self.tolerance)
-                           | (self.ages >= self.hold_samples))
-        self.capacities[expired] = np.inf
-        self.ages[expired] = 0
-        self.capacities[short] = applied[short]
+        passed = known & (applied > self.evidence + self.tolerance)
+        self.evidence[passed] = np.inf
+        self.ages[passed] = 0
+        self.evidence[short] = applied[short]
         self.ages[short] = 0
         return self.capacities
 
     def state(self) -> dict:
-        return {'capacities_kg_min': [None if math.isinf(c) else float(c)
-                                      for c in self.capacities],
+        return {'evidence_kg_min': [None if math.isinf(c) else float(c)
+                                    for c in self.evidence],
                 'ages': [int(a) for a in self.ages]}
 
     def restore(self, state: dict) -> None:
-        caps = state['capacities_kg_min']
-        if len(caps) != self.n_flows:
+        evidence = state['evidence_kg_min']
+        if len(evidence) != self.n_flows:
             raise ValueError(f'a saved capacity estimate of another line (not {self.n_flows} '
                              f'flows)')
-        self.capacities = np.array([np.inf if c is None else float(c) for c in caps])
+        self.evidence = np.array([np.inf if c is None else float(c) for c in evidence])
         self.ages = np.array(state['ages'], dtype=int)
 
 
@@ -241,6 +256,7 @@ class OffsetFreeEstimator:
         self.capacity = CapacityEstimate(params.n_tanks, settings.dt_min,
                                          settings.capacity_tolerance_kg_min,
                                          settings.capacity_hold_min,
+                                         settings.capacity_probe_rate_kg_min2,
                                          settings.capacity_dry_level_m)
 
     def reset(self) -> None:

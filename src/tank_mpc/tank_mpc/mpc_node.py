@@ -3,8 +3,9 @@
 ``ros2 run tank_mpc mpc_node --ros-args -p formulation:=qp``
 
 For each sample in which the supervisor's conditions name ``mpc``, it takes the levels, the
-applied flows and the conditions (flow maxima, TPM and level setpoints), solves, and
-publishes the setpoints of all flows q_0..q_N and the solver's diagnostics. The failure
+applied flows and the conditions (flow maxima, TPM and level setpoints), estimates what it
+does not measure (``offset_free``, default true: tank_mpc.offset_free), solves, and
+publishes the setpoints of all flows q_0..q_N, the solver's diagnostics and the estimate. The failure
 policy is the pure one of ``LineMpc``: a failed or late solve applies the next move of the
 last good plan; after ``failures_until_failed`` in a row the node publishes
 ``failed: <reason>`` on the status topic and the supervisor switches to its fallback SRC
@@ -52,6 +53,11 @@ PARAMETERS = LINE_PARAMETERS + (
           (1e-4, 3600.0)),
     Param('failures_until_failed', DEFAULTS.failures_until_failed,
           'Failed solves in a row before the MPC reports itself failed', (1, 100000)),
+    Param('offset_free', DEFAULTS.offset_free, 'Estimate levels, unmeasured outflows (Kalman '
+          'filter) and unmeasured plug capacities, and control offset-free (false: the '
+          'report\'s MPC on the measured levels)'),
+    Param('level_noise_m', DEFAULTS.level_noise_m, 'Estimator: level measurement noise '
+          'standard deviation [m]', (1e-6, 10.0)),
     Param('conditions_timeout_s', 0.0, 'Real time: wall seconds to wait for a sample\'s '
           'conditions before using those in force (0: wait, as lockstep must)', (0.0, 3600.0)),
     STATE_FILE,
@@ -78,7 +84,8 @@ class MpcNode(Node):
             level_weight=p['level_weight'], flow_weight=p['flow_weight'],
             move_weight=p['move_weight'], formulation=p['formulation'],
             solver=p['solver'] or None, max_iterations=p['max_iterations'] or None,
-            time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'])
+            time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'],
+            offset_free=p['offset_free'], level_noise_m=p['level_noise_m'])
         self.mpc = LineMpc(self.params, settings)
         self.protocol = MpcProtocol(self.mpc, p['dt_s'], p['conditions_timeout_s'])
         self.state_file = p['state_file']
@@ -96,6 +103,9 @@ class MpcNode(Node):
                                                    topic_qos(contract.FLOW_SETPOINTS))
         self.pub_diagnostics = self.create_publisher(Float64MultiArray, contract.MPC_DIAGNOSTICS,
                                                      topic_qos(contract.MPC_DIAGNOSTICS))
+        self.pub_estimate = self.create_publisher(Float64MultiArray, contract.MPC_ESTIMATE,
+                                                  topic_qos(contract.MPC_ESTIMATE))
+        self.estimate_fields = contract.mpc_estimate_fields(self.params.n_tanks)
         self.pub_status = self.create_publisher(String, contract.MPC_STATUS,
                                                 topic_qos(contract.MPC_STATUS))
         limits = self.limits
@@ -149,6 +159,12 @@ class MpcNode(Node):
             [t_s, result.solve_time_s, float(result.success), float(result.iterations),
              result.cost, float(result.fallback_used), float(result.consecutive_failures)],
             contract.MPC_DIAGNOSTIC_FIELDS))
+        e = result.estimate
+        if e is not None:
+            self.pub_estimate.publish(array_msg(codec.pack_mpc_estimate(
+                t_s, e.levels_m, e.disturbances_kg_min, e.level_variance_m2,
+                e.disturbance_variance_kg2_min2, e.innovation_m, result.flow_bounds_kg_min),
+                self.estimate_fields))
         if not result.success:
             self.get_logger().warning(
                 f'solve failed at t = {t_s:g} s ({result.status}, {result.solve_time_s:.3f} s):'

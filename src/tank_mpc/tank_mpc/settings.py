@@ -108,9 +108,14 @@ class MpcSettings:
     """Capacity estimate: a flow delivered this much below its setpoint reveals its maximum
     [kg/min]."""
 
-    capacity_hold_min: float = 30.0
-    """Capacity estimate: minutes an estimated maximum is kept without new evidence before
-    it is relaxed to the conditions' maximum (which probes whether the plug has gone)."""
+    capacity_hold_min: float = 10.0
+    """Capacity estimate: minutes an estimated maximum is kept as found before it starts to
+    rise (a probe: has the plug gone?)."""
+
+    capacity_probe_rate_kg_min2: float = 12.0
+    """Capacity estimate: how fast an estimated maximum rises after the hold [kg/min per
+    min]; the default raises it 2 kg/min per 10 s sample, twice the tolerance, so that one
+    sample tells whether the plug is still there."""
 
     capacity_dry_level_m: float = 0.05
     """Capacity estimate: an outflow short of its setpoint while its tank's level is at or
@@ -153,7 +158,8 @@ class MpcSettings:
         if not (math.isfinite(self.tolerance) and self.tolerance > 0):
             raise ValueError(f'tolerance must be finite and positive, got {self.tolerance!r}')
         for name in ('level_noise_m', 'initial_disturbance_std_kg_min',
-                     'capacity_tolerance_kg_min', 'capacity_hold_min'):
+                     'capacity_tolerance_kg_min', 'capacity_hold_min',
+                     'capacity_probe_rate_kg_min2'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be finite and positive, got {value!r}')

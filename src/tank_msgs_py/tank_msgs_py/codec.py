@@ -233,6 +233,18 @@ def unpack_demand(data: Sequence[float], limits: LineLimits, tank: int) -> Deman
     return DemandMsg(_stamp(values[0], what), *values[1:])
 
 
+def pack_mpc_estimate(t_s: float, levels_m: Sequence[float],
+                      disturbances_kg_min: Sequence[float], level_variance_m2: Sequence[float],
+                      disturbance_variance: Sequence[float], innovation_m: Sequence[float],
+                      flow_bounds_kg_min: Sequence[float]) -> List[float]:
+    """The estimate topic's values, in contract.mpc_estimate_fields order."""
+    values = [float(t_s)]
+    for part in (levels_m, disturbances_kg_min, level_variance_m2, disturbance_variance,
+                 innovation_m, flow_bounds_kg_min):
+        values += [float(x) for x in part]
+    return values
+
+
 def pack_setpoints(t_s: float, first_index: int, flows: Sequence[float]) -> List[float]:
     return [float(t_s), float(first_index)] + [float(q) for q in flows]
 

@@ -146,6 +146,7 @@ STRUCTURE = '/tank_line/structure'
 FLOW_SETPOINTS = '/tank_line/flow_setpoints'
 MPC_DIAGNOSTICS = '/tank_line/mpc/diagnostics'
 MPC_STATUS = '/tank_line/mpc/status'
+MPC_ESTIMATE = '/tank_line/mpc/estimate'
 CMD_STRUCTURE = '/tank_line/cmd/structure'
 CMD_FLOW_MAX = '/tank_line/cmd/flow_max'
 CMD_LEAK = '/tank_line/cmd/leak'
@@ -205,6 +206,14 @@ SETPOINT_FIELDS_HEAD = ['t_s', 'first_flow_index']
 MPC_DIAGNOSTIC_FIELDS = ['t_s', 'solve_time_s', 'success', 'iterations', 'cost',
                          'fallback_used', 'consecutive_failures']
 
+
+def mpc_estimate_fields(n: int) -> List[str]:
+    """The offset-free MPC's estimator state (tank_mpc.estimator), per tank and flow."""
+    tanks = range(1, n + 1)
+    return (['t_s'] + [f'h{i}_hat_m' for i in tanks] + [f'd{i}_hat_kg_min' for i in tanks]
+            + [f'h{i}_var_m2' for i in tanks] + [f'd{i}_var_kg2_min2' for i in tanks]
+            + [f'e{i}_m' for i in tanks] + [f'q{j}_bound_kg_min' for j in range(n + 1)])
+
 TOPICS: Tuple[Topic, ...] = (
     Topic(CLOCK_TOPIC, CLOCK, CLOCK_QOS, 'plant', 'all nodes (use_sim_time)',
           'clock = t_k', 's', 'Simulated time, one tick per sample.'),
@@ -251,6 +260,14 @@ TOPICS: Tuple[Topic, ...] = (
     Topic(MPC_DIAGNOSTICS, FLOAT64_MULTI_ARRAY, STREAM, 'mpc', 'recorder, people',
           '[t_s, solve_time_s, success, iterations, cost, fallback_used, '
           'consecutive_failures]', 's, -', 'Per-sample MPC solver diagnostics.'),
+    Topic(MPC_ESTIMATE, FLOAT64_MULTI_ARRAY, STREAM, 'mpc', 'people, tools',
+          '[t_s, h1_hat..hN_hat, d1_hat..dN_hat, h1_var..hN_var, d1_var..dN_var, e1..eN, '
+          'q0_bound..qN_bound]', 'm, kg/min, m^2, (kg/min)^2',
+          'The offset-free MPC\'s estimate at t_k (tank_mpc.estimator): estimated levels, '
+          'unmeasured outflow per tank (a leak is positive), the diagonal of the Kalman '
+          'covariance, the innovation (measured minus predicted level) and the upper bound '
+          'of each flow the MPC used (the conditions\' maximum or the estimated capacity of '
+          'an unmeasured plug).'),
     Topic(MPC_STATUS, STRING, LATCHED, 'mpc', 'supervisor', '"ok" or "failed: <reason>"', '-',
           'MPC health: "failed" after too many failed solves in a row; the supervisor '
           'then switches to its fallback SRC structure.'),
