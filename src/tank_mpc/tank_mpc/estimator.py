@@ -159,7 +159,8 @@ class DisturbanceKalmanFilter:
             self.innovation = np.zeros(n)
             return
         h, d = self.z[:n], self.z[n:]
-        z_pred = np.concatenate([self.predict_levels(h, d, applied_flows_kg_min), d])
+        u = np.asarray(applied_flows_kg_min, dtype=float)
+        z_pred = np.concatenate([self.predict_levels(h, d, u), d])
         p_pred = self.f @ self.p @ self.f.T + self.process_cov
         e = y - z_pred[:n]
         s = p_pred[:n, :n] + self.measurement_cov
