@@ -101,7 +101,7 @@ def recorder_process(structure, args, bag_dir, log_dir, env):
               contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.DISTURBANCES,
               contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE, contract.FLOW_SETPOINTS]
     if structure is Structure.MPC:
-        needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS]
+        needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS, contract.MPC_ESTIMATE]
     else:
         needed += [contract.tank_topic(i) for i in range(1, args.tanks + 1)]
     return ManagedProcess('bag_record', cmd, env, log_dir / f'{structure}_bag_record.log'), needed

@@ -260,7 +260,7 @@ TOPICS: Tuple[Topic, ...] = (
     Topic(MPC_DIAGNOSTICS, FLOAT64_MULTI_ARRAY, STREAM, 'mpc', 'recorder, people',
           '[t_s, solve_time_s, success, iterations, cost, fallback_used, '
           'consecutive_failures]', 's, -', 'Per-sample MPC solver diagnostics.'),
-    Topic(MPC_ESTIMATE, FLOAT64_MULTI_ARRAY, STREAM, 'mpc', 'people, tools',
+    Topic(MPC_ESTIMATE, FLOAT64_MULTI_ARRAY, STREAM, 'mpc', 'recorder, people',
           '[t_s, h1_hat..hN_hat, d1_hat..dN_hat, h1_var..hN_var, d1_var..dN_var, e1..eN, '
           'q0_bound..qN_bound]', 'm, kg/min, m^2, (kg/min)^2',
           'The offset-free MPC\'s estimate at t_k (tank_mpc.estimator): estimated levels, '

@@ -15,6 +15,7 @@ RECORDED_TOPICS = (contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
                    contract.CMD_LEAK,
                    contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE,
                    contract.FLOW_SETPOINTS, contract.MPC_DIAGNOSTICS, contract.MPC_STATUS,
+                   contract.MPC_ESTIMATE,
                    contract.CMD_STRUCTURE, contract.CMD_FLOW_MAX, contract.CMD_TPM_SETPOINT,
                    contract.CMD_LEVEL_SETPOINT)
 
