@@ -1,4 +1,4 @@
-"""The MPC node's estimate over DDS: what the in-process offset-free MPC computes, sample by sample.
+"""The MPC node's estimate over DDS: what the in-process offset-free MPC computes, per sample.
 
 Truth: the in-process closed loop (tank_sim.closed_loop) with the same pure estimator and
 LineMpc, on an unmeasured leak (tank 2, 300 kg/min at 10 min) and an unmeasured q3 plug at

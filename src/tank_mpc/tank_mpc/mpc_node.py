@@ -5,9 +5,9 @@
 For each sample in which the supervisor's conditions name ``mpc``, it takes the levels, the
 applied flows and the conditions (flow maxima, TPM and level setpoints), estimates what it
 does not measure (``offset_free``, default true: tank_mpc.offset_free), solves, and
-publishes the setpoints of all flows q_0..q_N, the solver's diagnostics and the estimate. The failure
-policy is the pure one of ``LineMpc``: a failed or late solve applies the next move of the
-last good plan; after ``failures_until_failed`` in a row the node publishes
+publishes the setpoints of all flows q_0..q_N, the solver's diagnostics and the estimate.
+The failure policy is the pure one of ``LineMpc``: a failed or late solve applies the next
+move of the last good plan; after ``failures_until_failed`` in a row the node publishes
 ``failed: <reason>`` on the status topic and the supervisor switches to its fallback SRC
 structure (bumpless). While another structure is active the node only listens.
 """

@@ -214,6 +214,7 @@ def mpc_estimate_fields(n: int) -> List[str]:
             + [f'h{i}_var_m2' for i in tanks] + [f'd{i}_var_kg2_min2' for i in tanks]
             + [f'e{i}_m' for i in tanks] + [f'q{j}_bound_kg_min' for j in range(n + 1)])
 
+
 TOPICS: Tuple[Topic, ...] = (
     Topic(CLOCK_TOPIC, CLOCK, CLOCK_QOS, 'plant', 'all nodes (use_sim_time)',
           'clock = t_k', 's', 'Simulated time, one tick per sample.'),
