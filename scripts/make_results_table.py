@@ -113,9 +113,9 @@ def build(structures, scenarios, n_tanks, duration, command):
         'line\'s true capacity min(flow maxima, TPM setpoint), kg; **TV** = total variation '
         'of the flows summed over q0..qN, kg/min; **ovf** = overflow events.',
         '',
-        'MPC rows (only with `--with-mpc`) are the MPC of this branch: on unmeasured '
-        'plugs it has no estimator here (the offset-free MPC of issue 11 item 4 is built '
-        'separately); regenerate after it is merged.',
+        'MPC rows (only with `--with-mpc`) are the offset-free MPC (tank_mpc.offset_free: '
+        'a Kalman filter of levels and unmeasured outflows, and the capacity of unmeasured '
+        'plugs read from the valve feedback; on measured plugs it is the report\'s MPC).',
     ]
     results = {}
     for name in scenarios:

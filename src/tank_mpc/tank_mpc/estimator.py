@@ -82,7 +82,11 @@ Probing gently keeps a standing plug from disturbing the line (a probe moves u_s
 
 The MPC bounds each flow by the smaller of the conditions' maximum (what the operator knows)
 and this estimate. A measured plug is in the conditions, so the MPC never asks for more than
-the valve passes and the estimate never forms.
+the valve passes and the estimate never forms. The comparison assumes the valves applied the
+setpoints the MPC sent for the sample (lockstep, and real time when the answer is in time);
+a plant that held an older, lower setpoint (fail-last) looks like a plug until the next
+probe passes. A sample the MPC did not compute resets it (tank_mpc.protocol), so the
+estimator only ever predicts over one sample.
 """
 from __future__ import annotations
 
