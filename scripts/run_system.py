@@ -245,7 +245,7 @@ def recorder_process(line, bag_dir, storage, log_path, env):
               contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.DISTURBANCES,
               contract.CONDITIONS, contract.EVENTS, contract.STRUCTURE, contract.FLOW_SETPOINTS]
     if structure is Structure.MPC:
-        needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS]
+        needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS, contract.MPC_ESTIMATE]
     else:
         needed += [contract.tank_topic(i) for i in range(1, n_tanks + 1)]
     return ManagedProcess('bag_record', cmd, env, log_path), needed
