@@ -29,7 +29,7 @@ hosts:
         package: tank_supervisor
         executable: supervisor_node
         parameters: {structure: src_tracking, scenario: q3_plug, with_mpc: false,
-                     fallback_on_lost_heartbeat: false}
+                     fallback_on_lost_mpc: false}
   - name: stations_a
     address: 10.77.0.2
     nodes:

@@ -28,7 +28,7 @@ hosts:
         package: tank_supervisor
         executable: supervisor_node
         parameters: {structure: mpc, scenario: q3_plug, with_mpc: true,
-                     fallback_on_lost_heartbeat: true}
+                     fallback_on_lost_mpc: true}
   - name: stations
     address: 10.77.0.2
     nodes:

@@ -74,7 +74,7 @@ def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
         plant.update(noise_m=scenario.noise_m, seed=scenario.seed)
     supervisor = dict(common, structure=structure, scenario=str(scenario_path),
                       with_mpc=structure is Structure.MPC,
-                      fallback_on_lost_heartbeat=bool(args.realtime))
+                      fallback_on_lost_mpc=bool(args.realtime))
     if getattr(args, 'unmeasured', False):
         supervisor['unmeasured'] = True
     station = dict(common, structure=structure if structure.is_src else contract.DEFAULT_FALLBACK)

@@ -57,8 +57,10 @@ PARAMETERS = LINE_PARAMETERS + (
     Param('unmeasured', False, 'Every plug (scenario and /tank_line/cmd/flow_max) reaches the '
           'plant alone: the conditions keep the maxima the operator knows', read_only=True),
     Param('with_mpc', False, 'An MPC node is part of the line (its health is watched)'),
-    Param('fallback_on_lost_heartbeat', True, 'Fall back from an MPC whose heartbeat stops '
-          '(real time; lockstep waits for a respawned MPC, so its run stays deterministic)'),
+    Param('fallback_on_lost_mpc', True, 'Fall back from a lost MPC: heartbeat stopped or '
+          'samples unanswered (real time; in lockstep the plant waits for every answer and for '
+          'a respawned MPC, so the run stays deterministic; a reported failure always falls '
+          'back)'),
     STATE_FILE,
     Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
           (0.0, 9000.0)),
@@ -74,7 +76,7 @@ class SupervisorNode(Node):
         self.limits = codec.LineLimits.of(self.params)
         self.dt_s = p['dt_s']
         self.fallback = p['fallback_structure']
-        self.fallback_on_heartbeat = p['fallback_on_lost_heartbeat']
+        self.fallback_on_lost = p['fallback_on_lost_mpc']
         self.conditions = replace(Conditions.nominal(self.params, p['structure']),
                                   tpm_setpoint=p['tpm_setpoint_kg_min'])
         self.disturbances = Disturbances.nominal(self.params)
@@ -219,12 +221,16 @@ class SupervisorNode(Node):
             self.health.answered(owner, t_s)
 
     def check_mpc(self, now_s: float) -> None:
-        """Fall back from a lost MPC: samples unanswered, or (real time) its heartbeat gone."""
-        if MPC not in self.health.expected or not self.health.lost(now_s, [MPC]):
+        """Real time: fall back from a lost MPC (heartbeat gone, or samples unanswered).
+
+        Not in lockstep: the plant steps only once every flow is answered, so a sample this
+        node sees unanswered is an answer still in flight to it (DDS orders messages per
+        writer, not across writers: a repaired packet can arrive samples late under load).
+        """
+        if (not self.fallback_on_lost or MPC not in self.health.expected
+                or not self.health.lost(now_s, [MPC])):
             return
-        state = self.health.state(MPC, now_s)
-        if state.level == contract.ERROR or self.fallback_on_heartbeat:
-            self.fall_back(f'MPC lost ({state.message})')
+        self.fall_back(f'MPC lost ({self.health.state(MPC, now_s).message})')
 
     def check_health(self) -> None:
         """Publish the health on change; fall back from an MPC whose heartbeat stopped."""
