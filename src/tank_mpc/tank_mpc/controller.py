@@ -13,10 +13,15 @@ current bounds ``0..maximum``. Before any good solve it holds the previous flows
 Consecutive failures are counted in ``consecutive_failures``; once
 ``settings.failures_until_failed`` are reached in a row the result reports ``failed`` (the
 caller should switch to another control structure); a good solve resets the count.
+
+Retuning (:meth:`LineMpc.retune`): new cost weights, time budget or failure count take
+effect at the next solve. New weights rebuild the formulation (the weights are in its
+Hessian); it keeps the warm start, so the next solve starts from the shifted previous plan,
+and the last good plan and the failure count are kept as they are.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 import time
 from typing import Callable, List, Optional, Sequence
@@ -78,13 +83,35 @@ class LineMpc:
         self.clock = clock
         self.settings = settings if settings is not None else MpcSettings()
         self.settings.weights(params.n_tanks)   # validates the weight sizes
-        if formulation is not None:
-            self.formulation = formulation
-        elif self.settings.formulation == 'ipopt':
-            self.formulation = CollocationMpc(params, self.settings)
-        else:
-            self.formulation = StructuredQpMpc(params, self.settings)
+        self.formulation = formulation if formulation is not None else self._build(self.settings)
         self.reset()
+
+    def _build(self, settings: MpcSettings):
+        if settings.formulation == 'ipopt':
+            return CollocationMpc(self.params, settings)
+        return StructuredQpMpc(self.params, settings)
+
+    #: Settings :meth:`retune` may change while the controller runs.
+    RETUNABLE = ('level_weight', 'flow_weight', 'move_weight', 'time_budget_s',
+                 'failures_until_failed')
+    _WEIGHTS = ('level_weight', 'flow_weight', 'move_weight')
+
+    def retune(self, **changes) -> None:
+        """Change :data:`RETUNABLE` settings from the next solve on (module docstring).
+
+        :raises ValueError: for another setting or a value the settings refuse; nothing
+            changes then.
+        """
+        unknown = set(changes) - set(self.RETUNABLE)
+        if unknown:
+            raise ValueError(f'cannot retune {sorted(unknown)} (only {", ".join(self.RETUNABLE)})')
+        settings = replace(self.settings, **changes)   # validates (MpcSettings.__post_init__)
+        settings.weights(self.params.n_tanks)
+        if any(getattr(settings, w) != getattr(self.settings, w) for w in self._WEIGHTS):
+            formulation = self._build(settings)
+            formulation.warm_start = self.formulation.warm_start
+            self.formulation = formulation
+        self.settings = settings
 
     def reset(self) -> None:
         """Forget the warm start, the last good plan and the failure count."""

@@ -36,24 +36,31 @@ from tank_mpc.settings import MpcSettings
 
 DEFAULTS = MpcSettings()
 
+_BUILT = 'the solver is built with it when the node starts'
+_RETUNE = ' (changeable while running: from the next solve)'
+
 PARAMETERS = LINE_PARAMETERS + (
     Param('formulation', DEFAULTS.formulation, 'qp (structured QP) or ipopt (report: Radau '
-          'collocation NLP)', choices=('qp', 'ipopt')),
-    Param('solver', '', 'CasADi solver plugin (empty: the formulation\'s default)'),
-    Param('horizon_steps', DEFAULTS.horizon_steps, 'Prediction horizon in samples', (1, 10000)),
-    Param('level_weight', float(DEFAULTS.level_weight), 'Q: weight of (h - h_s)^2 [1/m^2]',
+          'collocation NLP)', choices=('qp', 'ipopt'), read_only=True, why_fixed=_BUILT),
+    Param('solver', '', 'CasADi solver plugin (empty: the formulation\'s default)',
+          read_only=True, why_fixed=_BUILT),
+    Param('horizon_steps', DEFAULTS.horizon_steps, 'Prediction horizon in samples', (1, 10000),
+          read_only=True, why_fixed=_BUILT),
+    Param('level_weight', float(DEFAULTS.level_weight), 'Q: weight of (h - h_s)^2 [1/m^2]'
+          + _RETUNE, (0.0, 1e12)),
+    Param('flow_weight', float(DEFAULTS.flow_weight), 'W: weight of (u - u_s)^2' + _RETUNE,
           (0.0, 1e12)),
-    Param('flow_weight', float(DEFAULTS.flow_weight), 'W: weight of (u - u_s)^2',
+    Param('move_weight', float(DEFAULTS.move_weight), 'R: weight of (u_k - u_k-1)^2' + _RETUNE,
           (0.0, 1e12)),
-    Param('move_weight', float(DEFAULTS.move_weight), 'R: weight of (u_k - u_k-1)^2',
-          (0.0, 1e12)),
-    Param('max_iterations', 0, 'Solver iteration limit (0: the solver\'s default)', (0, 100000)),
-    Param('time_budget_s', DEFAULTS.time_budget_s, 'Wall time a solve may take [s]',
+    Param('max_iterations', 0, 'Solver iteration limit (0: the solver\'s default)', (0, 100000),
+          read_only=True, why_fixed=_BUILT),
+    Param('time_budget_s', DEFAULTS.time_budget_s, 'Wall time a solve may take [s]' + _RETUNE,
           (1e-4, 3600.0)),
     Param('failures_until_failed', DEFAULTS.failures_until_failed,
-          'Failed solves in a row before the MPC reports itself failed', (1, 100000)),
+          'Failed solves in a row before the MPC reports itself failed' + _RETUNE, (1, 100000)),
     Param('conditions_timeout_s', 0.0, 'Real time: wall seconds to wait for a sample\'s '
-          'conditions before using those in force (0: wait, as lockstep must)', (0.0, 3600.0)),
+          'conditions before using those in force (0: wait, as lockstep must)', (0.0, 3600.0),
+          read_only=True, why_fixed='the deadline timer is set up with it'),
     STATE_FILE,
 )
 
@@ -68,7 +75,9 @@ class MpcNode(Node):
 
     def __init__(self):
         super().__init__('mpc')
-        p = declare_parameters(self, PARAMETERS)
+        p = declare_parameters(self, PARAMETERS, {
+            name: (lambda value, name=name: self.retune(name, value))
+            for name in LineMpc.RETUNABLE})
         # The model is the line as the controllers model it: the plant's line parameters,
         # with the model areas (model_areas_m2: model error) as its areas.
         self.params = LineParams.from_parameters(p).model_line()
@@ -117,6 +126,11 @@ class MpcNode(Node):
         self.get_logger().info(
             f"mpc: {settings.formulation} ({settings.solver or 'default solver'}), horizon "
             f'{settings.horizon_steps} x {p["dt_s"]:g} s, RSS {self.rss_start_mb:.0f} MB')
+
+    def retune(self, name: str, value) -> None:
+        """A changeable parameter changed: the next solve uses it (LineMpc.retune)."""
+        self.mpc.retune(**{name: value})
+        self.get_logger().info(f'mpc: {name} = {value:g} from the next solve')
 
     def publish_status(self, text: str) -> None:
         if text != self.status:

@@ -9,6 +9,12 @@ The line itself is described once, by :data:`LINE_PARAMETERS`: every node's tabl
 with it, and every node builds its model from those values
 (``tank_plant.model.LineParams.from_parameters``), so a plant, its stations and its MPC
 started with the same arguments model the same line.
+
+Changes while a node runs (``ros2 param set``): a row is either ``read_only`` (fixed once the
+node runs; a set is refused with :func:`fixed_reason`) or changeable, and then the node gives
+:func:`tank_msgs_py.ros_params.declare_parameters` an applier for it that takes the new value
+into use at the next sample (e.g. a station's ``tau_c_min`` retunes it bumplessly). Every
+row is one or the other: a value accepted but never used would be a silent lie.
 """
 from __future__ import annotations
 
@@ -31,7 +37,10 @@ class Param:
     range: Optional[Tuple[float, float]] = None
     #: Allowed values for strings.
     choices: Optional[Tuple[str, ...]] = None
+    #: Fixed while the node runs: a change is refused with :func:`fixed_reason`.
     read_only: bool = False
+    #: Why a read-only row cannot change while the node runs (empty: the generic reason).
+    why_fixed: str = ''
     #: For array parameters whose default is empty: the element type (DOUBLE_ARRAY).
     array_type: Optional[str] = None
 
@@ -52,6 +61,12 @@ def check_value(p: Param, value: Any) -> Optional[str]:
     return None
 
 
+def fixed_reason(p: Param) -> str:
+    """The reason a set of read-only ``p`` is refused with, while the node runs."""
+    why = p.why_fixed or 'it is used only when the node starts'
+    return f'{p.name} is read-only while the node runs ({why}); restart the node to change it'
+
+
 def find(table: Sequence[Param], name: str) -> Param:
     """The row called ``name`` of ``table`` (KeyError if there is none)."""
     for p in table:
@@ -65,21 +80,26 @@ MAX_TANKS = 50
 #: The report's flow bounds (DESIGN.md): every flow q_0..q_N in 0..9000 kg/min.
 Q_MAX_DEFAULT_KG_MIN = 9000.0
 
+_LINE_FIXED = ('the line is the physical process, modelled alike by every node; a running '
+               'line cannot change its tanks')
+
 #: The line: the same values on every node (the start script passes them to all).
 LINE_PARAMETERS: Tuple[Param, ...] = (
     Param('n_tanks', 3, 'Number of tanks N in series (the same on every node)',
-          (1, MAX_TANKS), read_only=True),
+          (1, MAX_TANKS), read_only=True, why_fixed=_LINE_FIXED),
     Param('dt_s', 10.0, 'Sample time [s] of simulated time (the same on every node)',
-          (0.01, 3600.0), read_only=True),
+          (0.01, 3600.0), read_only=True,
+          why_fixed='every node counts samples of it; the line would fall out of step'),
     Param('areas_m2', [], 'Bottom area of each tank [m^2] (empty: pi*4^2 each)', (1e-3, 1e6),
-          array_type=DOUBLE_ARRAY, read_only=True),
+          array_type=DOUBLE_ARRAY, read_only=True, why_fixed=_LINE_FIXED),
     Param('heights_m', [], 'Height of each tank [m] (empty: 8 m each)', (1e-3, 1e3),
-          array_type=DOUBLE_ARRAY, read_only=True),
+          array_type=DOUBLE_ARRAY, read_only=True, why_fixed=_LINE_FIXED),
     Param('q_max_kg_min', Q_MAX_DEFAULT_KG_MIN, 'Upper bound of every flow q_0..q_N [kg/min]',
-          (1.0, 1e7), read_only=True),
+          (1.0, 1e7), read_only=True, why_fixed=_LINE_FIXED),
     Param('model_areas_m2', [], 'Area of each tank [m^2] the controllers tune and model with '
           '(model error; one value: every tank; empty: the plant\'s areas_m2)', (1e-3, 1e6),
-          array_type=DOUBLE_ARRAY, read_only=True),
+          array_type=DOUBLE_ARRAY, read_only=True,
+          why_fixed='the controllers are tuned and their models built with it at start'),
 )
 
 LINE_PARAMETER_NAMES = tuple(p.name for p in LINE_PARAMETERS)
@@ -87,4 +107,5 @@ LINE_PARAMETER_NAMES = tuple(p.name for p in LINE_PARAMETERS)
 #: A node's checkpoint (tank_msgs_py.checkpoint): saved after every sample, continued from
 #: at start. The start script gives each node its own file, new for each run.
 STATE_FILE = Param('state_file', '', 'Save the state here after every sample and continue from '
-                   'it when started again (empty: none)', read_only=True)
+                   'it when started again (empty: none)', read_only=True,
+                   why_fixed='the checkpoint is read when the node starts')

@@ -4,10 +4,18 @@ Ranges become ``FloatingPointRange`` / ``IntegerRange`` (checked by ROS), choice
 elements are checked in the on-set callback (``SetParametersResult(successful, reason)``),
 and a refused start-up value raises :class:`ParameterError`, which ends the node with
 status 2 and the reason (tank_msgs_py.ros_main).
+
+While the node runs, the same callback refuses a change of a read-only row with its reason
+(``param_table.fixed_reason``; ``ros2 param set`` prints "Setting parameter failed: <reason>")
+and hands an accepted change of a changeable row to the node's applier for it, which takes
+it into use at the next sample or refuses it by raising ``ValueError``. The ROS descriptor
+is therefore not marked read-only (rclpy would refuse with no reason before the callback
+runs): its ``additional_constraints`` say "read-only while the node runs", and a parameter
+file (``--params-file``) still sets every row at start.
 """
 from __future__ import annotations
 
-from typing import Any, Dict, Sequence
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
@@ -15,7 +23,10 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from tank_msgs_py.param_table import check_value, DOUBLE_ARRAY, Param
+from tank_msgs_py.param_table import check_value, DOUBLE_ARRAY, fixed_reason, Param
+
+#: What a node does with an accepted change of a changeable row (raise ValueError to refuse).
+Applier = Callable[[Any], None]
 
 
 class ParameterError(RuntimeError):
@@ -31,7 +42,8 @@ def descriptor(p: Param) -> ParameterDescriptor:
     text = p.description
     if p.choices:
         text += f" (one of: {', '.join(p.choices)})"
-    d = ParameterDescriptor(name=p.name, description=text, read_only=p.read_only)
+    d = ParameterDescriptor(name=p.name, description=text)
+    constraints = []
     if p.range is not None and not isinstance(p.default, bool):
         if isinstance(p.default, int):
             d.integer_range = [IntegerRange(from_value=int(p.range[0]), to_value=int(p.range[1]),
@@ -40,23 +52,54 @@ def descriptor(p: Param) -> ParameterDescriptor:
             d.floating_point_range = [FloatingPointRange(from_value=float(p.range[0]),
                                                          to_value=float(p.range[1]), step=0.0)]
         else:
-            d.additional_constraints = f'each element in [{p.range[0]}, {p.range[1]}]'
+            constraints.append(f'each element in [{p.range[0]}, {p.range[1]}]')
+    if p.read_only:
+        constraints.append('read-only while the node runs')
+    d.additional_constraints = '; '.join(constraints)
     if p.array_type is not None:
         d.type = _ARRAY_TYPES[p.array_type][0]
         d.dynamic_typing = False
     return d
 
 
-def declare_parameters(node: Node, table: Sequence[Param]) -> Dict[str, Any]:
-    """Declare the table's parameters with descriptors, validate overrides, return values."""
+def _value(param: Parameter) -> Any:
+    value = param.value
+    return list(value) if isinstance(value, (list, tuple)) or hasattr(value, 'tolist') \
+        else value
+
+
+def declare_parameters(node: Node, table: Sequence[Param],
+                       appliers: Optional[Mapping[str, Applier]] = None) -> Dict[str, Any]:
+    """Declare the table's parameters with descriptors, validate overrides, return values.
+
+    ``appliers`` maps each changeable (not read-only) row to the function that applies a new
+    value while the node runs.
+
+    :raises ValueError: when a changeable row has no applier or an applier no row.
+    """
     by_name = {p.name: p for p in table}
+    appliers = dict(appliers or {})
+    changeable = {p.name for p in table if not p.read_only}
+    if changeable != set(appliers):
+        raise ValueError(f'{node.get_name()}: changeable parameters without an applier: '
+                         f'{sorted(changeable - set(appliers))}, appliers without a changeable '
+                         f'row: {sorted(set(appliers) - changeable)}')
+    running = False   # set once every row is declared: from then on a set is a runtime change
 
     def on_set(params):
-        for param in params:
-            spec = by_name.get(param.name)
-            reason = check_value(spec, param.value) if spec is not None else None
+        ours = [(by_name[param.name], param) for param in params if param.name in by_name]
+        for spec, param in ours:
+            reason = check_value(spec, _value(param))
+            if not reason and running and spec.read_only:
+                reason = fixed_reason(spec)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
+        if running:
+            for spec, param in ours:
+                try:
+                    appliers[spec.name](_value(param))
+                except ValueError as exc:
+                    return SetParametersResult(successful=False, reason=f'{spec.name}: {exc}')
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
@@ -81,4 +124,5 @@ def declare_parameters(node: Node, table: Sequence[Param]) -> Dict[str, Any]:
         if reason:
             raise ParameterError(f'parameter refused: {reason}')
         values[p.name] = value
+    running = True
     return values

@@ -41,24 +41,29 @@ from tank_plant.model import LevelNoise, LineParams, TankLine
 from tank_plant.step_gate import LOCKSTEP, MODES, REALTIME, Step, StepGate, Timeout
 
 EXIT_LOCKSTEP_TIMEOUT = 3
+_STARTED = 'it only says how the plant starts'
 
 PARAMETERS = LINE_PARAMETERS + (
     Param('initial_levels_m', [], 'Initial levels [m] (empty: nominal 4 m)', (0.0, 1e3),
-          array_type=DOUBLE_ARRAY),
+          array_type=DOUBLE_ARRAY, read_only=True, why_fixed=_STARTED),
     Param('initial_flows_kg_min', [], 'Flows before the first sample [kg/min] (empty: 4500)',
-          (0.0, 1e7), array_type=DOUBLE_ARRAY),
+          (0.0, 1e7), array_type=DOUBLE_ARRAY, read_only=True, why_fixed=_STARTED),
     Param('mode', LOCKSTEP, 'Advance on answers (lockstep) or on the wall clock (realtime)',
-          choices=MODES),
-    Param('speed', 1.0, 'Real-time mode: simulated seconds per wall second', (0.01, 10000.0)),
+          choices=MODES, read_only=True,
+          why_fixed='the nodes of the line wait (lockstep) or time out (realtime) by it'),
+    Param('speed', 1.0, 'Real-time mode: simulated seconds per wall second (changeable while '
+          'running: the next sample comes at the new pace)', (0.01, 10000.0)),
     Param('duration_min', 0.0, 'Stop advancing after this many simulated minutes (0: never)',
-          (0.0, 1e7)),
+          (0.0, 1e7), read_only=True, why_fixed='the run is planned with it'),
     Param('lockstep_timeout_s', 10.0, 'Lockstep: wall seconds to wait for a sample\'s answers',
-          (0.1, 3600.0)),
-    Param('autostart', True, 'Start at once; if false, wait for /tank_line/cmd/start'),
+          (0.1, 3600.0), read_only=True, why_fixed='the lockstep watch is set up with it'),
+    Param('autostart', True, 'Start at once; if false, wait for /tank_line/cmd/start',
+          read_only=True, why_fixed=_STARTED),
     Param('command_timeout_samples', 3, 'Samples a flow may go without a fresh setpoint '
-          'before its fail action', (1, 100000)),
+          'before its fail action (changeable while running)', (1, 100000)),
     Param('fail_flows_kg_min', [], 'Fail action per flow after the command timeout [kg/min] '
-          '(empty: hold the last setpoint)', (0.0, 1e7), array_type=DOUBLE_ARRAY),
+          '(empty: hold the last setpoint)', (0.0, 1e7), array_type=DOUBLE_ARRAY,
+          read_only=True, why_fixed='the valves\' fail actions are configured at start'),
     Param('noise_m', 0.0, 'Level measurement noise sigma [m] (0: the sensors read the true '
           'levels)', (0.0, 10.0), read_only=True),
     Param('seed', 0, 'Seed of the level measurement noise', (0, 2 ** 31 - 1), read_only=True),
@@ -74,7 +79,8 @@ class PlantNode(Node):
 
     def __init__(self):
         super().__init__('plant')
-        p = declare_parameters(self, PARAMETERS)
+        p = declare_parameters(self, PARAMETERS, {
+            'speed': self.set_speed, 'command_timeout_samples': self.set_command_timeout})
         self.params = LineParams.from_parameters(p)
         n = self.params.n_tanks
         self.plant = TankLine(self.params, p['initial_levels_m'] or None)
@@ -136,6 +142,7 @@ class PlantNode(Node):
         # which only moves when we step.
         self.wall_clock = RosClock(clock_type=ClockType.STEADY_TIME)
         self.period_s = self.dt_s / p['speed']
+        self.realtime_timer = None
         if self.mode == LOCKSTEP:
             self.create_timer(min(0.05, p['lockstep_timeout_s'] / 4), self.try_step,
                               clock=self.wall_clock)
@@ -170,8 +177,23 @@ class PlantNode(Node):
             self.started = True
             if self.mode == REALTIME:
                 # Created at the start, so the first step comes one period after sample 0.
-                self.create_timer(self.period_s, self.on_realtime_tick, clock=self.wall_clock)
+                self.realtime_timer = self.create_timer(self.period_s, self.on_realtime_tick,
+                                                        clock=self.wall_clock)
             self.publish_sample()
+
+    def set_speed(self, speed: float) -> None:
+        """Parameter ``speed`` changed: the next sample comes one new period after the last."""
+        if self.mode != REALTIME:
+            raise ValueError('the plant runs in lockstep, as fast as the answers come; speed '
+                             'paces real time only')
+        self.period_s = self.dt_s / speed
+        if self.realtime_timer is not None:
+            self.realtime_timer.timer_period_ns = int(round(self.period_s * 1e9))
+        self.get_logger().info(f'plant: speed x{speed:g} (a sample every {self.period_s:g} s)')
+
+    def set_command_timeout(self, samples: int) -> None:
+        """Parameter ``command_timeout_samples`` changed: counted from the next sample on."""
+        self.gate.command_timeout_samples = int(samples)
 
     def publish_sample(self) -> None:
         t_s = self.t_s

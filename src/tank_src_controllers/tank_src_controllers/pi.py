@@ -16,6 +16,10 @@ discretised with backward Euler over the sample ``dt``: ``I_k = I_{k-1} + K_c dt
   (``I = u_applied - K_c e_{k-1}``). The next update then moves from the applied value by the
   velocity-form increment ``K_c (e_k - e_{k-1}) + K_c dt/tau_I e_k``; nothing winds up.
 * **Bumpless start** (:meth:`PIController.reset`): seed the output from the applied value.
+* **Bumpless retune** (:meth:`PIController.retune`): new ``K_c, tau_I`` with the integrator
+  re-seeded so that the last output stays, ``I = u_{k-1} - K_c^{new} e_{k-1}``; the next
+  update is then ``u_k = u_{k-1} + K_c^{new} (e_k - e_{k-1}) + K_c^{new} dt/tau_I^{new} e_k``:
+  no jump at the switch, only the new tuning's increments.
 """
 from __future__ import annotations
 
@@ -108,6 +112,14 @@ class PIController:
         """External reset: make the last output equal to the value actually applied."""
         self.integral = applied_output - self.kc * self.last_error
         self.last_output = applied_output
+
+    def retune(self, kc: float, tau_i_min: float) -> None:
+        """New tuning, bumplessly: the integrator is re-seeded to keep the last output."""
+        if not (math.isfinite(kc) and math.isfinite(tau_i_min) and tau_i_min > 0):
+            raise ValueError(f'need finite kc and tau_i_min > 0, got {kc}, {tau_i_min}')
+        self.kc = float(kc)
+        self.tau_i_min = float(tau_i_min)
+        self.track(self.last_output)
 
     def reset(self, output: float, measurement: Optional[float] = None) -> None:
         """Bumpless start from ``output`` (the applied value) at ``measurement``."""

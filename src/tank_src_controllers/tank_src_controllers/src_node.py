@@ -39,13 +39,17 @@ from tank_src_controllers.structures import TAU_C_MIN, TankStation
 
 PARAMETERS = LINE_PARAMETERS + (
     Param('tank', 1, 'Which tank this station controls (1..n_tanks)', (1, MAX_TANKS),
-          read_only=True),
+          read_only=True, why_fixed='a station is the station of one tank'),
     Param('structure', contract.Structure.SRC_BIAS,
           'Law to start with (the supervisor\'s conditions rule)',
-          choices=contract.SRC_STRUCTURES),
-    Param('tau_c_min', TAU_C_MIN, 'SIMC closed-loop time constant [min]', (0.01, 1000.0)),
+          choices=contract.SRC_STRUCTURES, read_only=True,
+          why_fixed='the supervisor\'s conditions choose the law; switch with '
+                    '/tank_line/cmd/structure'),
+    Param('tau_c_min', TAU_C_MIN, 'SIMC closed-loop time constant [min] (changeable while '
+          'running: retunes K_c and tau_I bumplessly at the next sample)', (0.01, 1000.0)),
     Param('neighbour_timeout_s', 0.0, 'Real time: wall seconds to wait for a neighbour\'s '
-          'demand before its substitute (0: wait, as lockstep must)', (0.0, 3600.0)),
+          'demand before its substitute (0: wait, as lockstep must)', (0.0, 3600.0),
+          read_only=True, why_fixed='the deadline timer is set up with it'),
     STATE_FILE,
 )
 
@@ -54,7 +58,7 @@ class SrcNode(Node):
 
     def __init__(self, node_name: str = 'src_station'):
         super().__init__(node_name)
-        p = declare_parameters(self, PARAMETERS)
+        p = declare_parameters(self, PARAMETERS, {'tau_c_min': self.retune})
         self.params = LineParams.from_parameters(p)
         n, i = self.params.n_tanks, p['tank']
         if not 1 <= i <= n:
@@ -98,6 +102,14 @@ class SrcNode(Node):
             self.publish(resent)
         self.get_logger().info(f'station of tank {i}/{n}: {p["structure"]}, Kc '
                                f'{station.kc:.5g} (kg/min)/m, tau_I {station.tau_i_min:g} min')
+
+    def retune(self, tau_c_min: float) -> None:
+        """Parameter ``tau_c_min`` changed: SIMC retune, bumpless at the next sample."""
+        station = self.protocol.station
+        station.retune(tau_c_min)
+        self.get_logger().info(f'station {self.tank}: tau_c {tau_c_min:g} min, Kc '
+                               f'{station.kc:.5g} (kg/min)/m, tau_I {station.tau_i_min:g} min '
+                               'from the next sample')
 
     def _subscribe(self, topic, unpack, store):
         subscribe_validated(self, Float64MultiArray, topic, unpack, store, self.answer)

@@ -70,6 +70,13 @@ applied flows when they become active (bumpless switching; tracking is memoryles
 seeding at the switch equals tracking all along). Seeding lasts two samples because the
 bias of ``src_bias`` is the upstream's outlet demand of the previous sample: on the first
 sample after a switch it still comes from the old law.
+
+A retune (:meth:`TankStation.retune`, a new SIMC ``tau_c``) changes ``K_c`` and ``tau_I`` of
+every law and seeds the active one from the applied flows at its next step, as a switch does:
+the first move under the new tuning is its integral increment ``K_c dt/tau_I e`` from the
+applied flows, with no proportional kick (with zero error the flows do not move at all). The
+split-range block does not change: its slopes ``alpha = (1, -1)`` and split values follow
+from the MV ranges and the ratio of the two gains, which stays -1 (eqs. 1-4).
 """
 from __future__ import annotations
 
@@ -304,12 +311,11 @@ class TankStation:
         structure = Structure.parse(structure, src_only=True)
         self.tank = tank
         self.q_max = params.q_max_kg_min
-        area = params.areas_m2[tank - 1] if area_for_tuning_m2 is None else area_for_tuning_m2
-        self.kc, self.tau_i_min = level_pi_tuning(area, params.rho_kg_m3, tau_c_min, THETA_MIN)
-        q_bounds = (params.q_min_kg_min, params.q_max_kg_min)
-        # Outlet first, inlet second (step 5: maximise throughput); the inlet's own controller
-        # has the same gain with the opposite sign (appendix B, eqs. 46-48).
-        self.design = design_split_range(V_RANGE, [q_bounds, q_bounds], [self.kc, -self.kc])
+        self._tuning_area_m2 = (params.areas_m2[tank - 1] if area_for_tuning_m2 is None
+                                else area_for_tuning_m2)
+        self._rho = params.rho_kg_m3
+        self._q_bounds = q_bounds = (params.q_min_kg_min, params.q_max_kg_min)
+        self._tune(tau_c_min)
         setpoint = params.h_nominal_m if level_setpoint_m is None else level_setpoint_m
         block = SplitRangeBlock(self.design)
         v_limits = (self.design.v_min, self.design.v_max)
@@ -321,6 +327,30 @@ class TankStation:
             self.laws[name] = _SplitRangeLaw(name, pi, block)
         self.active = structure
         self._seed_samples = SEED_SAMPLES
+
+    def _tune(self, tau_c_min: float) -> None:
+        """SIMC tuning (appendix B) and the split-range design for ``tau_c_min``."""
+        self.tau_c_min = float(tau_c_min)
+        self.kc, self.tau_i_min = level_pi_tuning(self._tuning_area_m2, self._rho, tau_c_min,
+                                                  THETA_MIN)
+        # Outlet first, inlet second (step 5: maximise throughput); the inlet's own controller
+        # has the same gain with the opposite sign (appendix B, eqs. 46-48).
+        self.design = design_split_range(V_RANGE, [self._q_bounds] * 2, [self.kc, -self.kc])
+
+    def retune(self, tau_c_min: float) -> None:
+        """New SIMC ``tau_c`` [min]: new K_c and tau_I, bumpless from the applied flows.
+
+        Every law gets the new tuning (integrators re-seeded to keep their outputs); the
+        active law is seeded from the applied flows at its next step (module docstring).
+        """
+        if not (math.isfinite(tau_c_min) and tau_c_min > 0):
+            raise ValueError(f'tau_c_min must be finite and positive, got {tau_c_min}')
+        self._tune(tau_c_min)
+        for law in self.laws.values():
+            law.pi.retune(self.kc if law.name == PI_OUTLET else self.design.kc, self.tau_i_min)
+            if isinstance(law, _SplitRangeLaw):
+                law.block = SplitRangeBlock(self.design)
+        self.reseed()
 
     @property
     def law(self) -> _Law:

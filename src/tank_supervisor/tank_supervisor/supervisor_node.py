@@ -50,18 +50,23 @@ from tank_supervisor.health import LineHealth, MPC, PLANT, setpoint_owner, stati
 
 PARAMETERS = LINE_PARAMETERS + (
     Param('structure', Structure.SRC_BIAS, 'Control structure at start',
-          choices=contract.STRUCTURES),
-    Param('fallback_structure', contract.DEFAULT_FALLBACK, 'Structure to use when the MPC fails',
-          choices=contract.SRC_STRUCTURES),
-    Param('scenario', '', 'Scenario name or YAML path to play (empty: none)'),
+          choices=contract.STRUCTURES, read_only=True,
+          why_fixed='it is the structure at start; switch with /tank_line/cmd/structure'),
+    Param('fallback_structure', contract.DEFAULT_FALLBACK, 'Structure to use when the MPC fails '
+          '(changeable while running)', choices=contract.SRC_STRUCTURES),
+    Param('scenario', '', 'Scenario name or YAML path to play (empty: none)', read_only=True,
+          why_fixed='the scenario is loaded and played from the start'),
     Param('unmeasured', False, 'Every plug (scenario and /tank_line/cmd/flow_max) reaches the '
           'plant alone: the conditions keep the maxima the operator knows', read_only=True),
-    Param('with_mpc', False, 'An MPC node is part of the line (its health is watched)'),
+    Param('with_mpc', False, 'An MPC node is part of the line (its health is watched)',
+          read_only=True, why_fixed='the nodes whose health is watched are set at start'),
     Param('fallback_on_lost_heartbeat', True, 'Fall back from an MPC whose heartbeat stops '
-          '(real time; lockstep waits for a respawned MPC, so its run stays deterministic)'),
+          '(real time; lockstep waits for a respawned MPC, so its run stays deterministic; '
+          'changeable while running)'),
     STATE_FILE,
     Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
-          (0.0, 9000.0)),
+          (0.0, 9000.0), read_only=True,
+          why_fixed='it is the setpoint at start; change it with /tank_line/cmd/tpm_setpoint'),
 )
 
 
@@ -69,7 +74,9 @@ class SupervisorNode(Node):
 
     def __init__(self):
         super().__init__('supervisor')
-        p = declare_parameters(self, PARAMETERS)
+        p = declare_parameters(self, PARAMETERS, {
+            'fallback_structure': lambda v: setattr(self, 'fallback', v),
+            'fallback_on_lost_heartbeat': lambda v: setattr(self, 'fallback_on_heartbeat', v)})
         self.params = LineParams.from_parameters(p)
         self.limits = codec.LineLimits.of(self.params)
         self.dt_s = p['dt_s']
