@@ -16,6 +16,8 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
         # Scenarios are data: one YAML file each, found by name (tank_plant.scenario).
         ('share/' + PACKAGE + '/scenarios', sorted(glob('scenarios/*.yaml'))),
+        # Parameter files of the whole line, one per structure (--params-file, README).
+        ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml'))),
         # pip ignores setup.cfg's install_scripts, so the `ros2 run` executables
         # (lib/<pkg>/<exe>) are shipped as data files; colcon puts the console
         # scripts at the same place, and both start the same main().

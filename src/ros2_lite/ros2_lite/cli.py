@@ -1,4 +1,4 @@
-"""The ``ros2`` command: ros2cli's syntax for ``run``, ``topic``, ``node`` and ``bag``.
+"""The ``ros2`` command: ros2cli's syntax for run, topic, node, param, interface and bag.
 
 Only the module of the command given is imported, so that ``ros2 run`` does not load rclpy or
 rosbags before it execs the node. Errors are printed as one line on stderr with exit code 1,
@@ -11,7 +11,9 @@ import sys
 
 COMMANDS = {
     'bag': ('ros2_lite.verb.bag', 'Various rosbag related sub-commands'),
+    'interface': ('ros2_lite.verb.interface', 'Show information about ROS interfaces'),
     'node': ('ros2_lite.verb.node', 'Various node related sub-commands'),
+    'param': ('ros2_lite.verb.param', 'Various param related sub-commands'),
     'run': ('ros2_lite.verb.run', 'Run a package specific executable'),
     'topic': ('ros2_lite.verb.topic', 'Various topic related sub-commands'),
 }
@@ -21,7 +23,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """Return the ``ros2`` parser, with the arguments of ``command`` (if any) filled in."""
     parser = argparse.ArgumentParser(
         prog='ros2', description='ros2 is an extensible command-line tool for ROS 2 '
-                                 '(ros2_lite: run, topic, node and bag on top of rclpy).')
+                                 '(ros2_lite: run, topic, node, param, interface and bag on top of rclpy).')
     parser.set_defaults(main=None, help_parser=parser)
     commands = parser.add_subparsers(
         title='Commands', metavar='Call `ros2 <command> -h` for more detailed usage.')

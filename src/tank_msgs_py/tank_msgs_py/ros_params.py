@@ -86,8 +86,20 @@ def declare_parameters(node: Node, table: Sequence[Param],
                          f'row: {sorted(set(appliers) - changeable)}')
     running = False   # set once every row is declared: from then on a set is a runtime change
 
+    def unchanged(spec, param):
+        try:
+            current = node.get_parameter(spec.name).value
+        except ParameterUninitializedException:
+            return False
+        current = list(current) if isinstance(current, (list, tuple)) else current
+        return type(current) is type(_value(param)) and current == _value(param)
+
     def on_set(params):
         ours = [(by_name[param.name], param) for param in params if param.name in by_name]
+        if running:
+            # Setting a value it already has is no change (e.g. `ros2 param load` of a dump):
+            # accepted, and nothing is re-applied.
+            ours = [(spec, param) for spec, param in ours if not unchanged(spec, param)]
         for spec, param in ours:
             reason = check_value(spec, _value(param))
             if not reason and running and spec.read_only:

@@ -82,3 +82,56 @@ def fully_qualified_node_names(names_and_namespaces, include_hidden: bool = Fals
     return sorted(
         namespace.rstrip('/') + '/' + name for name, namespace in names_and_namespaces
         if include_hidden or not name.startswith('_'))
+
+
+#: rmw's node name for an endpoint whose participant's node info has not arrived yet.
+UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
+#: A graph that has not changed for this long is taken as settled [s] (see settled_graph).
+SETTLE_S = 1.0
+
+
+def graph_snapshot(node) -> tuple:
+    """What the graph verbs report, as comparable data: nodes, topics, every endpoint.
+
+    Endpoints are ``(kind, topic, node namespace, node name)`` for every publisher ('P') and
+    subscription ('S') of every topic, so a count or a node name that changes shows.
+    """
+    topics = sorted((name, tuple(types)) for name, types in node.get_topic_names_and_types())
+    endpoints = []
+    for name, _ in topics:
+        for kind, infos in (('P', node.get_publishers_info_by_topic(name)),
+                            ('S', node.get_subscriptions_info_by_topic(name))):
+            endpoints.extend((kind, name, info.node_namespace, info.node_name)
+                             for info in infos)
+    return (tuple(sorted(node.get_node_names_and_namespaces())), tuple(topics),
+            tuple(sorted(endpoints)))
+
+
+def has_unknown_endpoints(snapshot) -> bool:
+    """Some endpoint's node is not known yet (its participant's node info is still due)."""
+    return any(endpoint[3] == UNKNOWN_NODE_NAME for endpoint in snapshot[2])
+
+
+def settled_graph(node, timeout_s: float, settle_s: float = SETTLE_S, poll_s: float = 0.05,
+                  clock=time.monotonic):
+    """Spin ``node`` until the graph has settled; return its :func:`graph_snapshot`.
+
+    Settled: unchanged for ``settle_s`` with every endpoint's node known. DDS discovery
+    announces a participant, then its endpoints, then (on ``ros_discovery_info``) which node
+    owns each, so a fresh process first sees nodes without endpoints, then endpoints without
+    node names (``_NODE_NAME_UNKNOWN_``); counting before that is what made ``topic info``
+    report 0 publishers. Returns the last snapshot at ``timeout_s`` if the graph never settles
+    (a graph that keeps changing, e.g. nodes starting).
+    """
+    start = clock()
+    last, since = None, start
+    while True:
+        spin_for(node, poll_s)
+        snapshot = graph_snapshot(node)
+        now = clock()
+        if snapshot != last:
+            last, since = snapshot, now
+        elif now - since >= settle_s and not has_unknown_endpoints(snapshot):
+            return snapshot
+        if now - start >= timeout_s:
+            return snapshot

@@ -131,3 +131,44 @@ def message_definition(type_name: str) -> tuple[str, str]:
 
 def _with_newline(text: str) -> str:
     return text if text.endswith('\n') else text + '\n'
+
+
+def interface_lines(type_name: str, comments: bool = True, nested_comments: bool = False,
+                    _indent: int = 0) -> list[str]:
+    """The lines ``ros2 interface show`` prints for message ``pkg/msg/Name``.
+
+    The installed ``.msg`` text, line by line; after each field of a message type, that
+    type's lines indented by one tab more. ``comments`` keeps comment lines, blank lines and
+    trailing comments of this type (ros2cli: not ``--no-comments``), ``nested_comments`` those
+    of the nested types (``--all-comments``). Lines are parsed with rosidl_adapter, as rosidl
+    reads them, so a '#' inside a string constant is not taken for a comment.
+
+    :raises LookupError: when the type has no installed ``.msg``.
+    """
+    from rosidl_adapter.parser import parse_message_string
+    package, name = split_type_name(type_name)
+    text = None
+    try:
+        text = _read(_interface_file(type_name, '.msg'))
+    except LookupError:
+        pass
+    if text is None:
+        raise LookupError(f"Unknown interface '{full_type_name(type_name)}'")
+    lines = []
+    for raw in text.splitlines():
+        line = raw.rstrip()
+        spec = parse_message_string(package, name, line)
+        member = (spec.fields or spec.constants or [None])[0]
+        if not comments:
+            if not line or (member is None and spec.annotations.get('comment')):
+                continue
+            trailing = member.annotations.get('comment') if member is not None else None
+            if trailing:
+                line = line[:line.find(trailing[0]) - 1].strip().rstrip('#').rstrip()
+        lines.append('\t' * _indent + line if line else '')
+        if spec.fields and '/' in str(spec.fields[0].type):
+            nested = str(spec.fields[0].type).split('[')[0]
+            nested_package, nested_name = nested.split('/')
+            lines.extend(interface_lines(f'{nested_package}/msg/{nested_name}', nested_comments,
+                                         nested_comments, _indent + 1))
+    return lines

@@ -13,11 +13,11 @@ import signal
 import threading
 import time
 
-# How long a verb that lists the graph spins to discover it (ros2cli's --spin-time). ros2cli
-# spins 0.5 s, but it normally asks its daemon, which already knows the graph; here every command
-# discovers the graph itself, and Fast DDS sometimes only answers a newcomer at its next periodic
-# announcement, up to ~3 s later (measured here: either ~50 ms or 1.5-2.7 s).
-DEFAULT_SPIN_TIME = 3.0
+# The longest a verb that reports the graph spins to discover it (ros2cli's --spin-time). It
+# returns as soon as the graph has settled (api.graph.settled_graph: unchanged for a second,
+# every endpoint's node known), which is what takes the time here: ros2cli asks its daemon,
+# which already knows the graph, but every command here discovers the graph itself.
+DEFAULT_SPIN_TIME = 10.0
 # Verbs that look up one topic wait for it up to this long, returning as soon as it appears.
 DEFAULT_TOPIC_WAIT = 5.0
 
@@ -111,8 +111,25 @@ def stop_on_signals():
             signal.signal(sig, handler)
 
 
+def settle(node, spin_time: float):
+    """Spin until the graph has settled, at most ``spin_time`` s; return its snapshot."""
+    from ..api.graph import settled_graph
+    return settled_graph(node, spin_time)
+
+
+def wait_for_node(node, name: str, include_hidden: bool, timeout_s: float) -> bool:
+    """Spin until node ``/ns/name`` is in the graph (ros2node's wait_for_node); False on timeout."""
+    from ..api.graph import fully_qualified_node_names, spin_for, wait_for
+
+    def found():
+        spin_for(node, 0.01)
+        return name in fully_qualified_node_names(node.get_node_names_and_namespaces(),
+                                                  include_hidden)
+    return bool(wait_for(found, timeout_s, poll_s=0.0))
+
+
 def discover(node, spin_time: float):
-    """Spin for ``spin_time`` seconds so that the node learns the graph (ros2cli's DirectNode)."""
+    """Spin for ``spin_time`` seconds (e.g. to keep a publisher alive after its last message)."""
     from ..api.graph import spin_for
     deadline = time.monotonic() + spin_time
     while (remaining := deadline - time.monotonic()) > 0:

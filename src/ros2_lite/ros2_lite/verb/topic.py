@@ -1,12 +1,21 @@
-"""``ros2 topic list | echo | pub | hz | info`` (ros2topic), with ros2cli's options and output."""
+"""``ros2 topic list | echo | pub | hz | info | type | find`` (ros2topic), ros2cli's options/output.
+
+The graph verbs (list, info, type, find) report the settled graph (``api.graph.settled_graph``):
+they return once it has not changed for a second with every endpoint's node known, at most
+after ``--spin-time``.
+"""
+import time
+
 import rclpy
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSDurabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
 from ..api import graph
+from ..api.backlog import NewestOfBacklog
 from ..api import qos
 from ..api.interfaces import get_message
 from ..api.message import DEFAULT_TRUNCATE_LENGTH
@@ -26,6 +35,7 @@ from . import DEFAULT_SPIN_TIME
 from . import DEFAULT_TOPIC_WAIT
 from . import discover
 from . import expand_topic
+from . import settle
 
 # How long `pub` waits for its last messages to be acknowledged by reliable subscribers.
 ACK_TIMEOUT_S = 2.0
@@ -76,6 +86,10 @@ def add_arguments(parser):
     sub.add_argument('--flow-style', action='store_true', help='Print collections in flow style')
     sub.add_argument('--once', action='store_true', help='Print the first message received '
                                                          'and then exit')
+    sub.add_argument('--backlog', action='store_true',
+                     help='Print every sample a transient_local publisher retains for late '
+                          'joiners, oldest first (default: only the newest of them, then every '
+                          'new one, so that the first message is the current value)')
 
     sub = add_verb(verbs, 'pub', pub_main, 'Publish a message to a topic')
     add_node_arguments(sub)
@@ -115,8 +129,21 @@ def add_arguments(parser):
                      help='calculates rate using wall time which can be helpful when clock is '
                           'not published during simulation')
 
+    sub = add_verb(verbs, 'type', type_main, "Print a topic's type")
+    add_node_arguments(sub, spin_time=DEFAULT_SPIN_TIME)
+    sub.add_argument('topic_name', help="Name of the ROS topic to get type (e.g. '/chatter')")
+
+    sub = add_verb(verbs, 'find', find_main, 'Output a list of available topics of a given type')
+    add_node_arguments(sub, spin_time=DEFAULT_SPIN_TIME)
+    sub.add_argument('topic_type', help="Name of the ROS topic type to filter for (e.g. "
+                                        "'std_msg/msg/String')")
+    sub.add_argument('-c', '--count-topics', action='store_true',
+                     help='Only display the number of topics discovered')
+    sub.add_argument('--include-hidden-topics', action='store_true',
+                     help='Consider hidden topics as well')
+
     sub = add_verb(verbs, 'info', info_main, 'Print information about a topic')
-    add_node_arguments(sub, spin_time=DEFAULT_TOPIC_WAIT)
+    add_node_arguments(sub, spin_time=DEFAULT_SPIN_TIME)
     sub.add_argument('topic_name', help="Name of the ROS topic to get info (e.g. '/chatter')")
     sub.add_argument('-v', '--verbose', action='store_true',
                      help='Prints detailed information like the node name, node namespace, '
@@ -126,14 +153,46 @@ def add_arguments(parser):
 def list_main(args) -> int:
     """Print the topics of the graph, sorted, optionally with their types."""
     with cli_node(args) as node:
-        discover(node, args.spin_time)
-        topics = [(name, types) for name, types in node.get_topic_names_and_types()
-                  if args.include_hidden_topics or not topic_or_service_is_hidden(name)]
+        topics = _visible_topics(settle(node, args.spin_time), args.include_hidden_topics)
         if args.count_topics:
             print(len(topics))
             return 0
         for name, types in topics:
             print(f"{name} [{', '.join(types)}]" if args.show_types else name)
+    return 0
+
+
+def _visible_topics(snapshot, include_hidden: bool):
+    """``(name, types)`` of a graph snapshot's topics, hidden ones only if asked for."""
+    return [(name, list(types)) for name, types in snapshot[1]
+            if include_hidden or not topic_or_service_is_hidden(name)]
+
+
+def type_main(args) -> int:
+    """Print the type(s) of a topic; exit code 1 if it is not in the graph (ros2cli)."""
+    with cli_node(args) as node:
+        topic = expand_topic(node, args.topic_name)
+        for name, types in _visible_topics(settle(node, args.spin_time), True):
+            if name == topic:
+                for topic_type in types:
+                    print(topic_type)
+                return 0
+    return 1
+
+
+def find_main(args) -> int:
+    """Print the topics of a type (or their number)."""
+    from ..api.interfaces import full_type_name
+    wanted = full_type_name(args.topic_type)
+    with cli_node(args) as node:
+        found = [name for name, types in
+                 _visible_topics(settle(node, args.spin_time), args.include_hidden_topics)
+                 if wanted in types]
+    if args.count_topics:
+        print(len(found))
+    else:
+        for name in found:
+            print(name)
     return 0
 
 
@@ -188,15 +247,30 @@ def echo_main(args) -> int:
         for warning in warnings:
             print(warning)
         received = []
+        # A late joiner gets a transient_local publisher's retained samples, oldest first:
+        # show only the newest of them (api.backlog), unless the backlog is asked for.
+        backlog = None
+        if profile.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL and not args.backlog:
+            backlog = NewestOfBacklog(time.time_ns())
 
-        def callback(msg):
-            print(format_message(msg), flush=True)
-            received.append(True)
+        def show(messages):
+            for msg in messages:
+                if not (args.once and received):
+                    print(format_message(msg), flush=True)
+                    received.append(True)
+
+        def callback(msg, info):
+            if backlog is None:
+                show([msg])
+            else:
+                show(backlog.add(msg, info['source_timestamp'], time.monotonic()))
 
         node.create_subscription(msg_class, topic, callback, profile)
         # A bounded wait, so that a shutdown by signal is seen even if its wake-up is lost.
         while rclpy.ok(context=node.context) and not (args.once and received):
-            rclpy.spin_once(node, timeout_sec=0.1)
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if backlog is not None:
+                show(backlog.poll(time.monotonic()))
     return 0
 
 
@@ -287,20 +361,24 @@ def hz_main(args) -> int:
 
 
 def info_main(args) -> int:
-    """Print the type of a topic and how many publishers and subscriptions it has."""
+    """Print the type of a topic and its publishers and subscriptions, once the graph settled."""
     with cli_node(args) as node:
         topic = expand_topic(node, args.topic_name)
-        types = graph.wait_for_topic(node, topic, args.spin_time)
+        # Wait for the topic first (as soon as it appears), then for the graph to settle.
+        graph.wait_for_topic(node, topic, args.spin_time)
+        types = dict(settle(node, args.spin_time)[1]).get(topic)
         if not types:
             raise CommandError(f"Unknown topic '{args.topic_name}'")
+        publishers = node.get_publishers_info_by_topic(topic)
+        subscriptions = node.get_subscriptions_info_by_topic(topic)
         line_end = '\n\n' if args.verbose else '\n'
-        print('Type: %s' % (types[0] if len(types) == 1 else types), end=line_end)
-        print('Publisher count: %d' % node.count_publishers(topic), end=line_end)
+        print('Type: %s' % (types[0] if len(types) == 1 else list(types)), end=line_end)
+        print('Publisher count: %d' % len(publishers), end=line_end)
         if args.verbose:
-            for endpoint in node.get_publishers_info_by_topic(topic):
+            for endpoint in publishers:
                 print(endpoint, end=line_end)
-        print('Subscription count: %d' % node.count_subscribers(topic), end=line_end)
+        print('Subscription count: %d' % len(subscriptions), end=line_end)
         if args.verbose:
-            for endpoint in node.get_subscriptions_info_by_topic(topic):
+            for endpoint in subscriptions:
                 print(endpoint, end=line_end)
     return 0
