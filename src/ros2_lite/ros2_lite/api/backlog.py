@@ -15,6 +15,9 @@ sample, then passes every later sample through:
 Pure: times are passed in (nanoseconds of the source clock, seconds of a monotonic clock).
 """
 
+#: Depth of an echo's history with ``--backlog`` (no ``--qos-depth``): room for a whole backlog
+#: (the tank line's streams retain 1000), where the preset's 5 would keep only the newest few.
+BACKLOG_DEPTH = 1000
 #: No backlog sample for this long [s]: the backlog is over (968 samples took 0.22 s here).
 BACKLOG_GAP_S = 0.3
 #: Hold backlog samples at most this long after the first [s].

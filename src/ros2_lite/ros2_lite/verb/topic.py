@@ -15,6 +15,7 @@ from rclpy.qos import QoSDurabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
 from ..api import graph
+from ..api.backlog import BACKLOG_DEPTH
 from ..api.backlog import NewestOfBacklog
 from ..api import qos
 from ..api.interfaces import get_message
@@ -89,7 +90,8 @@ def add_arguments(parser):
     sub.add_argument('--backlog', action='store_true',
                      help='Print every sample a transient_local publisher retains for late '
                           'joiners, oldest first (default: only the newest of them, then every '
-                          'new one, so that the first message is the current value)')
+                          'new one, so that the first message is the current value); the '
+                          f'history keeps --qos-depth samples, {BACKLOG_DEPTH} if not given')
 
     sub = add_verb(verbs, 'pub', pub_main, 'Publish a message to a topic')
     add_node_arguments(sub)
@@ -252,6 +254,8 @@ def echo_main(args) -> int:
         backlog = None
         if profile.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL and not args.backlog:
             backlog = NewestOfBacklog(time.time_ns())
+        elif args.backlog and args.qos_depth is None:
+            profile.depth = BACKLOG_DEPTH
 
         def show(messages):
             for msg in messages:

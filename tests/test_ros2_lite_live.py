@@ -1,0 +1,206 @@
+"""Operating a running line with the installed ``ros2``: echo shows now, params, the graph.
+
+Every verb runs as a subprocess of ``.venv/bin/ros2`` against real nodes in this test
+process's own ROS domain (localhost). Nodes are started as `ros2 run` starts them and stopped
+with SIGTERM by PID. Nothing waits a fixed time, and each graph verb is run *once*: its own
+wait for the settled graph is what is tested, so a retry loop would hide the defect.
+
+Truth: the values in the parameter files and the nodes' tables (``PARAMETERS``), the read-only
+reason of the table (``param_table.fixed_reason``), SIMC for the retune, the publishers the
+topic contract names for each topic, and the samples the test itself published.
+"""
+import math
+import os
+from pathlib import Path
+import re
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from ros2_lite.api.ament import package_share_directory
+from ros2_lite.api.domain import unique_domain_id
+from ros2_lite.api.graph import UNKNOWN_NODE_NAME
+from system_helpers import env, node_process
+from tank_msgs_py import codec, contract
+from tank_msgs_py.param_table import find, fixed_reason
+from tank_plant.plant_node import PARAMETERS as PLANT_PARAMETERS
+
+ROS2 = os.path.join(os.path.dirname(sys.executable), 'ros2')
+START_S = 30.0      # a node's start line (rclpy import and discovery under load)
+N_SAMPLES = 40      # retained samples the echo test publishes
+
+
+def ros2(*args, timeout=90.0) -> subprocess.CompletedProcess:
+    """Run ``ros2 args...`` once in the test's domain and return its result."""
+    return subprocess.run([ROS2, *args], env=env(), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def config_file(structure: str) -> str:
+    """The installed parameter file of ``structure`` (share/tank_plant/config/)."""
+    path = Path(package_share_directory('tank_plant')) / 'config' / f'{structure}.yaml'
+    assert path.is_file(), f'{path} is not installed (run scripts/bootstrap.sh)'
+    return str(path)
+
+
+def started(proc, pattern):
+    assert proc.wait_for_output(pattern, START_S), f'{proc!r} never printed {pattern!r}:\n' \
+                                                   f'{proc.output()}'
+
+
+# ---------------------------------------------------------------- echo shows now
+
+
+@pytest.fixture
+def retained_levels():
+    """A publisher of /tank_line/levels with the contract's QoS that retains N_SAMPLES."""
+    import rclpy
+    from rclpy.context import Context
+    from std_msgs.msg import Float64MultiArray
+
+    from tank_msgs_py.ros_messages import array_msg
+    from tank_msgs_py.ros_qos import topic_qos
+
+    context = Context()
+    rclpy.init(context=context, domain_id=unique_domain_id())
+    node = rclpy.create_node('levels_history', context=context)
+    try:
+        publisher = node.create_publisher(Float64MultiArray, contract.LEVELS,
+                                          topic_qos(contract.LEVELS))
+        stamps = [10.0 * k for k in range(N_SAMPLES)]
+        for t_s in stamps:
+            publisher.publish(array_msg(codec.pack_levels(t_s, [4.0, 4.0, 4.0]),
+                                        contract.levels_fields(3)))
+        yield stamps
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _echoed_stamps(result):
+    assert result.returncode == 0, result.stderr
+    return [yaml.safe_load(doc)['data'][0] for doc in result.stdout.split('---')
+            if doc.strip()]
+
+
+def test_echo_once_of_a_latched_stream_shows_the_newest_sample(retained_levels):
+    result = ros2('topic', 'echo', '--once', contract.LEVELS, '--spin-time', '20')
+    assert _echoed_stamps(result) == [retained_levels[-1]], \
+        'echo --once printed a retained sample from the past, not the newest'
+
+
+def test_echo_backlog_shows_the_retained_samples_oldest_first(retained_levels):
+    result = ros2('topic', 'echo', '--once', '--backlog', contract.LEVELS, '--spin-time', '20')
+    assert _echoed_stamps(result) == [retained_levels[0]]
+
+
+# ---------------------------------------------------------------- parameters
+
+
+@pytest.fixture
+def plant(tmp_path):
+    """A real-time plant started with the src_bias parameter file (speed 60 there)."""
+    proc = node_process('plant', 'tank_plant', 'plant_node', {}, tmp_path,
+                        extra=['--params-file', config_file('src_bias')])
+    with proc:
+        started(proc, r'plant: 3 tanks')
+        yield proc
+
+
+def _file_values(path, node):
+    sections = yaml.safe_load(Path(path).read_text())
+    values = dict(sections['/**']['ros__parameters'])
+    values.update(sections[node]['ros__parameters'])
+    return values
+
+
+def test_params_file_values_read_back_with_param_get(plant):
+    for name, value in _file_values(config_file('src_bias'), 'plant').items():
+        result = ros2('param', 'get', '/plant', name, '--hide-type')
+        assert result.returncode == 0, result.stderr
+        assert yaml.safe_load(result.stdout) == value, name
+    typed = ros2('param', 'get', '/plant', 'speed')
+    assert typed.stdout == 'Double value is: 60.0\n'
+    unset = ros2('param', 'get', '/plant', 'areas_m2')
+    assert (unset.returncode, unset.stderr.strip()) == (1, 'Parameter not set')
+
+
+def test_param_list_and_describe_follow_the_table(plant):
+    listed = ros2('param', 'list', '/plant')
+    assert listed.returncode == 0, listed.stderr
+    names = [line.strip() for line in listed.stdout.splitlines()]
+    assert names == sorted(names)
+    assert {p.name for p in PLANT_PARAMETERS} <= set(names)
+    typed = ros2('param', 'list', '/plant', '--param-type', '--filter', 'speed|mode')
+    assert typed.stdout.splitlines() == ['  mode (type: string)', '  speed (type: double)']
+    described = ros2('param', 'describe', '/plant', 'speed', 'n_tanks')
+    assert described.returncode == 0, described.stderr
+    speed, n_tanks = find(PLANT_PARAMETERS, 'speed'), find(PLANT_PARAMETERS, 'n_tanks')
+    assert described.stdout.splitlines() == [
+        'Parameter name: speed', '  Type: double', f'  Description: {speed.description}',
+        '  Constraints:', f'    Min value: {speed.range[0]}', f'    Max value: {speed.range[1]}',
+        'Parameter name: n_tanks', '  Type: integer', f'  Description: {n_tanks.description}',
+        '  Constraints:', '    Min value: 1', f'    Max value: {n_tanks.range[1]}',
+        '    Additional constraints: read-only while the node runs']
+
+
+def test_param_set_applies_speed_and_refuses_what_makes_no_sense(plant):
+    ok = ros2('param', 'set', '/plant', 'speed', '120.0')
+    assert (ok.returncode, ok.stdout) == (0, 'Set parameter successful\n'), ok.stderr
+    assert ros2('param', 'get', '/plant', 'speed').stdout == 'Double value is: 120.0\n'
+    started(plant, r'plant: speed x120 ')
+    refused = ros2('param', 'set', '/plant', 'n_tanks', '4')
+    assert refused.returncode == 1
+    assert refused.stderr == ('Setting parameter failed: '
+                              f'{fixed_reason(find(PLANT_PARAMETERS, "n_tanks"))}\n')
+    assert ros2('param', 'get', '/plant', 'n_tanks').stdout == 'Integer value is: 3\n'
+    out_of_range = ros2('param', 'set', '/plant', 'speed', '0.0')
+    assert out_of_range.returncode == 1
+    assert out_of_range.stderr.startswith('Setting parameter failed: Parameter speed out of '
+                                          'range'), out_of_range.stderr
+    missing = ros2('param', 'get', '/no_such_node', 'speed', '--timeout', '1')
+    assert (missing.returncode, missing.stderr) == (1, 'Node not found\n')
+
+
+def test_dump_as_params_file_starts_a_node_with_the_same_values(plant, tmp_path):
+    assert ros2('param', 'set', '/plant', 'command_timeout_samples', '7').returncode == 0
+    first = ros2('param', 'dump', '/plant')
+    assert first.returncode == 0, first.stderr
+    dumped = yaml.safe_load(first.stdout)['/plant']['ros__parameters']
+    assert (dumped['command_timeout_samples'], dumped['speed'], dumped['mode']) == \
+        (7, 60.0, 'realtime')
+    dump_file = tmp_path / 'plant_dump.yaml'
+    dump_file.write_text(first.stdout)
+    # Loaded onto the running node: unchanged read-only values are no change, so accepted.
+    loaded = ros2('param', 'load', '/plant', str(dump_file))
+    for name in dumped:
+        if name != 'start_type_description_service':   # rclpy's own read-only parameter
+            assert f'Set parameter {name} successful' in loaded.stdout.splitlines(), \
+                loaded.stderr
+    plant.stop()
+    again = node_process('plant_again', 'tank_plant', 'plant_node', {}, tmp_path,
+                         extra=['--params-file', str(dump_file)])
+    with again:
+        started(again, r'plant: 3 tanks')
+        second = ros2('param', 'dump', '/plant')
+    assert second.returncode == 0, second.stderr
+    assert yaml.safe_load(second.stdout) == yaml.safe_load(first.stdout)
+
+
+def test_station_retune_over_ros_is_simc(tmp_path):
+    proc = node_process('src_tank_1', 'tank_src_controllers', 'src_node', {}, tmp_path,
+                        extra=['-r', '__node:=src_tank_1', '--params-file',
+                               config_file('src_tracking')])
+    with proc:
+        started(proc, r'station of tank 1/3: src_tracking')
+        result = ros2('param', 'set', '/src_tank_1', 'tau_c_min', '6.0')
+        assert (result.returncode, result.stdout) == (0, 'Set parameter successful\n'), \
+            result.stderr
+        match = proc.wait_for_output(r'tau_c 6 min, Kc (\S+) \(kg/min\)/m, tau_I (\S+) min',
+                                     START_S)
+        assert match, proc.output()
+    area = math.pi * 4.0 ** 2
+    assert float(match.group(1)) == pytest.approx(-1000.0 * area / 6.0, rel=1e-4)
+    assert float(match.group(2)) == pytest.approx(24.0, rel=1e-12)
