@@ -204,3 +204,118 @@ def test_station_retune_over_ros_is_simc(tmp_path):
     area = math.pi * 4.0 ** 2
     assert float(match.group(1)) == pytest.approx(-1000.0 * area / 6.0, rel=1e-4)
     assert float(match.group(2)) == pytest.approx(24.0, rel=1e-12)
+
+
+# ---------------------------------------------------------------- the settled graph
+
+STATIONS = ['src_tank_1', 'src_tank_2', 'src_tank_3']
+LINE_NODES = ['plant', 'supervisor'] + STATIONS
+
+
+def contract_publishers(topic: contract.Topic, name: str) -> list[str]:
+    """The running nodes that publish ``name`` by the contract's 'publishers' column."""
+    who = topic.publishers
+    if who == 'every node':
+        return sorted(LINE_NODES)
+    if who == 'active stations or mpc':   # no MPC in this line: every station publishes
+        return sorted(STATIONS)
+    if who == 'station i':
+        tank = re.search(r'tank_(\d+)/', name).group(1)
+        return [f'src_tank_{tank}']
+    return [who] if who in LINE_NODES else []
+
+
+def contract_topics() -> dict[str, contract.Topic]:
+    """Every topic of the 3-tank line, the demand pattern expanded."""
+    topics = {}
+    for topic in contract.TOPICS:
+        if topic.name == contract.TANK_DEMAND_PATTERN:
+            topics.update({contract.tank_topic(i): topic for i in (1, 2, 3)})
+        else:
+            topics[topic.name] = topic
+    return topics
+
+
+def _endpoint_nodes(info_text: str) -> tuple[list[str], list[str]]:
+    """Node names of the publishers and of the subscriptions in `topic info -v` output."""
+    publishers_part, _, subscriptions_part = info_text.partition('Subscription count:')
+    return (sorted(re.findall(r'^Node name: (.+)$', publishers_part, re.M)),
+            sorted(re.findall(r'^Node name: (.+)$', subscriptions_part, re.M)))
+
+
+@pytest.fixture(scope='module')
+def line(tmp_path_factory):
+    """Plant, supervisor and three stations in real time (x60), from the src_bias file."""
+    log_dir = tmp_path_factory.mktemp('line')
+    common = ['--params-file', config_file('src_bias')]
+    procs = [node_process('plant', 'tank_plant', 'plant_node', {}, log_dir, extra=common),
+             node_process('supervisor', 'tank_supervisor', 'supervisor_node', {}, log_dir,
+                          extra=common)]
+    procs += [node_process(name, 'tank_src_controllers', 'src_node', {}, log_dir,
+                           extra=['-r', f'__node:={name}'] + common) for name in STATIONS]
+    try:
+        for proc in procs:
+            proc.start()
+        for proc, pattern in zip(procs, [r'plant: 3 tanks', r'supervisor: structure'] +
+                                 [rf'station of tank {i}/3' for i in (1, 2, 3)]):
+            started(proc, pattern)
+        yield procs
+    finally:
+        for proc in procs:
+            if proc.pid is not None:
+                proc.stop()
+
+
+def test_node_list_shows_every_running_node(line):
+    result = ros2('node', 'list')
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines() == sorted('/' + name for name in LINE_NODES)
+
+
+# One topic per kind of publisher in the contract (each call takes the ~4-5 s of settling).
+INFO_TOPICS = [contract.LEVELS, contract.CONDITIONS, contract.FLOW_SETPOINTS,
+               contract.tank_topic(2), contract.DIAGNOSTICS]
+
+
+def test_topic_info_counts_every_endpoint_with_its_node(line):
+    topics = contract_topics()
+    for name in INFO_TOPICS:
+        expected = contract_publishers(topics[name], name)
+        assert expected, name
+        result = ros2('topic', 'info', '-v', name)
+        assert result.returncode == 0, (name, result.stderr)
+        publishers, subscriptions = _endpoint_nodes(result.stdout)
+        assert f'Publisher count: {len(expected)}' in result.stdout, (name, result.stdout)
+        assert publishers == expected, (name, result.stdout)
+        assert UNKNOWN_NODE_NAME not in result.stdout, (name, result.stdout)
+        assert f'Subscription count: {len(subscriptions)}' in result.stdout, name
+    levels = _endpoint_nodes(ros2('topic', 'info', '-v', contract.LEVELS).stdout)[1]
+    assert levels == sorted(['supervisor'] + STATIONS), 'subscriptions of the levels'
+
+
+def test_node_info_lists_what_the_contract_says_the_node_does(line):
+    result = ros2('node', 'info', '/plant')
+    assert result.returncode == 0, result.stderr
+    sections = dict(re.findall(r'^  (\w[\w ]*):\n((?:    .*\n|\n)*)', result.stdout, re.M))
+    published = {line.strip().split(':')[0] for line in sections['Publishers'].splitlines()
+                 if line.strip()}
+    for name, topic in contract_topics().items():
+        if 'plant' in contract_publishers(topic, name):
+            assert name in published, (name, result.stdout)
+    subscribed = {line.strip().split(':')[0] for line in sections['Subscribers'].splitlines()
+                  if line.strip()}
+    assert subscribed == {name for name, topic in contract_topics().items()
+                          if 'plant' in topic.subscribers.split(', ')}, result.stdout
+    assert '    /plant/set_parameters: rcl_interfaces/srv/SetParameters' in \
+        sections['Service Servers']
+
+
+def test_topic_type_and_find_follow_the_contract(line):
+    for name in (contract.LEVELS, contract.STRUCTURE, contract.DIAGNOSTICS):
+        result = ros2('topic', 'type', name)
+        assert (result.returncode, result.stdout) == \
+            (0, contract_topics()[name].type + '\n'), name
+    found = ros2('topic', 'find', contract.STRING)
+    assert found.returncode == 0, found.stderr
+    assert set(found.stdout.splitlines()) >= {contract.STRUCTURE, contract.EVENTS}
+    assert ros2('topic', 'type', '/no/such/topic', '--spin-time', '2').returncode == 1

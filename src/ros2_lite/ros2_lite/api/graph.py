@@ -87,7 +87,12 @@ def fully_qualified_node_names(names_and_namespaces, include_hidden: bool = Fals
 #: rmw's node name for an endpoint whose participant's node info has not arrived yet.
 UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
 #: A graph that has not changed for this long is taken as settled [s] (see settled_graph).
-SETTLE_S = 1.0
+SETTLE_S = 0.5
+#: Spin at least this long [s]: a running participant that has heard our announcement tells
+#: us about itself only at its next periodic announcement (Fast DDS: every 3 s), so a newcomer
+#: learns the graph over up to ~3.5 s (measured here with 5 nodes: first seen after 0.2 to
+#: 3.5 s), and a graph that merely looks quiet before that can still be missing nodes.
+DISCOVERY_MIN_S = 3.5
 
 
 def graph_snapshot(node) -> tuple:
@@ -112,11 +117,12 @@ def has_unknown_endpoints(snapshot) -> bool:
     return any(endpoint[3] == UNKNOWN_NODE_NAME for endpoint in snapshot[2])
 
 
-def settled_graph(node, timeout_s: float, settle_s: float = SETTLE_S, poll_s: float = 0.05,
-                  clock=time.monotonic):
+def settled_graph(node, timeout_s: float, settle_s: float = SETTLE_S,
+                  min_s: float = DISCOVERY_MIN_S, poll_s: float = 0.05, clock=time.monotonic):
     """Spin ``node`` until the graph has settled; return its :func:`graph_snapshot`.
 
-    Settled: unchanged for ``settle_s`` with every endpoint's node known. DDS discovery
+    Settled: at least ``min_s`` after the start (every running participant has announced
+    itself by then), unchanged for ``settle_s`` and every endpoint's node known. DDS discovery
     announces a participant, then its endpoints, then (on ``ros_discovery_info``) which node
     owns each, so a fresh process first sees nodes without endpoints, then endpoints without
     node names (``_NODE_NAME_UNKNOWN_``); counting before that is what made ``topic info``
@@ -131,7 +137,8 @@ def settled_graph(node, timeout_s: float, settle_s: float = SETTLE_S, poll_s: fl
         now = clock()
         if snapshot != last:
             last, since = snapshot, now
-        elif now - since >= settle_s and not has_unknown_endpoints(snapshot):
+        elif (now - since >= settle_s and now - start >= min_s
+              and not has_unknown_endpoints(snapshot)):
             return snapshot
         if now - start >= timeout_s:
             return snapshot

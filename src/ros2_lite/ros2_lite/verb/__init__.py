@@ -14,10 +14,11 @@ import threading
 import time
 
 # The longest a verb that reports the graph spins to discover it (ros2cli's --spin-time). It
-# returns as soon as the graph has settled (api.graph.settled_graph: unchanged for a second,
-# every endpoint's node known), which is what takes the time here: ros2cli asks its daemon,
-# which already knows the graph, but every command here discovers the graph itself.
-DEFAULT_SPIN_TIME = 10.0
+# returns as soon as the graph has settled (api.graph.settled_graph: at least 3.5 s, the
+# participants' announcement period, then unchanged for a second with every endpoint's node
+# known): ros2cli asks its daemon, which already knows the graph, but every command here
+# discovers the graph itself.
+DEFAULT_SPIN_TIME = 15.0
 # Verbs that look up one topic wait for it up to this long, returning as soon as it appears.
 DEFAULT_TOPIC_WAIT = 5.0
 
