@@ -569,3 +569,97 @@ def test_open_writer_refuses_existing_output_and_unknown_storage(tmp_path):
         bag.open_writer(str(tmp_path))
     with pytest.raises(ValueError, match="Unknown storage id 'csv'"):
         bag.open_writer(str(tmp_path / 'new'), 'csv')
+
+
+# ---------------------------------------------------------------- echo: newest of the backlog
+
+JOINED_NS = 1_000_000_000
+
+
+def test_backlog_releases_only_its_newest_sample_when_a_live_one_arrives():
+    from ros2_lite.api.backlog import NewestOfBacklog
+    f = NewestOfBacklog(JOINED_NS)
+    assert [f.add(k, JOINED_NS - 100 + k, 0.001 * k) for k in range(5)] == [[]] * 5
+    assert f.add('live', JOINED_NS + 1, 0.01) == [4, 'live']
+    assert f.add('next', JOINED_NS + 2, 0.02) == ['next']
+
+
+def test_backlog_of_a_quiet_latched_topic_is_released_after_the_gap():
+    from ros2_lite.api.backlog import NewestOfBacklog
+    f = NewestOfBacklog(JOINED_NS, gap_s=0.3, max_hold_s=2.0)
+    assert f.add('only', JOINED_NS - 5, 10.0) == []
+    assert f.poll(10.29) == []
+    assert f.poll(10.3) == ['only']
+    assert f.poll(11.0) == [] and f.add('later', JOINED_NS + 9, 11.0) == ['later']
+
+
+def test_backlog_is_released_after_max_hold_even_if_samples_keep_coming_old():
+    """A publisher whose clock runs behind: its live samples look old; hold at most 2 s."""
+    from ros2_lite.api.backlog import NewestOfBacklog
+    f = NewestOfBacklog(JOINED_NS, gap_s=0.3, max_hold_s=2.0)
+    shown = [f.add(k, 0, 0.1 * k) for k in range(25)]
+    assert shown[:20] == [[]] * 20 and shown[20] == [20] and shown[21] == [21]
+
+
+def test_no_backlog_passes_everything():
+    from ros2_lite.api.backlog import NewestOfBacklog
+    f = NewestOfBacklog(JOINED_NS)
+    assert f.add('a', JOINED_NS + 1, 0.0) == ['a'] and f.add('b', JOINED_NS + 2, 0.1) == ['b']
+
+
+# ---------------------------------------------------------------- param texts (ros2param)
+
+
+@pytest.mark.parametrize('value, hide, text', [
+    (3.0, False, 'Double value is: 3.0'), (3, False, 'Integer value is: 3'),
+    ('realtime', False, 'String value is: realtime'), (True, False, 'Boolean value is: True'),
+    ([1.0, 2.5], False, 'Double values are: [1.0, 2.5]'), ([1.0, 2.5], True, '[1.0, 2.5]'),
+])
+def test_param_get_lines_are_ros2clis(value, hide, text):
+    from rclpy.parameter import Parameter
+    from ros2_lite.api.param import format_get
+    assert format_get(Parameter('x', value=value).get_parameter_value(), hide) == text
+
+
+def test_param_dump_nests_by_dots_and_leaves_unset_out():
+    import yaml
+    from ros2_lite.api.param import dump_yaml
+    text = dump_yaml('plant', ['a.b', 'a.c', 'speed', 'unset'], [1, 'x', 60.0, None])
+    assert yaml.safe_load(text) == {'/plant': {'ros__parameters': {
+        'a': {'b': 1, 'c': 'x'}, 'speed': 60.0}}}
+
+
+def test_param_describe_block_is_ros2clis():
+    from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
+    from ros2_lite.api.param import format_descriptor
+    d = ParameterDescriptor(name='speed', type=ParameterType.PARAMETER_DOUBLE,
+                            description='Pace', additional_constraints='read-only',
+                            floating_point_range=[FloatingPointRange(from_value=0.01,
+                                                                     to_value=10.0)])
+    assert format_descriptor(d).splitlines() == [
+        'Parameter name: speed', '  Type: double', '  Description: Pace', '  Constraints:',
+        '    Min value: 0.01', '    Max value: 10.0', '    Additional constraints: read-only']
+
+
+# ---------------------------------------------------------------- interface show
+
+
+def test_interface_show_is_the_installed_msg_text_with_nested_types_indented():
+    msg_file = os.path.join(ament.package_share_directory('std_msgs'), 'msg',
+                            'Float64MultiArray.msg')
+    with open(msg_file) as f:
+        own = [line.rstrip() for line in f.read().splitlines()]
+    lines = interfaces.interface_lines('std_msgs/msg/Float64MultiArray')
+    top = [line for line in lines if not line.startswith('\t')]
+    assert top == own, 'the top-level lines are not the .msg file as installed'
+    layout = next(i for i, line in enumerate(lines) if line.startswith('MultiArrayLayout'))
+    assert lines[layout + 1].startswith('\t'), 'MultiArrayLayout is not nested under layout'
+    assert '\t\tstring label' in lines, 'MultiArrayDimension is not nested two levels deep'
+
+
+def test_interface_show_without_comments_strips_comments_and_blank_lines():
+    lines = interfaces.interface_lines('diagnostic_msgs/msg/DiagnosticArray', comments=False)
+    assert lines[:2] == ['std_msgs/Header header', '\tbuiltin_interfaces/Time stamp']
+    assert 'DiagnosticStatus[] status' in lines and '' not in lines
+    with pytest.raises(LookupError):
+        interfaces.interface_lines('std_msgs/msg/NoSuchMessage')
