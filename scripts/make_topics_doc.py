@@ -18,6 +18,20 @@ conditions (measured plugs, setpoints) and each other's *control* messages. *Tru
 only)* topics carry what no station can see — the true levels, the true flow maxima with
 unmeasured plugs, the leaks — for the plant and the recorder only.
 
+## Late joiners: who gets the history, who gets the value now
+
+The `latched_stream` topics keep their last 1000 samples for late joiners (transient local,
+reliable). Which of them a late subscriber sees depends on what it is for:
+
+- **Nodes** (a restarted station, plant, MPC or supervisor) subscribe with the contract's QoS and
+  get the retained samples; the stamp in `data[0]` lets them pick the sample they need (the
+  newest, or the one they stopped at).
+- **Recorders** (`ros2 bag record`) get every retained sample too, so a recorder that starts
+  late or is respawned loses nothing still retained.
+- **People** (`ros2 topic echo`) get the value now: echo prints only the newest of the retained
+  samples, then every new one, so `ros2 topic echo --once /tank_line/levels` is the current
+  level. `ros2 topic echo --backlog TOPIC` prints the retained history, oldest first.
+
 """
 
 
