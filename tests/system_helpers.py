@@ -53,8 +53,10 @@ def assert_records_equal(a, b, atol=1e-9, what=''):
 class LevelsWatcher:
     """A node in this test process's domain that follows the plant's sample stamps."""
 
-    def __init__(self):
-
+    def __init__(self, topics=()):
+        """Follow the levels and keep every sample's data (``levels[t_s]``), and keep the
+        data of every message on each of ``topics`` (``received[topic]``, in arrival order).
+        """
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -70,9 +72,19 @@ class LevelsWatcher:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.stamps = []
-        self.node.create_subscription(Float64MultiArray, contract.LEVELS,
-                                      lambda msg: self.stamps.append(msg.data[0]),
+        self.levels = {}
+        self.received = {topic: [] for topic in topics}
+
+        def on_levels(msg):
+            self.stamps.append(msg.data[0])
+            self.levels[msg.data[0]] = list(msg.data[1:])
+        self.node.create_subscription(Float64MultiArray, contract.LEVELS, on_levels,
                                       topic_qos(contract.LEVELS))
+        for topic in topics:
+            self.node.create_subscription(
+                Float64MultiArray, topic,
+                lambda msg, topic=topic: self.received[topic].append(list(msg.data)),
+                topic_qos(topic))
 
     def wait_until(self, t_s, timeout_s, proc=None):
         """Spin until a levels sample at or after ``t_s`` arrived (False on timeout/exit)."""
@@ -83,6 +95,16 @@ class LevelsWatcher:
                 return True
             self.executor.spin_once(timeout_sec=0.02)
         return bool(self.stamps) and max(self.stamps) >= t_s
+
+    def spin_until(self, predicate, timeout_s):
+        """Spin until ``predicate()`` holds (False on timeout)."""
+        import time
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() >= deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
 
     def close(self):
         self.executor.shutdown()

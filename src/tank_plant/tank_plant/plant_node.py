@@ -53,8 +53,9 @@ PARAMETERS = LINE_PARAMETERS + (
           why_fixed='the nodes of the line wait (lockstep) or time out (realtime) by it'),
     Param('speed', 1.0, 'Real-time mode: simulated seconds per wall second (changeable while '
           'running: the next sample comes at the new pace)', (0.01, 10000.0)),
-    Param('duration_min', 0.0, 'Stop advancing after this many simulated minutes (0: never)',
-          (0.0, 1e7), read_only=True, why_fixed='the run is planned with it'),
+    Param('duration_min', 0.0, 'Stop advancing after this many simulated minutes (0: never; '
+          'changeable while running: a plant holding at its end continues to the new one)',
+          (0.0, 1e7)),
     Param('lockstep_timeout_s', 10.0, 'Lockstep: wall seconds to wait for a sample\'s answers',
           (0.1, 3600.0), read_only=True, why_fixed='the lockstep watch is set up with it'),
     Param('autostart', True, 'Start at once; if false, wait for /tank_line/cmd/start',
@@ -80,7 +81,8 @@ class PlantNode(Node):
     def __init__(self):
         super().__init__('plant')
         p = declare_parameters(self, PARAMETERS, {
-            'speed': self.set_speed, 'command_timeout_samples': self.set_command_timeout})
+            'speed': self.set_speed, 'command_timeout_samples': self.set_command_timeout,
+            'duration_min': self.set_duration})
         self.params = LineParams.from_parameters(p)
         n = self.params.n_tanks
         self.plant = TankLine(self.params, p['initial_levels_m'] or None)
@@ -190,6 +192,23 @@ class PlantNode(Node):
         if self.realtime_timer is not None:
             self.realtime_timer.timer_period_ns = int(round(self.period_s * 1e9))
         self.get_logger().info(f'plant: speed x{speed:g} (a sample every {self.period_s:g} s)')
+
+    def set_duration(self, minutes: float) -> None:
+        """Parameter ``duration_min`` changed: hold at the new end; continue if holding before it.
+
+        A plant holding at its end has published its last sample and the answers to it are
+        in; continuing steps on those answers, so a run held, changed (e.g. a station
+        retuned) and continued is the same as one that ran on with the change at that sample.
+        """
+        now_min = self.k * self.dt_min
+        if minutes and minutes < now_min - 1e-9:
+            raise ValueError(f'the line is already at {now_min:g} min')
+        self.duration_min = minutes
+        if self.finished and (not minutes or now_min < minutes - 1e-9):
+            self.finished = False
+            self.get_logger().info(f'plant: continuing from {now_min:g} min to '
+                                   + (f'{minutes:g} min' if minutes else 'no end'))
+            self.gate.sample_published(self.t_s, time.monotonic())
 
     def set_command_timeout(self, samples: int) -> None:
         """Parameter ``command_timeout_samples`` changed: counted from the next sample on."""

@@ -21,7 +21,7 @@ and (for the MPC) every sample's :class:`~tank_mpc.controller.MpcResult`.
 """
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 from tank_msgs_py.contract import DEFAULT_FALLBACK, Structure
 from tank_plant.model import LevelNoise, LineParams, TankLine
@@ -79,8 +79,13 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
              duration_min: float = DEFAULT_DURATION_MIN, dt_min: float = DEFAULT_DT_MIN,
              initial_levels: Optional[Sequence[float]] = None,
              initial_flows: Optional[Sequence[float]] = None, mpc_settings=None, mpc=None,
-             fallback_structure: Optional[str] = DEFAULT_FALLBACK) -> RunRecord:
+             fallback_structure: Optional[str] = DEFAULT_FALLBACK,
+             before_sample: Optional[Callable[[int, 'LineControl'], None]] = None) -> RunRecord:
     """Run ``structure`` on ``scenario`` for ``duration_min`` minutes and record it.
+
+    ``before_sample(k, control)`` is called before the controllers answer sample ``k``: a
+    runtime change (e.g. ``control.src.stations[1].retune(tau_c)``) made there is what a
+    ``ros2 param set`` between samples ``k - 1`` and ``k`` does to the nodes.
 
     ``mpc`` is a ready :class:`~tank_mpc.controller.LineMpc` to use (tests inject one with
     their own settings or formulation), else one is built from ``mpc_settings``. As the
@@ -111,6 +116,8 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
             conditions = conditions.apply(Event(t, STRUCTURE, None, fallback))
         levels = plant.levels_m
         measured = plant.measured_levels(noise, k)
+        if before_sample is not None:
+            before_sample(k, control)
         setpoints, mpc_result = control.step(k * dt_min * 60.0, measured, conditions, applied)
         fallback_due = fallback is not None and mpc_result is not None and mpc_result.failed
         result = plant.step(setpoints, dt_min)
