@@ -13,7 +13,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 from system_helpers import env, LevelsWatcher, node_process
 from tank_msgs_py import contract

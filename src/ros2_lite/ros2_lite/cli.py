@@ -23,7 +23,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """Return the ``ros2`` parser, with the arguments of ``command`` (if any) filled in."""
     parser = argparse.ArgumentParser(
         prog='ros2', description='ros2 is an extensible command-line tool for ROS 2 '
-                                 '(ros2_lite: run, topic, node, param, interface and bag on top of rclpy).')
+                                 '(ros2_lite: run, topic, node, param, interface and bag on '
+                                 'top of rclpy).')
     parser.set_defaults(main=None, help_parser=parser)
     commands = parser.add_subparsers(
         title='Commands', metavar='Call `ros2 <command> -h` for more detailed usage.')

@@ -37,7 +37,7 @@ class NewestOfBacklog:
         self._first_s = self._last_s = None
 
     def add(self, msg, source_ns: int, now_s: float) -> list:
-        """Messages to show now, given ``msg`` published at ``source_ns``, received at ``now_s``."""
+        """What to show now of ``msg``, published at ``source_ns`` and received at ``now_s``."""
         if self.done:
             return [msg]
         if source_ns < self.joined_ns:

@@ -119,7 +119,7 @@ def settle(node, spin_time: float):
 
 
 def wait_for_node(node, name: str, include_hidden: bool, timeout_s: float) -> bool:
-    """Spin until node ``/ns/name`` is in the graph (ros2node's wait_for_node); False on timeout."""
+    """Spin until node ``/ns/name`` is in the graph (ros2node's wait_for_node); else False."""
     from ..api.graph import fully_qualified_node_names, spin_for, wait_for
 
     def found():

@@ -1,4 +1,4 @@
-"""``ros2 topic list | echo | pub | hz | info | type | find`` (ros2topic), ros2cli's options/output.
+"""``ros2 topic list | echo | pub | hz | info | type | find`` (ros2topic), ros2cli's output.
 
 The graph verbs (list, info, type, find) report the settled graph (``api.graph.settled_graph``):
 they return once it has not changed for a second with every endpoint's node known, at most
