@@ -44,7 +44,7 @@ PARAMETERS = LINE_PARAMETERS + (
           'Law to start with (the supervisor\'s conditions rule)',
           choices=contract.SRC_STRUCTURES, read_only=True,
           why_fixed='the supervisor\'s conditions choose the law; switch with '
-                    '/tank_line/cmd/structure'),
+                    + contract.CMD_STRUCTURE),
     Param('tau_c_min', TAU_C_MIN, 'SIMC closed-loop time constant [min] (changeable while '
           'running: retunes K_c and tau_I bumplessly at the next sample)', (0.01, 1000.0)),
     Param('neighbour_timeout_s', 0.0, 'Real time: wall seconds to wait for a neighbour\'s '

@@ -51,7 +51,7 @@ from tank_supervisor.health import LineHealth, MPC, PLANT, setpoint_owner, stati
 PARAMETERS = LINE_PARAMETERS + (
     Param('structure', Structure.SRC_BIAS, 'Control structure at start',
           choices=contract.STRUCTURES, read_only=True,
-          why_fixed='it is the structure at start; switch with /tank_line/cmd/structure'),
+          why_fixed=f'it is the structure at start; switch with {contract.CMD_STRUCTURE}'),
     Param('fallback_structure', contract.DEFAULT_FALLBACK, 'Structure to use when the MPC fails '
           '(changeable while running)', choices=contract.SRC_STRUCTURES),
     Param('scenario', '', 'Scenario name or YAML path to play (empty: none)', read_only=True,
@@ -66,7 +66,8 @@ PARAMETERS = LINE_PARAMETERS + (
     STATE_FILE,
     Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
           (0.0, 9000.0), read_only=True,
-          why_fixed='it is the setpoint at start; change it with /tank_line/cmd/tpm_setpoint'),
+          why_fixed=f'it is the setpoint at start; change it with '
+                    f'{contract.CMD_TPM_SETPOINT}'),
 )
 
 
