@@ -44,11 +44,14 @@ from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
 
+_BOUND = 'the WebSocket server is bound at start'
+
 PARAMETERS = LINE_PARAMETERS + (
     Param('host', '127.0.0.1', 'Address the WebSocket server binds to (default: this '
-          'machine only; commands from clients are not authenticated)'),
+          'machine only; commands from clients are not authenticated)', read_only=True,
+          why_fixed=_BOUND),
     Param('port', 8765, 'TCP port of the WebSocket server (0: any free port, logged)',
-          (0, 65535)),
+          (0, 65535), read_only=True, why_fixed=_BOUND),
 )
 
 
