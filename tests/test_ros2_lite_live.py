@@ -133,7 +133,7 @@ def test_param_list_and_describe_follow_the_table(plant):
     names = [line.strip() for line in listed.stdout.splitlines()]
     assert names == sorted(names)
     assert {p.name for p in PLANT_PARAMETERS} <= set(names)
-    typed = ros2('param', 'list', '/plant', '--param-type', '--filter', 'speed|mode')
+    typed = ros2('param', 'list', '/plant', '--param-type', '--filter', '(speed|mode)$')
     assert typed.stdout.splitlines() == ['  mode (type: string)', '  speed (type: double)']
     described = ros2('param', 'describe', '/plant', 'speed', 'n_tanks')
     assert described.returncode == 0, described.stderr
@@ -319,3 +319,28 @@ def test_topic_type_and_find_follow_the_contract(line):
     assert found.returncode == 0, found.stderr
     assert set(found.stdout.splitlines()) >= {contract.STRUCTURE, contract.EVENTS}
     assert ros2('topic', 'type', '/no/such/topic', '--spin-time', '2').returncode == 1
+
+
+def test_param_list_of_every_node_heads_each_with_its_name(line):
+    result = ros2('param', 'list', '--filter', '(n_tanks|tau_c_min)$')
+    assert result.returncode == 0, result.stderr
+    expected = []
+    for name in sorted(LINE_NODES):
+        expected += [f'/{name}:', '  n_tanks'] + (['  tau_c_min'] if name in STATIONS else [])
+    assert result.stdout.splitlines() == expected
+
+
+@pytest.mark.parametrize('type_name', [
+    contract.FLOAT64_MULTI_ARRAY, contract.FLOAT64, contract.STRING, contract.EMPTY,
+    contract.DIAGNOSTIC_ARRAY, contract.CLOCK, 'rcl_interfaces/msg/Log'])
+def test_interface_show_of_the_types_the_system_uses(type_name):
+    package, _, name = type_name.split('/')
+    msg_file = Path(package_share_directory(package)) / 'msg' / f'{name}.msg'
+    own = [line.rstrip() for line in msg_file.read_text().splitlines()]
+    result = ros2('interface', 'show', type_name)
+    assert result.returncode == 0, result.stderr
+    shown = result.stdout.splitlines()
+    assert [line for line in shown if not line.startswith('\t')] == own, type_name
+    piped = subprocess.run([ROS2, 'interface', 'show', '-'], input=type_name + '\n', env=env(),
+                           capture_output=True, text=True, timeout=60)
+    assert piped.stdout == result.stdout

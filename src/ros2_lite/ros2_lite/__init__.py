@@ -1,1 +1,1 @@
-"""ros2_lite: the `ros2` command (run, topic, node, bag) for venvs without ros2cli."""
+"""ros2_lite: the `ros2` command (run, topic, node, param, interface, bag) without ros2cli."""

@@ -1,8 +1,9 @@
 """Thin ``ros2`` verbs: argument parsing, a node, and printing; the logic is in ``ros2_lite.api``.
 
-Each command module (run, topic, node, bag) has ``add_arguments(parser)``, which adds its verbs
-with ``set_defaults(main=...)``; a verb's ``main(args)`` returns an exit code or raises
-:class:`CommandError`, which the ``ros2`` entry point prints as one line (exit code 1).
+Each command module (run, topic, node, param, interface, bag) has ``add_arguments(parser)``,
+which adds its verbs with ``set_defaults(main=...)``; a verb's ``main(args)`` returns an exit
+code or raises :class:`CommandError`, which the ``ros2`` entry point prints as one line (exit
+code 1).
 
 rclpy is imported inside the helpers here, not at the top: ``ros2 run`` imports this package
 too and should start the node without paying for an rclpy import it does not use.
