@@ -1,8 +1,9 @@
 """Thin ``ros2`` verbs: argument parsing, a node, and printing; the logic is in ``ros2_lite.api``.
 
-Each command module (run, topic, node, bag) has ``add_arguments(parser)``, which adds its verbs
-with ``set_defaults(main=...)``; a verb's ``main(args)`` returns an exit code or raises
-:class:`CommandError`, which the ``ros2`` entry point prints as one line (exit code 1).
+Each command module (run, topic, node, param, interface, bag) has ``add_arguments(parser)``,
+which adds its verbs with ``set_defaults(main=...)``; a verb's ``main(args)`` returns an exit
+code or raises :class:`CommandError`, which the ``ros2`` entry point prints as one line (exit
+code 1).
 
 rclpy is imported inside the helpers here, not at the top: ``ros2 run`` imports this package
 too and should start the node without paying for an rclpy import it does not use.
@@ -13,11 +14,12 @@ import signal
 import threading
 import time
 
-# How long a verb that lists the graph spins to discover it (ros2cli's --spin-time). ros2cli
-# spins 0.5 s, but it normally asks its daemon, which already knows the graph; here every command
-# discovers the graph itself, and Fast DDS sometimes only answers a newcomer at its next periodic
-# announcement, up to ~3 s later (measured here: either ~50 ms or 1.5-2.7 s).
-DEFAULT_SPIN_TIME = 3.0
+# The longest a verb that reports the graph spins to discover it (ros2cli's --spin-time). It
+# returns as soon as the graph has settled (api.graph.settled_graph: at least 3.5 s, the
+# participants' announcement period, then unchanged for a second with every endpoint's node
+# known): ros2cli asks its daemon, which already knows the graph, but every command here
+# discovers the graph itself.
+DEFAULT_SPIN_TIME = 15.0
 # Verbs that look up one topic wait for it up to this long, returning as soon as it appears.
 DEFAULT_TOPIC_WAIT = 5.0
 
@@ -111,8 +113,25 @@ def stop_on_signals():
             signal.signal(sig, handler)
 
 
+def settle(node, spin_time: float):
+    """Spin until the graph has settled, at most ``spin_time`` s; return its snapshot."""
+    from ..api.graph import settled_graph
+    return settled_graph(node, spin_time)
+
+
+def wait_for_node(node, name: str, include_hidden: bool, timeout_s: float) -> bool:
+    """Spin until node ``/ns/name`` is in the graph (ros2node's wait_for_node); else False."""
+    from ..api.graph import fully_qualified_node_names, spin_for, wait_for
+
+    def found():
+        spin_for(node, 0.01)
+        return name in fully_qualified_node_names(node.get_node_names_and_namespaces(),
+                                                  include_hidden)
+    return bool(wait_for(found, timeout_s, poll_s=0.0))
+
+
 def discover(node, spin_time: float):
-    """Spin for ``spin_time`` seconds so that the node learns the graph (ros2cli's DirectNode)."""
+    """Spin for ``spin_time`` seconds (e.g. to keep a publisher alive after its last message)."""
     from ..api.graph import spin_for
     deadline = time.monotonic() + spin_time
     while (remaining := deadline - time.monotonic()) > 0:
