@@ -31,14 +31,15 @@ pytestmark = pytest.mark.skipif(WHY_NOT is not None,
 RUN_LIMIT_S = 240.0
 
 
-def run_across_hosts(tmp_path, name, discovery=None):
+def run_across_hosts(tmp_path, name, discovery=None, path=None):
     """Run deploy/NAME.yaml, one namespace per host; the coordinator's record and outputs.
 
-    ``discovery`` replaces the file's discovery section. Unless discovery is by multicast,
-    every multicast packet between the hosts is dropped: the line can only come together
-    by unicast (the discovery server, static peers), so a run that passes shows that works.
+    ``discovery`` replaces the file's discovery section; ``path``: a file other than
+    deploy/NAME.yaml. Unless discovery is by multicast, every multicast packet between the
+    hosts is dropped: the line can only come together by unicast (the discovery server,
+    static peers), so a run that passes shows that works.
     """
-    path = ROOT / 'deploy' / f'{name}.yaml'
+    path = path or ROOT / 'deploy' / f'{name}.yaml'
     if discovery is not None:
         data = yaml.safe_load(path.read_text())
         data['discovery'] = discovery
@@ -103,3 +104,28 @@ def test_lockstep_across_hosts_equals_in_process(tmp_path, name, discovery):
     structure = deployment.nodes_by_executable('supervisor_node')[0].parameters['structure']
     faults = json.loads((out / coordinator / 'metrics.json').read_text())[structure]['faults']
     assert not [f for f in faults if f['exited']], f'{faults}\n{console[coordinator]}'
+
+
+def test_max_tanks_line_across_hosts_with_the_discovery_server(tmp_path):
+    """50 tanks (the parameters' maximum) on three hosts, found only via the server."""
+    from tank_msgs_py.param_table import LINE_PARAMETERS
+    n_tanks = int(next(p for p in LINE_PARAMETERS if p.name == 'n_tanks').range[1])
+    data = yaml.safe_load((ROOT / 'deploy' / 'discovery_server.yaml').read_text())
+    data['parameters']['n_tanks'] = n_tanks
+    plant = data['hosts'][0]['nodes'][0]['parameters']
+    plant['duration_min'] = 5.0
+    plant['lockstep_timeout_s'] = 60.0
+    half = n_tanks // 2
+    station = data['hosts'][1]['nodes'][0]
+    for host, tanks in zip(data['hosts'][1:], (range(1, half + 1),
+                                               range(half + 1, n_tanks + 1))):
+        host['nodes'] = [dict(station, name=f'src_tank_{i}',
+                              parameters=dict(station['parameters'], tank=i)) for i in tanks]
+    path = tmp_path / 'discovery_server_max.yaml'
+    path.write_text(yaml.safe_dump(data))
+    deployment, out, _console = run_across_hosts(tmp_path, 'discovery_server_max', path=path)
+    run_script('simulate.py', *line_of(deployment), '--out', tmp_path / 'sim')
+    system = read_record(out / deployment.coordinator.name / 'timeseries.csv')
+    sim = read_record(tmp_path / 'sim' / 'timeseries.csv')
+    assert len(system) == 30 and len(system.levels[0]) == n_tanks
+    assert_records_equal(system, sim, atol=1e-9, what=f'{n_tanks} tanks across three hosts')

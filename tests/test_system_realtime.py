@@ -47,7 +47,8 @@ def test_plug_published_while_running_applies_at_the_next_sample(tmp_path):
             proc.wait(timeout=30)
         watcher.close()
     log = (out / 'logs' / 'src_tracking_supervisor.log').read_text()
-    accepted = re.search(r'command accepted: q1 maximum 3000 kg/min \(last sample t = ([\d.]+) s',
+    accepted = re.search(r'command accepted: q1 maximum 3000 kg/min (?:\(measured\) )?'
+                         r'\(last sample t = ([\d.]+) s',
                          log)
     assert accepted, log
     record = read_record(out / 'timeseries.csv')

@@ -1,10 +1,11 @@
 """An unmeasured plug is known to the plant alone, over DDS.
 
-One lockstep run of `src_tracking` on q3_plug with ``--unmeasured``, brought up held so that
+One lockstep run per kind of controller (`src_tracking` stations; the MPC, beside the
+stations that stand by as its fallback) on q3_plug with ``--unmeasured``, brought up held so that
 the graph can be read before the first sample, recorded to a bag. Truth: the ROS graph (who
 subscribes to what) and the bag, read with an independent reader (rosbags):
 
-* no controller (station) subscribes to a truth topic (``contract.TRUTH_TOPICS``); the
+* no controller (station, MPC) subscribes to a truth topic (``contract.TRUTH_TOPICS``); the
   plant subscribes to the disturbances;
 * the conditions the controllers read never carry the plug, while the plant-only
   disturbances carry it from the plug's sample on;
@@ -15,6 +16,7 @@ import sys
 import time
 
 from numpy.testing import assert_allclose
+import pytest
 from rosbags.highlevel import AnyReader
 
 from system_helpers import env, LevelsWatcher, read_record, SCRIPTS
@@ -26,14 +28,17 @@ DURATION_MIN = 30
 PLUG_T_S, PLUG_KG_MIN = 600.0, 3500.0   # q3_plug.yaml: q3 maximum 4500 -> 3500 at 10 min
 LIMITS = codec.LineLimits.of(LineParams())
 DEADLINE_S = 120.0
-CONTROLLERS = ('src_tank_1', 'src_tank_2', 'src_tank_3')
+STATIONS = ('src_tank_1', 'src_tank_2', 'src_tank_3')
+#: The controllers of each structure (the MPC's line starts the stations too, as fallback).
+CONTROLLERS = {'src_tracking': STATIONS, 'mpc': STATIONS + ('mpc',)}
 
 
 def subscribers(node, topic):
     return {info.node_name for info in node.get_subscriptions_info_by_topic(topic)}
 
 
-def test_unmeasured_plug_reaches_the_plant_only(tmp_path):
+@pytest.mark.parametrize('structure', sorted(CONTROLLERS))
+def test_unmeasured_plug_reaches_the_plant_only(tmp_path, structure):
     from std_msgs.msg import Empty
     from tank_msgs_py.ros_qos import topic_qos
 
@@ -43,7 +48,7 @@ def test_unmeasured_plug_reaches_the_plant_only(tmp_path):
     start = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
     with open(tmp_path / 'run_system.out', 'w') as sink:
         proc = subprocess.Popen(
-            [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', 'src_tracking',
+            [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', structure,
              '--scenario', 'q3_plug', '--unmeasured', '--duration', str(DURATION_MIN),
              '--record', str(bag), '--out', str(out), '--no-plot', '--hold',
              '--domain-id', str(unique_domain_id())],
@@ -51,7 +56,8 @@ def test_unmeasured_plug_reaches_the_plant_only(tmp_path):
     try:
         # Held: every node is up and matched; wait until this process sees their endpoints.
         deadline = time.monotonic() + DEADLINE_S
-        expected = {contract.DISTURBANCES: {'plant'}, contract.LEVELS: set(CONTROLLERS)}
+        controllers = set(CONTROLLERS[structure])
+        expected = {contract.DISTURBANCES: {'plant'}, contract.LEVELS: controllers}
         while any(not want <= subscribers(node, topic) for topic, want in expected.items()):
             assert proc.poll() is None, (tmp_path / 'run_system.out').read_text()
             assert time.monotonic() < deadline, {t: subscribers(node, t) for t in expected}
@@ -69,8 +75,8 @@ def test_unmeasured_plug_reaches_the_plant_only(tmp_path):
         watcher.close()
 
     for topic, readers in truth_readers.items():
-        assert not readers & set(CONTROLLERS), \
-            f'{topic} is read by the controllers {sorted(readers & set(CONTROLLERS))}'
+        assert not readers & controllers, \
+            f'{topic} is read by the controllers {sorted(readers & controllers)}'
     assert 'plant' in truth_readers[contract.DISTURBANCES]
 
     told, truth = {}, {}
