@@ -34,7 +34,7 @@ from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.processes import DEAD, LOST, ManagedProcess, ProcessGroup, RESTARTED
 from ros2_lite.api.respawn import NO_RESPAWN, RespawnPolicy
 
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, contract, redundancy
 from tank_msgs_py.contract import ERROR, OK, STALE, Structure, STRUCTURES
 from tank_msgs_py.param_table import LINE_PARAMETERS
 from tank_plant.model import LineParams
@@ -52,6 +52,11 @@ READY_TIMEOUT_S = 60.0
 STOP_S_PER_NODE = 0.25
 #: Real time: a neighbour's demand is replaced after this fraction of the sample period.
 NEIGHBOUR_TIMEOUT_FRACTION = 0.5
+#: Real time, --standby: a standby drives when its primary's answer is missing this fraction
+#: of the sample period after the sample's inputs; its window (1.5 times as long,
+#: tank_msgs_py.redundancy) closes before the plant's tick; the driver publishes within half
+#: of it, and its answer has the other half to reach the standby (network and scheduler).
+TAKEOVER_FRACTION = {'station': 0.6, 'mpc': 0.6}
 
 
 class RunFailed(RuntimeError):
@@ -85,13 +90,27 @@ def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
         station['neighbour_timeout_s'] = NEIGHBOUR_TIMEOUT_FRACTION * dt_s / args.speed
     specs = [('plant', 'tank_plant', 'plant_node', plant),
              ('supervisor', 'tank_supervisor', 'supervisor_node', supervisor)]
-    specs += [(f'src_tank_{i}', 'tank_src_controllers', 'src_node', dict(station, tank=i))
-              for i in range(1, n + 1)]
+    # Without --standby the nodes get exactly the parameters they had before the standbys.
+    standby = getattr(args, 'standby', False)
+    roles = redundancy.ROLES if standby else (redundancy.PRIMARY,)
+    if standby:
+        supervisor['with_standbys'] = True
+        if args.realtime:
+            station['takeover_s'] = TAKEOVER_FRACTION['station'] * dt_s / args.speed
+
+    def member(parameters, role):
+        return dict(parameters, role=role) if standby else dict(parameters)
+    specs += [(redundancy.member_name(f'src_tank_{i}', role), 'tank_src_controllers',
+               'src_node', member(dict(station, tank=i), role))
+              for i in range(1, n + 1) for role in roles]
     if structure is Structure.MPC:
         mpc = dict(common, **dict(args.mpc_param))
         if args.realtime:
             mpc['conditions_timeout_s'] = station['neighbour_timeout_s']
-        specs.append(('mpc', 'tank_mpc', 'mpc_node', mpc))
+        if standby and args.realtime:
+            mpc['takeover_s'] = TAKEOVER_FRACTION['mpc'] * dt_s / args.speed
+        specs += [(redundancy.member_name('mpc', role), 'tank_mpc', 'mpc_node',
+                   member(mpc, role)) for role in roles]
     return specs
 
 
@@ -330,16 +349,17 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     def on_diagnostics(msg):
         now = time.monotonic()
         for status in msg.status:
-            health.heard(status.name, now, status.level[0], status.message)
+            values = {kv.key: kv.value for kv in status.values}
+            health.heard(status.name, now, status.level[0], status.message, values)
             if not started and status.name in node_names:
-                values = {kv.key: kv.value for kv in status.values}
                 if contract.MATCHED_PUBLISHERS in values:
                     endpoints[status.name] = (
                         json.loads(values[contract.MATCHED_PUBLISHERS]),
                         json.loads(values[contract.MATCHED_SUBSCRIPTIONS]))
             if status.name == 'plant':
-                # The plant counts the samples it integrated without a fresh setpoint.
-                plant_report.update((kv.key, kv.value) for kv in status.values)
+                # The plant counts the samples it integrated without a fresh setpoint, and
+                # those whose setpoints came from two publishers.
+                plant_report.update(values)
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, on_diagnostics,
                              topic_qos(contract.DIAGNOSTICS))
     start_pub = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
@@ -462,6 +482,8 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     record = assembler.build(structure, line.scenario.name, steps)
     record.faults = faults.as_list()
     record.stale_setpoint_samples = json.loads(plant_report['stale_setpoint_samples'])
+    record.conflicting_setpoint_samples = json.loads(
+        plant_report['conflicting_setpoint_samples'])
     print(f'  {structure}: {steps} samples in {wall:.1f} s wall '
           f'({line.duration_min * 60.0 / wall:.0f}x real time)')
     return record
@@ -530,6 +552,9 @@ def main(argv=None):
     parser.add_argument('--live', type=int, default=None, metavar='PORT',
                         help='serve the topics to Foxglove on ws://127.0.0.1:PORT '
                              '(tank_foxglove; 0: any free port, see its log)')
+    parser.add_argument('--standby', action='store_true',
+                        help='start a hot standby of every station (and of the MPC): '
+                             '<name>_standby, role:=standby; it takes over in real time')
     parser.add_argument('--no-plot', action='store_true')
     disturbance_options.add_arguments(parser)
     args = parser.parse_args(argv)

@@ -110,3 +110,22 @@ class LevelsWatcher:
         self.executor.shutdown()
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
+
+
+def drivers_in_time(setpoints, levels_at, dt_s):
+    """Who drove each flow at each sample: {(k, j): {publisher}}, and the late answers.
+
+    ``setpoints``: (t_s, first_flow_index, n_flows, publisher, received_at) of every
+    flow_setpoints message seen; ``levels_at``: {t_s: received_at} of the levels. An answer
+    to sample k received after the levels of sample k+1 came too late to drive anything (the
+    plant had stepped; it drops answers to past samples): it is counted in ``late``
+    ({(k, j): {publisher}}), not as a driver.
+    """
+    drivers, late = {}, {}
+    for t_s, first, count, publisher, at in setpoints:
+        k = int(round(t_s / dt_s))
+        following = levels_at.get((k + 1) * dt_s)
+        target = late if following is not None and at > following else drivers
+        for j in range(first, first + count):
+            target.setdefault((k, j), set()).add(publisher)
+    return drivers, late

@@ -55,8 +55,9 @@ def test_lockstep_bag_has_every_sample_and_analyses_to_the_same_metrics(tmp_path
     for key, value in live.items():
         # The bag knows its directory, not the scenario's name; faults and stale setpoints
         # are what the start script saw of its processes and heard from the plant's
-        # heartbeat, which the bag does not hold.
-        if key in ('scenario', 'faults', 'stale_setpoint_samples'):
+        # heartbeat (stale and conflicting setpoints), which the bag does not hold.
+        if key in ('scenario', 'faults', 'stale_setpoint_samples',
+                   'conflicting_setpoint_samples'):
             continue
         assert from_bag[key] == pytest.approx(value, abs=1e-9), key
     assert (tmp_path / 'analysis' / 'timeseries.csv').read_text() == \

@@ -10,6 +10,11 @@ The failure policy is the pure one of ``LineMpc``: a failed or late solve applie
 move of the last good plan; after ``failures_until_failed`` in a row the node publishes
 ``failed: <reason>`` on the status topic and the supervisor switches to its fallback SRC
 structure (bumpless). While another structure is active the node only listens.
+
+Hot standby: ``-p role:=standby`` (node ``mpc_standby``) solves every sample from the same
+inputs, so its warm start equals the primary's, and publishes nothing while it stands by;
+it drives when the primary's setpoints for a sample are missing ``takeover_s`` after the
+sample's inputs (tank_msgs_py.redundancy, as for the stations).
 """
 from __future__ import annotations
 
@@ -22,13 +27,15 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py import checkpoint
-from tank_msgs_py.param_table import LINE_PARAMETERS, Param, STATE_FILE
+from tank_msgs_py import checkpoint, redundancy
+from tank_msgs_py.param_table import LINE_PARAMETERS, Param, REDUNDANCY_PARAMETERS, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters
 from tank_msgs_py.ros_qos import topic_qos
+from tank_msgs_py.ros_redundancy import PairShell
+from tank_msgs_py.sync import Idle
 from tank_plant.model import LineParams
 
 from tank_mpc.controller import LineMpc
@@ -70,7 +77,7 @@ PARAMETERS = LINE_PARAMETERS + (
           'conditions before using those in force (0: wait, as lockstep must)', (0.0, 3600.0),
           read_only=True, why_fixed='the deadline timer is set up with it'),
     STATE_FILE,
-)
+) + REDUNDANCY_PARAMETERS
 
 
 def rss_mb() -> float:
@@ -81,8 +88,8 @@ def rss_mb() -> float:
 
 class MpcNode(Node):
 
-    def __init__(self):
-        super().__init__('mpc')
+    def __init__(self, node_name: str = 'mpc'):
+        super().__init__(node_name)
         p = declare_parameters(self, PARAMETERS, {
             name: (lambda value, name=name: self.retune(name, value))
             for name in LineMpc.RETUNABLE})
@@ -98,10 +105,21 @@ class MpcNode(Node):
             time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'],
             offset_free=p['offset_free'], level_noise_m=p['level_noise_m'])
         self.mpc = LineMpc(self.params, settings)
+        if p['takeover_s'] > 0.0:
+            # A redundant pair measures each answer's lateness: a cold first solve (plugin
+            # loading, allocation) would hand the valves over at once. Solve once at the
+            # nominal point now; the first sample resets the controller anyway.
+            nominal = self.params.nominal_flows()
+            self.mpc.step([self.params.h_nominal_m] * self.params.n_tanks, nominal,
+                          [self.params.q_max_kg_min] * len(nominal), nominal[0],
+                          [self.params.h_nominal_m] * self.params.n_tanks)
+            self.mpc.reset()
         self.protocol = MpcProtocol(self.mpc, p['dt_s'], p['conditions_timeout_s'])
         self.state_file = p['state_file']
         saved = checkpoint.load(self.state_file)
         resend = self.protocol.restore(saved) if saved is not None else None
+        self.pair = PairShell(self, p, saved)
+        self.arbiter = self.pair.arbiter
         if p['conditions_timeout_s'] > 0.0:
             # Nothing arrives from a lost supervisor: look at the deadline on the wall clock.
             self.create_timer(p['conditions_timeout_s'] / 4.0, self.answer,
@@ -127,14 +145,22 @@ class MpcNode(Node):
                  lambda v: self.protocol.add_applied(*v)),
                 (contract.CONDITIONS, lambda d: codec.unpack_conditions(d, limits),
                  lambda c: self.protocol.add_conditions(c.t_s, c))):
-            subscribe_validated(self, Float64MultiArray, topic, unpack, store, self.answer)
+            subscribe_validated(self, Float64MultiArray, topic, unpack, store,
+                                self.pair.after_message(self.answer),
+                                on_message=self.pair.on_message)
+        # The flow setpoints: the partner's answers (rules 2 and 4 of the arbiter).
+        subscribe_validated(self, Float64MultiArray, contract.FLOW_SETPOINTS,
+                            lambda d: codec.unpack_setpoints(d, limits), lambda _v: None,
+                            on_message=lambda msg, _info: self.pair.partner_message(
+                                msg, msg.data[0]))
         self.last_result = None
         self.heartbeat = Heartbeat(self, self.state)
-        self.publish_status('ok')
+        if self.arbiter.driving:
+            self.publish_status('ok')
         if saved is not None:
             self.get_logger().warning(f'mpc: continuing from {self.state_file} (warm start)')
-        if resend is not None:
-            self.pub_setpoints.publish(array_msg(codec.pack_setpoints(resend[0], 0, resend[1])))
+        if resend is not None and self.arbiter.driving:
+            self.publish_setpoints(*resend)
         self.get_logger().info(
             f"mpc: {settings.formulation} ({settings.solver or 'default solver'}), horizon "
             f'{settings.horizon_steps} x {p["dt_s"]:g} s, RSS {self.rss_start_mb:.0f} MB')
@@ -149,12 +175,17 @@ class MpcNode(Node):
             self.status = text
             self.pub_status.publish(String(data=text))
 
+    def publish_setpoints(self, t_s: float, flows) -> None:
+        self.pub_setpoints.publish(array_msg(codec.pack_setpoints(t_s, 0, flows),
+                                             publisher=self.get_name()))
+
     def state(self):
         """Heartbeat: ERROR once failed, WARN after a failed solve."""
         r = self.last_result
         if r is None:
-            return contract.OK, 'idle', {}
-        values = {'solve_time_s': r.solve_time_s, 'consecutive_failures': r.consecutive_failures}
+            return contract.OK, 'idle', self.pair.values()
+        values = dict(self.pair.values(), solve_time_s=r.solve_time_s,
+                      consecutive_failures=r.consecutive_failures)
         if r.failed:
             return contract.ERROR, self.status, values
         return (contract.WARN if not r.success else contract.OK), r.status, values
@@ -162,15 +193,27 @@ class MpcNode(Node):
     def answer(self) -> None:
         """Solve and publish the newest sample, if it is the MPC's and complete."""
         reply = self.protocol.poll(time.monotonic())
+        if isinstance(reply, Idle):
+            self.arbiter.idle(reply.t_s)
         if not isinstance(reply, MpcReply):
             return
-        t_s, result = reply.t_s, reply.result
-        self.last_result = result
-        if reply.reset:
-            self.publish_status('ok')
-        self.pub_setpoints.publish(array_msg(codec.pack_setpoints(t_s, 0, result.flows_kg_min)))
+        self.last_result = reply.result
+        # The standby solved the same sample; only the member that drives publishes.
+        self.pair.offer(reply.t_s, lambda: self.publish_reply(reply))
         if self.state_file:
-            checkpoint.save(self.state_file, self.protocol.state(reply))
+            checkpoint.save(self.state_file, dict(self.protocol.state(reply),
+                                                  pair=self.arbiter.state()))
+        self.samples += 1
+        if self.samples % 1000 == 0:
+            self.get_logger().info(f'{self.samples} samples, RSS {rss_mb():.0f} MB '
+                                   f'(start {self.rss_start_mb:.0f} MB)')
+
+    def publish_reply(self, reply: MpcReply) -> None:
+        """Setpoints, diagnostics and status of a sample this member drives."""
+        t_s, result = reply.t_s, reply.result
+        if reply.reset or self.status is None:
+            self.publish_status('ok')
+        self.publish_setpoints(t_s, result.flows_kg_min)
         self.pub_diagnostics.publish(array_msg(
             [t_s, result.solve_time_s, float(result.success), float(result.iterations),
              result.cost, float(result.fallback_used), float(result.consecutive_failures)],
@@ -188,17 +231,16 @@ class MpcNode(Node):
         if result.failed:
             self.publish_status(f'failed: {result.consecutive_failures} failed solves in a '
                                 f'row, last {result.status}')
-        self.samples += 1
-        if self.samples % 1000 == 0:
-            self.get_logger().info(f'{self.samples} samples, RSS {rss_mb():.0f} MB '
-                                   f'(start {self.rss_start_mb:.0f} MB)')
 
 
 def main(args=None):
     from tank_mpc.qp import keep_freed_solver_memory
 
+    name = redundancy.member_name('mpc', redundancy.role_in_args(
+        sys.argv if args is None else args))
+
     def make_node() -> MpcNode:
-        node = MpcNode()
+        node = MpcNode(name)
         # glibc's malloc tuning is process-wide, so the library never does it on its own:
         # the node owns its process and opts in, so that the workspace hpipm allocates and
         # frees on every solve stays in the heap (see keep_freed_solver_memory).

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import json
 import math
+import re
 from typing import List, Sequence, Tuple
 
 from tank_msgs_py import contract
@@ -264,7 +265,30 @@ def unpack_setpoints(data: Sequence[float], limits: LineLimits
     return _stamp(values[0], what), first, [_flow(q, limits, what) for q in flows]
 
 
+def publisher_label(name: str) -> str:
+    """The layout label that names a message's publisher (contract.PUBLISHER_LABEL_PREFIX)."""
+    return contract.PUBLISHER_LABEL_PREFIX + name
+
+
+def publisher_of(labels: Sequence[str]) -> str:
+    """The publisher named among a message's layout labels ('' if none: e.g. topic pub)."""
+    for label in labels:
+        if label.startswith(contract.PUBLISHER_LABEL_PREFIX):
+            return label[len(contract.PUBLISHER_LABEL_PREFIX):]
+    return ''
+
+
 # --- commands ------------------------------------------------------------------------
+
+_NODE_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]{0,254}')
+
+
+def parse_cmd_drive(name: str) -> str:
+    """The node a drive command names (a valid ROS node name)."""
+    if not isinstance(name, str) or _NODE_NAME.fullmatch(name) is None:
+        raise InvalidMessage(f'{contract.CMD_DRIVE}: {name!r} is not a node name')
+    return name
+
 
 def parse_cmd_flow_max(data: Sequence[float], limits: LineLimits
                        ) -> Tuple[int, float, bool]:

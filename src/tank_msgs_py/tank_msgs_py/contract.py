@@ -153,6 +153,7 @@ CMD_LEAK = '/tank_line/cmd/leak'
 CMD_TPM_SETPOINT = '/tank_line/cmd/tpm_setpoint'
 CMD_LEVEL_SETPOINT = '/tank_line/cmd/level_setpoint'
 CMD_START = '/tank_line/cmd/start'
+CMD_DRIVE = '/tank_line/cmd/drive'
 DIAGNOSTICS = '/diagnostics'
 HEALTH = '/tank_line/health'
 
@@ -203,6 +204,10 @@ def conditions_fields(n: int) -> List[str]:
 DEMAND_FIELDS = ['t_s', 'outlet_demand_kg_min', 'inlet_demand_kg_min', 'outlet_offer_kg_min',
                  'v_kg_min', 'p_term_kg_min', 'i_term_kg_min']
 SETPOINT_FIELDS_HEAD = ['t_s', 'first_flow_index']
+#: The setpoints and demand messages name their publisher (its node name) in a second
+#: ``layout.dim`` whose label is this prefix and the name: the plant counts setpoints of one
+#: flow and sample from two publishers, and a standby sees its partner's answers.
+PUBLISHER_LABEL_PREFIX = 'publisher='
 MPC_DIAGNOSTIC_FIELDS = ['t_s', 'solve_time_s', 'success', 'iterations', 'cost',
                          'fallback_used', 'consecutive_failures']
 
@@ -252,12 +257,15 @@ TOPICS: Tuple[Topic, ...] = (
           'stations i-1 and i+1, recorder',
           '[t_s, outlet_demand, inlet_demand, outlet_offer, v, p_term, i_term]', 'kg/min',
           'Station i\'s demands: MV1 on q_i, MV2 on q_{i-1} (q_max = no claim), the outlet '
-          'flow offered to the downstream bias update, and PI telemetry.', CONTROL),
+          'flow offered to the downstream bias update, and PI telemetry. Published by the '
+          'member of the pair that drives; layout.dim[1].label = "publisher=<node>".', CONTROL),
     Topic(FLOW_SETPOINTS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'active stations or mpc',
           'plant, supervisor',
           '[t_s, first_flow_index, q_first, ...]', 'kg/min',
           'Flow setpoints after the min selectors for flows first..first+n-1 (station 1: '
-          'q0, q1; station i: q_i; mpc: q0..qN).', CONTROL),
+          'q0, q1; station i: q_i; mpc: q0..qN). layout.dim[1].label = "publisher=<node>" '
+          'names the publisher (a standby that drives: src_tank_<i>_standby, mpc_standby).',
+          CONTROL),
     Topic(MPC_DIAGNOSTICS, FLOAT64_MULTI_ARRAY, STREAM, 'mpc', 'recorder, people',
           '[t_s, solve_time_s, success, iterations, cost, fallback_used, '
           'consecutive_failures]', 's, -', 'Per-sample MPC solver diagnostics.'),
@@ -287,6 +295,10 @@ TOPICS: Tuple[Topic, ...] = (
           '[tank, setpoint]', 'm', 'Level setpoint of tank 1..N.'),
     Topic(CMD_START, EMPTY, LATCHED, 'start script', 'plant', '-', '-',
           'Start a plant that was started with autostart:=false.'),
+    Topic(CMD_DRIVE, STRING, STREAM, 'people, scripts', 'stations, mpc', 'node name',
+          '-', 'Hand a redundant pair\'s valves to this member (e.g. src_tank_2 after it came '
+          'back as standby): its partner stops driving, it takes over within takeover_s.',
+          OPERATOR),
     Topic(DIAGNOSTICS, DIAGNOSTIC_ARRAY, STREAM, 'every node', 'supervisor, people',
           'one status: name = node, level, message, values', '-',
           'Heartbeat and state of each node every HEARTBEAT_PERIOD_S of wall time (0.05 s).'),

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import math
 from typing import Any, Optional, Sequence, Tuple
 
+from tank_msgs_py import redundancy
+
 #: ROS parameter type names for array parameters whose default is empty.
 DOUBLE_ARRAY = 'double_array'
 
@@ -109,3 +111,14 @@ LINE_PARAMETER_NAMES = tuple(p.name for p in LINE_PARAMETERS)
 STATE_FILE = Param('state_file', '', 'Save the state here after every sample and continue from '
                    'it when started again (empty: none)', read_only=True,
                    why_fixed='the checkpoint is read when the node starts')
+
+#: A controller that may run as a redundant pair (stations, the MPC; tank_msgs_py.redundancy).
+REDUNDANCY_PARAMETERS: Tuple[Param, ...] = (
+    Param('role', redundancy.PRIMARY, 'Member of a redundant pair (standby: computes every '
+          'sample silently, drives when the primary\'s answer is missing)',
+          choices=redundancy.ROLES, read_only=True,
+          why_fixed='a member\'s role is set at start (hand the valves over with cmd/drive)'),
+    Param('takeover_s', 0.0, 'Real time: wall seconds after a sample\'s inputs without the '
+          'partner\'s answer before a standby drives (0: only on command)', (0.0, 3600.0),
+          read_only=True, why_fixed='the pair\'s timing is set at start'),
+)

@@ -34,7 +34,7 @@ from tank_msgs_py import checkpoint
 from tank_msgs_py.param_table import DOUBLE_ARRAY, LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import NodeExit, run_node
-from tank_msgs_py.ros_messages import array_msg, subscribe_validated
+from tank_msgs_py.ros_messages import array_msg, publisher_of_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LevelNoise, LineParams, TankLine
@@ -114,6 +114,8 @@ class PlantNode(Node):
             self.applied_maxima = [float(q) for q in saved['applied_maxima']]
             self.gate.last_setpoints = [float(q) for q in saved['last_setpoints']]
             self.gate.stale_samples = [int(x) for x in saved['stale_samples']]
+            self.gate.conflicting_samples = [int(x) for x in saved.get(
+                'conflicting_samples', self.gate.conflicting_samples)]
             self.get_logger().warning(f'plant: continuing from {self.state_file} at '
                                       f't = {self.t_s:g} s')
 
@@ -135,9 +137,13 @@ class PlantNode(Node):
         subscribe_validated(self, Float64MultiArray, contract.DISTURBANCES,
                             lambda d: codec.unpack_disturbances(d, self.limits),
                             lambda d: self.gate.add_disturbances(d.t_s, d), self.try_step)
+        publisher = {'name': ''}
         subscribe_validated(self, Float64MultiArray, contract.FLOW_SETPOINTS,
                             lambda d: codec.unpack_setpoints(d, self.limits),
-                            lambda v: self.gate.add_setpoints(*v), self.try_step)
+                            lambda v: self.gate.add_setpoints(*v, publisher['name']),
+                            self.try_step,
+                            on_message=lambda msg, _info: publisher.update(
+                                name=publisher_of_msg(msg)))
         self.create_subscription(Empty, contract.CMD_START, lambda _msg: self.start(),
                                  topic_qos(contract.CMD_START))
         # Wall-clock timers: with use_sim_time the node's clock is the /clock we publish,
@@ -159,7 +165,8 @@ class PlantNode(Node):
     def state(self):
         """Heartbeat: WARN while a flow runs on an old setpoint, ERROR past the timeout."""
         step = self.last_step
-        values = {'t_s': self.t_s, 'stale_setpoint_samples': list(self.gate.stale_samples)}
+        values = {'t_s': self.t_s, 'stale_setpoint_samples': list(self.gate.stale_samples),
+                  'conflicting_setpoint_samples': list(self.gate.conflicting_samples)}
         if step is not None and step.timed_out_flows:
             return contract.ERROR, f'command timeout on q{list(step.timed_out_flows)}', values
         if step is not None and step.late_flows:
@@ -235,7 +242,8 @@ class PlantNode(Node):
                 'k': self.k, 'line': self.plant.state(), 'applied': self.applied,
                 'applied_maxima': self.applied_maxima,
                 'last_setpoints': self.gate.last_setpoints,
-                'stale_samples': self.gate.stale_samples})
+                'stale_samples': self.gate.stale_samples,
+                'conflicting_samples': self.gate.conflicting_samples})
         if self.duration_min and self.k * self.dt_min >= self.duration_min - 1e-9:
             self.finished = True
             self.get_logger().info(f'plant: reached {self.duration_min:g} min, holding')

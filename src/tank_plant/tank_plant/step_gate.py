@@ -26,6 +26,10 @@ Stale commands (ros2_control's command timeout): a flow whose newest setpoint is
 (``fail_flows_kg_min`` empty, the default: fail-last), or the configured safe value. Every
 step says which flows were stale and which timed out; :attr:`StepGate.stale_samples` counts,
 per flow, the samples integrated without a fresh setpoint.
+
+Exactly one driver per valve: setpoints name their publisher (a station, its hot standby,
+the MPC); :attr:`StepGate.conflicting_samples` counts, per flow, the samples in which that
+flow's setpoints came from more than one publisher (a split brain; the newest one is used).
 """
 from __future__ import annotations
 
@@ -84,6 +88,9 @@ class StepGate:
         #: Per flow: samples in a row, and in all, integrated without a fresh setpoint.
         self.stale_run = [0] * n_flows
         self.stale_samples = [0] * n_flows
+        #: Per flow: samples whose setpoints came from two or more publishers.
+        self.conflicting_samples = [0] * n_flows
+        self._publishers: Dict[int, Dict[int, set]] = {}
         self.timeout_s = lockstep_timeout_s
         self.t_s: Optional[float] = None
         self._published_at_s = 0.0
@@ -107,14 +114,17 @@ class StepGate:
     def add_disturbances(self, t_s: float, disturbances) -> None:
         self._disturbances[stamp_key(t_s)] = disturbances
 
-    def add_setpoints(self, t_s: float, first: int, flows: Sequence[float]) -> None:
-        """Setpoints of q_first.. for sample ``t_s``; answers to past samples are dropped."""
+    def add_setpoints(self, t_s: float, first: int, flows: Sequence[float],
+                      publisher: str = '') -> None:
+        """Setpoints of q_first.. for sample ``t_s`` from ``publisher``; past samples dropped."""
         key = stamp_key(t_s)
         if self.t_s is not None and key < stamp_key(self.t_s):
             return
         slot = self._setpoints.setdefault(key, {})
+        publishers = self._publishers.setdefault(key, {})
         for j, q in enumerate(flows, start=first):
             slot[j] = float(q)
+            publishers.setdefault(j, set()).add(publisher)
 
     def tick(self) -> None:
         """Real time: the wall clock says the current sample is due."""
@@ -161,6 +171,8 @@ class StepGate:
         for j in range(self.n_flows):
             self.stale_run[j] = self.stale_run[j] + 1 if j in late else 0
             self.stale_samples[j] += j in late
+        for j, publishers in self._publishers.get(stamp_key(self.t_s), {}).items():
+            self.conflicting_samples[j] += len(publishers) > 1
         timed_out = tuple(j for j in late if self.stale_run[j] > self.command_timeout_samples)
         held = [slot.get(j, self.last_setpoints[j]) for j in range(self.n_flows)]
         # The last fresh setpoints are kept apart from the fail action, so a flow that times
@@ -170,6 +182,7 @@ class StepGate:
                           else q for j, q in enumerate(held))
         done = stamp_key(self.t_s)
         self._setpoints = {k: v for k, v in self._setpoints.items() if k > done}
+        self._publishers = {k: v for k, v in self._publishers.items() if k > done}
         self._conditions = _keep_in_force(self._conditions, done)
         self._disturbances = _keep_in_force(self._disturbances, done)
         # A forced step's tick is also the next sample's tick: it is due at once.

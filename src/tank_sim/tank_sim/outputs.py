@@ -25,6 +25,9 @@ def write_outputs(records: Sequence[RunRecord], out_dir: Path, plot: bool = True
         metrics[record.structure] = compute_metrics(record)
         if record.stale_setpoint_samples is not None:
             metrics[record.structure]['stale_setpoint_samples'] = record.stale_setpoint_samples
+        if record.conflicting_setpoint_samples is not None:
+            metrics[record.structure]['conflicting_setpoint_samples'] = \
+                record.conflicting_setpoint_samples
         if record.faults is not None:
             metrics[record.structure]['faults'] = record.faults
     (out_dir / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')

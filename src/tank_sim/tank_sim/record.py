@@ -89,6 +89,8 @@ class RunRecord:
     leaks: List[List[float]] = field(default_factory=list)
     #: In-process runs only: each tank's mass lost through leaks over the run [kg].
     leaked_kg: List[float] = field(default_factory=list)
+    #: Per flow, the samples whose setpoints came from two publishers (a split brain).
+    conflicting_setpoint_samples: Optional[List[int]] = None
 
     def append(self, t_min: float, levels: Sequence[float], flows: Sequence[float],
                flow_maxima: Sequence[float], tpm_setpoint: float,

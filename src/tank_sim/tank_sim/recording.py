@@ -17,7 +17,7 @@ RECORDED_TOPICS = (contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
                    contract.FLOW_SETPOINTS, contract.MPC_DIAGNOSTICS, contract.MPC_STATUS,
                    contract.MPC_ESTIMATE,
                    contract.CMD_STRUCTURE, contract.CMD_FLOW_MAX, contract.CMD_TPM_SETPOINT,
-                   contract.CMD_LEVEL_SETPOINT)
+                   contract.CMD_LEVEL_SETPOINT, contract.CMD_DRIVE)
 
 
 def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data) -> None:

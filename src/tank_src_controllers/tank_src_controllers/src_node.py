@@ -9,6 +9,14 @@ sample; it then publishes its demand (read by both neighbours) and the setpoints
 flows it owns. Stations therefore answer downstream first, as ``SrcLine`` computes them in
 the in-process simulator, and a lockstep run reproduces it exactly.
 
+Hot standby: ``-p role:=standby`` starts the station's standby (node
+``src_tank_<i>_standby``): it subscribes to everything the primary does and runs the same
+protocol every sample, so its state tracks the primary's, but publishes nothing while it
+stands by. Which member drives is the pure :class:`tank_msgs_py.redundancy.Arbiter`: the
+standby takes over when the primary's answer to a sample is missing ``takeover_s`` after the
+sample's inputs; a returning primary comes back as standby until a drive command
+(``/tank_line/cmd/drive``) names it.
+
 The law is the one the supervisor's conditions name; ``structure`` is the law to start
 from. While the MPC is active the station only listens; when an SRC structure is active
 again it starts from the applied flows (bumpless). What to compute when is the pure
@@ -26,13 +34,16 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py import checkpoint
-from tank_msgs_py.param_table import LINE_PARAMETERS, MAX_TANKS, Param, STATE_FILE
+from tank_msgs_py import checkpoint, redundancy
+from tank_msgs_py.param_table import (LINE_PARAMETERS, MAX_TANKS, Param, REDUNDANCY_PARAMETERS,
+                                      STATE_FILE)
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
+from tank_msgs_py.ros_redundancy import PairShell
+from tank_msgs_py.sync import Idle
 from tank_plant.model import LineParams
 from tank_src_controllers.protocol import StationProtocol, StationReply
 from tank_src_controllers.structures import TAU_C_MIN, TankStation
@@ -51,7 +62,7 @@ PARAMETERS = LINE_PARAMETERS + (
           'demand before its substitute (0: wait, as lockstep must)', (0.0, 3600.0),
           read_only=True, why_fixed='the deadline timer is set up with it'),
     STATE_FILE,
-)
+) + REDUNDANCY_PARAMETERS
 
 
 class SrcNode(Node):
@@ -72,6 +83,8 @@ class SrcNode(Node):
         self.state_file = p['state_file']
         saved = checkpoint.load(self.state_file)
         resent = self.protocol.restore(saved) if saved is not None else None
+        self.pair = PairShell(self, p, saved)
+        self.arbiter = self.pair.arbiter
         self.last_reply = None
         self.wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         if p['neighbour_timeout_s'] > 0.0:
@@ -96,12 +109,17 @@ class SrcNode(Node):
                 sub(contract.tank_topic(neighbour),
                     lambda d, tank=neighbour: codec.unpack_demand(d, limits, tank),
                     lambda d, tank=neighbour: self.protocol.add_demand(tank, d))
+        # Our own demand topic: the partner's answers (rules 2 and 4 of the arbiter).
+        self.create_subscription(Float64MultiArray, contract.tank_topic(i), self.on_own_demand,
+                                 topic_qos(contract.tank_topic(i)))
         if saved is not None:
             self.get_logger().warning(f'station {i}: continuing from {self.state_file}')
-        if resent is not None:
+        if resent is not None and self.arbiter.driving:
             self.publish(resent)
-        self.get_logger().info(f'station of tank {i}/{n}: {p["structure"]}, Kc '
-                               f'{station.kc:.5g} (kg/min)/m, tau_I {station.tau_i_min:g} min')
+        self.get_logger().info(f'station of tank {i}/{n} ({p["role"]}, '
+                               f'{"drives" if self.arbiter.driving else "stands by"}): '
+                               f'{p["structure"]}, Kc {station.kc:.5g} (kg/min)/m, '
+                               f'tau_I {station.tau_i_min:g} min')
 
     def retune(self, tau_c_min: float) -> None:
         """Parameter ``tau_c_min`` changed: SIMC retune, bumpless at the next sample."""
@@ -112,12 +130,21 @@ class SrcNode(Node):
                                'from the next sample')
 
     def _subscribe(self, topic, unpack, store):
-        subscribe_validated(self, Float64MultiArray, topic, unpack, store, self.answer)
+        subscribe_validated(self, Float64MultiArray, topic, unpack, store,
+                            self.pair.after_message(self.answer), on_message=self.pair.on_message)
+
+    def on_own_demand(self, msg: Float64MultiArray) -> None:
+        try:
+            demand = codec.unpack_demand(msg.data, self.limits, self.tank)
+        except codec.InvalidMessage:
+            return  # the neighbours log it
+        self.pair.partner_message(msg, demand.t_s)
 
     def state(self):
         """Heartbeat: WARN while a neighbour's message is replaced by its substitute."""
         reply = self.last_reply
-        values = {'last_answer_t_s': None if reply is None else reply.t_s}
+        values = dict(self.pair.values(),
+                      last_answer_t_s=None if reply is None else reply.t_s)
         if reply is not None and reply.substituted:
             return contract.WARN, f'substitute for {", ".join(reply.substituted)}', values
         return contract.OK, 'ok', values
@@ -125,29 +152,39 @@ class SrcNode(Node):
     def answer(self) -> None:
         """Publish the protocol's reply to the newest sample, if it has one now."""
         reply = self.protocol.poll(time.monotonic())
+        if isinstance(reply, Idle):
+            self.arbiter.idle(reply.t_s)
         if not isinstance(reply, StationReply):
             return
         if reply.substituted and (self.last_reply is None or not self.last_reply.substituted):
             self.get_logger().warning(f'no {" and no ".join(reply.substituted)} message by the '
                                       f'deadline at t = {reply.t_s:g} s: using substitutes')
         self.last_reply = reply
-        self.publish(reply)
+        # The standby computed the same sample; only the member that drives publishes.
+        self.pair.offer(reply.t_s, lambda: self.publish(reply))
         if self.state_file:
-            checkpoint.save(self.state_file, self.protocol.state(reply))
+            checkpoint.save(self.state_file, dict(self.protocol.state(reply),
+                                                  pair=self.arbiter.state()))
 
     def publish(self, reply: StationReply) -> None:
         d = reply.demand
+        name = self.get_name()
         self.pub_demand.publish(array_msg(
             codec.pack_demand(d.t_s, d.outlet_demand, d.inlet_demand, d.outlet_offer, d.v,
-                              d.p_term, d.i_term), contract.DEMAND_FIELDS))
+                              d.p_term, d.i_term), contract.DEMAND_FIELDS, publisher=name))
         self.pub_setpoints.publish(array_msg(
-            codec.pack_setpoints(reply.t_s, reply.first_flow_index, reply.setpoints)))
+            codec.pack_setpoints(reply.t_s, reply.first_flow_index, reply.setpoints),
+            publisher=name))
 
 
 def node_name_for(argv) -> str:
-    """'src_tank_<i>' from a ``-p tank:=<i>`` override, so stations have distinct names."""
-    match = re.search(r'(?:^|\s)tank:=(\d+)(?:\s|$)', ' '.join(argv or []))
-    return f'src_tank_{match.group(1)}' if match else 'src_station'
+    """'src_tank_<i>' from a ``-p tank:=<i>`` override (``src_tank_<i>_standby`` with
+    ``-p role:=standby``), so stations have distinct names."""
+    text = ' '.join(argv or [])
+    match = re.search(r'(?:^|\s)tank:=(\d+)(?:\s|$)', text)
+    if not match:
+        return 'src_station'
+    return redundancy.member_name(f'src_tank_{match.group(1)}', redundancy.role_in_args(argv))
 
 
 def main(args=None):

@@ -13,6 +13,11 @@ Two independent signs of a node's loss, whichever comes first:
 
 A node's own reported level (WARN, ERROR) is passed through. :meth:`LineHealth.states` gives
 every expected node's state; the supervisor publishes it on every change.
+
+Redundant pairs (tank_msgs_py.redundancy): a station's answers are its *slot's* (by the
+setpoints' layout, :func:`setpoint_owner`), whichever member drives, so a pair whose standby
+drives misses no sample; the primary is seen lost by its heartbeat. Each member's heartbeat
+says its role and whether it drives; :meth:`LineHealth.drivers` says who drives each slot.
 """
 from __future__ import annotations
 
@@ -22,6 +27,7 @@ from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 from tank_msgs_py.contract import (ERROR, HEARTBEAT_MISSES, HEARTBEAT_PERIOD_S, OK, STALE,
                                    Structure)
+from tank_msgs_py.redundancy import primary_of
 
 
 def station_name(tank: int) -> str:
@@ -57,6 +63,10 @@ class NodeState:
     last_heard_s: Optional[float]
     #: Stamp of the last sample the node answered [s] (None: none, or not a controller).
     last_answer_t_s: Optional[float]
+    #: Redundant pairs: the member's role ('primary' / 'standby') and whether it drives, as
+    #: its last heartbeat said (None: not a pair member, or not heard).
+    role: Optional[str] = None
+    driving: Optional[bool] = None
 
 
 class LineHealth:
@@ -71,14 +81,18 @@ class LineHealth:
         self.missed_samples_error = missed_samples_error
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self._heard: Dict[str, Tuple[float, int, str]] = {}
+        self._roles: Dict[str, Tuple[str, bool]] = {}
         self._answers: Dict[str, float] = {}
         self._missed: Dict[str, int] = {}
         self._first_t_s: Optional[float] = None
         self._current_t_s: Optional[float] = None
 
-    def heard(self, name: str, now_s: float, level: int = OK, message: str = '') -> None:
-        """A heartbeat of ``name`` at wall time ``now_s`` with its own level."""
+    def heard(self, name: str, now_s: float, level: int = OK, message: str = '',
+              values: Optional[Mapping[str, str]] = None) -> None:
+        """A heartbeat of ``name`` at wall time ``now_s`` with its own level and values."""
         self._heard[name] = (now_s, level, message)
+        if values and 'role' in values and 'driving' in values:
+            self._roles[name] = (str(values['role']), str(values['driving']) == 'True')
 
     def answered(self, name: str, t_s: float) -> None:
         """``name`` published setpoints for sample ``t_s``.
@@ -115,17 +129,30 @@ class LineHealth:
         at = None if heard is None else heard[0]
         answer = self._answers.get(name)
         missed = self._missed.get(name, 0)
+        role, driving = self._roles.get(name, (None, None))
         if missed >= self.missed_samples_error:
-            return NodeState(ERROR, f'{missed} samples not answered', at, answer)
+            return NodeState(ERROR, f'{missed} samples not answered', at, answer, role, driving)
         if heard is None:
-            return NodeState(STALE, 'not heard yet', None, answer)
+            return NodeState(STALE, 'not heard yet', None, answer, role, None)
         _at, level, message = heard
         if now_s - at > self.heartbeat_timeout_s:
-            return NodeState(STALE, f'no heartbeat for {now_s - at:.2f} s', at, answer)
-        return NodeState(level, message or 'ok', at, answer)
+            return NodeState(STALE, f'no heartbeat for {now_s - at:.2f} s', at, answer, role,
+                             False)
+        return NodeState(level, message or 'ok', at, answer, role, driving)
 
     def states(self, now_s: float) -> Dict[str, NodeState]:
         return {name: self.state(name, now_s) for name in self.expected}
+
+    def drivers(self, now_s: float) -> Dict[str, List[str]]:
+        """Per pair (its primary's name): the members whose live heartbeat says they drive."""
+        out: Dict[str, List[str]] = {}
+        for name in self.expected:
+            state = self.state(name, now_s)
+            if state.role is not None:
+                out.setdefault(primary_of(name), [])
+                if state.driving:
+                    out[primary_of(name)].append(name)
+        return out
 
     def lost(self, now_s: float, names: Iterable[str]) -> List[str]:
         """Which of ``names`` are lost now: ERROR, or STALE after having been heard."""

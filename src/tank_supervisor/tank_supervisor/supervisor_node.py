@@ -35,7 +35,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.contract import Structure
-from tank_msgs_py import checkpoint
+from tank_msgs_py import checkpoint, redundancy
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat, status_msg
 from tank_msgs_py.ros_main import run_node
@@ -64,6 +64,10 @@ PARAMETERS = LINE_PARAMETERS + (
           'samples unanswered (real time; in lockstep the plant waits for every answer and for '
           'a respawned MPC, so the run stays deterministic; a reported failure always falls '
           'back; changeable while running)'),
+    Param('with_standbys', False, 'Every station (and the MPC) has a hot standby '
+          '(<name>_standby): their health is watched, and a lost MPC falls back only when '
+          'both members are lost', read_only=True,
+          why_fixed='the nodes whose health is watched are set at start'),
     STATE_FILE,
     Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
           (0.0, 9000.0), read_only=True,
@@ -127,8 +131,13 @@ class SupervisorNode(Node):
             topic_qos(contract.CMD_LEVEL_SETPOINT))
         sub(String, contract.MPC_STATUS, self.on_mpc_status, topic_qos(contract.MPC_STATUS))
         n = self.params.n_tanks
-        expected = [PLANT] + [station_name(i) for i in range(1, n + 1)]
-        self.health = LineHealth(expected + ([MPC] if p['with_mpc'] else []), n, self.dt_s)
+        controllers = [station_name(i) for i in range(1, n + 1)]
+        controllers += [MPC] if p['with_mpc'] else []
+        members = [redundancy.member_name(c, role) for c in controllers
+                   for role in (redundancy.ROLES if p['with_standbys'] else
+                                (redundancy.PRIMARY,))]
+        self.mpc_members = [m for m in members if redundancy.primary_of(m) == MPC]
+        self.health = LineHealth([PLANT] + members, n, self.dt_s)
         self.health_published = None
         self.pub_health = self.create_publisher(DiagnosticArray, contract.HEALTH,
                                                 topic_qos(contract.HEALTH))
@@ -216,7 +225,8 @@ class SupervisorNode(Node):
         now = time.monotonic()
         for status in msg.status:
             level = status.level[0] if isinstance(status.level, bytes) else int(status.level)
-            self.health.heard(status.name, now, level, status.message)
+            self.health.heard(status.name, now, level, status.message,
+                              {kv.key: kv.value for kv in status.values})
 
     def on_setpoints(self, msg: Float64MultiArray) -> None:
         try:
@@ -233,28 +243,35 @@ class SupervisorNode(Node):
         Not in lockstep: the plant steps only once every flow is answered, so a sample this
         node sees unanswered is an answer still in flight to it (DDS orders messages per
         writer, not across writers: a repaired packet can arrive samples late under load).
+        With a standby, a lost heartbeat counts only when both members are lost.
         """
-        if (not self.fallback_on_lost or MPC not in self.health.expected
-                or not self.health.lost(now_s, [MPC])):
+        if not self.fallback_on_lost or not self.mpc_members:
             return
-        self.fall_back(f'MPC lost ({self.health.state(MPC, now_s).message})')
+        state = self.health.state(MPC, now_s)
+        if state.level == contract.ERROR or len(
+                self.health.lost(now_s, self.mpc_members)) == len(self.mpc_members):
+            self.fall_back(f'MPC lost ({state.message})')
 
     def check_health(self) -> None:
         """Publish the health on change; fall back from an MPC whose heartbeat stopped."""
         now = time.monotonic()
         self.check_mpc(now)
         states = self.health.states(now)
-        summary = {name: (s.level, s.message if s.level else '') for name, s in states.items()}
+        summary = {name: (s.level, s.message if s.level else '', s.driving)
+                   for name, s in states.items()}
         if summary == self.health_published:
             return
         self.health_published = summary
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [status_msg(name, s.level, s.message,
-                                 {'last_answer_t_s': s.last_answer_t_s})
+                                 {'last_answer_t_s': s.last_answer_t_s} if s.role is None else
+                                 {'last_answer_t_s': s.last_answer_t_s, 'role': s.role,
+                                  'driving': s.driving})
                       for name, s in states.items()]
         self.pub_health.publish(msg)
-        lost = [f'{n} {contract.LEVEL_NAMES[lv]} ({m})' for n, (lv, m) in summary.items() if lv]
+        lost = [f'{n} {contract.LEVEL_NAMES[lv]} ({m})' for n, (lv, m, _d) in summary.items()
+                if lv]
         if lost:
             self.get_logger().warning('health: ' + '; '.join(lost))
 
