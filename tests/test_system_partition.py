@@ -78,7 +78,7 @@ hosts:
         package: tank_supervisor
         executable: supervisor_node
         parameters: {{structure: src_tracking, scenario: '{scenario}', with_standbys: true,
-                     fallback_on_lost_heartbeat: true}}
+                     fallback_on_lost_mpc: true}}
   - name: stations
     address: 10.78.0.2
     nodes:
