@@ -58,5 +58,15 @@
         </builtin>
       </rtps>
     </participant>
+    <!-- Reliable writers announce what they hold every 0.1 s, not every 3 s: a reader that
+         lost samples (a node hung by SIGSTOP while messages kept coming, its socket buffer
+         full) asks for them again at the next heartbeat, and until then every later sample
+         of that writer waits behind the gap. Measured here: a supervisor stopped for one
+         second heard its peers again 2.4 s after it continued. -->
+    <data_writer profile_name="tank_line_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>

@@ -37,5 +37,13 @@
         </userTransports>
       </rtps>
     </participant>
+    <!-- Reliable writers' heartbeat every 0.1 s, not 3 s, as in fastdds_localhost.xml: a
+         reader that lost samples (a hung node, a healed partition) gets them again within
+         0.1 s instead of waiting up to 3 s with every later sample behind the gap. -->
+    <data_writer profile_name="tank_line_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
