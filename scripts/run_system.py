@@ -253,12 +253,18 @@ def serve(deployment: Deployment, host_name: str, out: Path, log_dir: Path,
             signal.signal(sig, handler)
 
 
+#: The recorder's process and heartbeat name (processes.json, the line's health).
+RECORDER = 'bag_record'
+
+
 def recorder_process(line, bag_dir, storage, log_path, env):
     """`ros2 bag record` of every system topic, and the topics it must be subscribed to."""
     n_tanks, structure = line.params.n_tanks, line.structure
     topics = list(RECORDED_TOPICS) + [contract.tank_topic(i) for i in range(1, n_tanks + 1)]
     ros2 = str(Path(sys.executable).parent / 'ros2')
-    cmd = [ros2, 'bag', 'record', '-o', str(bag_dir), '-s', storage] + topics
+    # It beats on /diagnostics as every node does, so a hung recorder is seen too.
+    cmd = [ros2, 'bag', 'record', '-o', str(bag_dir), '-s', storage, '--heartbeat', RECORDER,
+           '--heartbeat-period', str(contract.HEARTBEAT_PERIOD_S)] + topics
     # Topics with a publisher from the start; command topics get one only when used.
     needed = [contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
               contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.DISTURBANCES,
@@ -267,7 +273,7 @@ def recorder_process(line, bag_dir, storage, log_path, env):
         needed += [contract.MPC_DIAGNOSTICS, contract.MPC_STATUS, contract.MPC_ESTIMATE]
     else:
         needed += [contract.tank_topic(i) for i in range(1, n_tanks + 1)]
-    return ManagedProcess('bag_record', cmd, env, log_path), needed
+    return ManagedProcess(RECORDER, cmd, env, log_path), needed
 
 
 @dataclass(frozen=True)
@@ -307,7 +313,7 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     # The coordinator watches the line as the supervisor does (same pure LineHealth), every
     # node of every host, so a lost supervisor is seen too; faults go to metrics.json.
     node_names = [n.name for n in deployment.nodes if n.watched]
-    health = LineHealth(node_names, params.n_tanks, dt_s)
+    health = LineHealth(node_names + ([RECORDER] if opts.record else []), params.n_tanks, dt_s)
     faults = FaultLog(watched_by_health=health.expected)
     newest = {'t_s': 0.0, 'structure': str(structure)}
 
@@ -426,7 +432,8 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
             # metadata.yaml): from now on its command appends.
             recorder.cmd.append('--append')
             deadline = time.monotonic() + READY_TIMEOUT_S
-            while not all(f"Subscribed to topic '{t}'" in recorder.output() for t in needed):
+            while not all(f"Subscribed to topic '{t}'" in recorder.output() for t in needed) \
+                    or health.state(RECORDER, time.monotonic()).level == STALE:
                 watch()
                 if time.monotonic() > deadline:
                     raise RunFailed(f'bag recorder not subscribed within {READY_TIMEOUT_S:g}'
@@ -468,8 +475,8 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
         codes = {}
         if group is not None:
             # The recorder first, so it finalises a complete bag while the nodes are still up.
-            if 'bag_record' in group:
-                group.stop('bag_record', timeout_s=30.0)
+            if RECORDER in group:
+                group.stop(RECORDER, timeout_s=30.0)
             # Dozens of nodes shut their participants down at once on a few cores: give them
             # time, as one killed midway can leave a shared-memory port that wedges later runs.
             codes = group.stop_all(timeout_s=max(group.stop_timeout_s,

@@ -27,6 +27,7 @@ SUPERVISOR_CHECKS = {
     contract.CMD_TPM_SETPOINT: lambda data: codec.parse_cmd_tpm_setpoint(data, LIMITS),
     contract.CMD_LEVEL_SETPOINT: lambda data: codec.parse_cmd_level_setpoint(data, LIMITS),
     contract.CMD_START: lambda data: None,     # the plant starts on any Empty
+    contract.CMD_DRIVE: lambda data: codec.parse_cmd_drive(data),   # stations and MPC check it
 }
 
 
@@ -85,6 +86,8 @@ CASES = [
     (contract.CMD_LEVEL_SETPOINT, [0.0, 4.5], None),
     (contract.CMD_LEVEL_SETPOINT, [1.0, 8.0], None),        # at the top of the tank
     (contract.CMD_START, None, 'start of the line'),
+    (contract.CMD_DRIVE, 'src_tank_2', 'drive src_tank_2'),
+    (contract.CMD_DRIVE, 'not a node!', None),
 ]
 
 

@@ -5,8 +5,8 @@ pairs at once, is killed or hung while the line runs at x60 with a plug after th
 must hold, per row:
 
 * the run goes on to the end with every sample (run_system exits 0);
-* a killed node is respawned once; the loss of a node with a heartbeat is reported within 2
-  samples and within 500 ms of wall time;
+* a killed node is respawned once; the loss of any node (each beats on /diagnostics, the
+  recorder too) is reported within 2 samples and within 500 ms of wall time;
 * the plug after the fault is handled: the TPM moves, the line ends at the plug's capacity,
   no tank overflows, the levels stay where the fault-free run has them;
 * the node's return moves no flow by more than the fault-free run does in the same samples
@@ -69,11 +69,12 @@ def test_fault_matrix_row(case, work, domain_id, references):
     for name in node.split('+'):
         assert processes[name]['restarts'] == (1 if fault == 'kill' else 0), processes
 
+    # Every node beats, the recorder too: every loss is reported, and the node seen back.
+    assert row['detected_samples'] is not None, f'{case}: the loss was never reported'
+    assert row['detected_samples'] <= 2, row
+    assert row['detection_ms'] <= 500.0, row
+    assert row['recovered_samples'] is not None, f'{case}: never seen healthy again'
     if node != 'bag_record':
-        assert row['detected_samples'] is not None, f'{case}: the loss was never reported'
-        assert row['detected_samples'] <= 2, row
-        assert row['detection_ms'] <= 500.0, row
-        assert row['recovered_samples'] is not None, f'{case}: never seen healthy again'
         assert row['resume_flow_jump_kg_min'] <= \
             row['resume_flow_jump_fault_free_kg_min'] + PI_INCREMENT, row
 

@@ -194,7 +194,7 @@ def test_station_retune_over_ros_is_simc(tmp_path):
                         extra=['-r', '__node:=src_tank_1', '--params-file',
                                config_file('src_tracking')])
     with proc:
-        started(proc, r'station of tank 1/3: src_tracking')
+        started(proc, r'station of tank 1/3( \([^)]*\))?: src_tracking')
         result = ros2('param', 'set', '/src_tank_1', 'tau_c_min', '6.0')
         assert (result.returncode, result.stdout) == (0, 'Set parameter successful\n'), \
             result.stderr

@@ -58,6 +58,10 @@ def _level_setpoint(data: Any, limits: codec.LineLimits) -> str:
     return f'tank {tank} level setpoint {value:g} m'
 
 
+def _drive(data: Any, limits: codec.LineLimits) -> str:
+    return f'drive {codec.parse_cmd_drive(data)}'   # checked as the stations and MPC do
+
+
 def _start(data: Any, limits: codec.LineLimits) -> str:
     return 'start of the line'   # std_msgs/Empty: nothing to check, as the plant checks nothing
 
@@ -71,6 +75,7 @@ COMMANDS: Dict[str, Callable[[Any, codec.LineLimits], str]] = {
     contract.CMD_TPM_SETPOINT: _tpm_setpoint,
     contract.CMD_LEVEL_SETPOINT: _level_setpoint,
     contract.CMD_START: _start,
+    contract.CMD_DRIVE: _drive,
 }
 
 

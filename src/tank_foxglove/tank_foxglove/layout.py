@@ -99,6 +99,8 @@ def layout(n_tanks: int) -> Dict[str, object]:
         'Publish!level': publish('level setpoint', contract.CMD_LEVEL_SETPOINT,
                                  {'data': [1, 4.0]}),
         'Publish!start': publish('start (run_system.py --hold)', contract.CMD_START, {}),
+        'Publish!drive': publish('hand the valves to (hot standby)', contract.CMD_DRIVE,
+                                 {'data': 'src_tank_2'}),
     }
     line = split(
         split('Plot!levels', 'Plot!flows', 'column'),
@@ -108,8 +110,8 @@ def layout(n_tanks: int) -> Dict[str, object]:
         'row', 60.0)
     commands = split(split('Publish!flow_max', split('Publish!leak', 'Publish!structure', 'row'),
                            'row', 33.0),
-                     split('Publish!tpm', split('Publish!level', 'Publish!start', 'row'),
-                           'row', 33.0), 'column')
+                     split(split('Publish!tpm', 'Publish!drive', 'row'),
+                           split('Publish!level', 'Publish!start', 'row'), 'row'), 'column')
     config['Tab!main'] = {'activeTabIdx': 0, 'tabs': [{'title': 'Line', 'layout': line},
                                                       {'title': 'Commands',
                                                        'layout': commands}]}

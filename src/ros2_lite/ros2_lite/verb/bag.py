@@ -116,6 +116,14 @@ def add_arguments(parser):
                           'in the same metadata.yaml. (Not in rosbag2, which refuses an '
                           'existing output folder.)')
 
+    sub.add_argument('--heartbeat', default='', metavar='NAME',
+                     help='Publish diagnostic_msgs/DiagnosticArray on /diagnostics every '
+                          '--heartbeat-period seconds of wall time: one status named NAME, '
+                          'level OK, with the number of messages recorded, so that a watcher '
+                          'sees a dead or hung recorder. (Not in rosbag2.)')
+    sub.add_argument('--heartbeat-period', type=_positive_float, default=0.05,
+                     metavar='SECONDS', help='Period of --heartbeat. Default: %(default)g.')
+
     sub = add_verb(verbs, 'info', info_main, 'Print information about a bag to the screen')
     sub.add_argument('bag_path', help='Bag to open')
 
@@ -161,6 +169,8 @@ class Recorder:
 
     def start(self):
         """Subscribe to what is already there, then keep discovering (rosbag2's polling)."""
+        if self.args.heartbeat:
+            self._start_heartbeat()
         self.node.get_logger().info('Listening for topics...')
         self.discover()
         self.timer = self.node.create_timer(DISCOVERY_PERIOD_S, self.discover)
@@ -182,6 +192,21 @@ class Recorder:
             self.node.get_logger().info(
                 'All requested topics are subscribed. Stopping discovery...')
             self.timer.cancel()
+
+    def _start_heartbeat(self):
+        """--heartbeat: a status on /diagnostics every period of wall time (a timer)."""
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        publisher = self.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+
+        def beat():
+            status = DiagnosticStatus(
+                level=DiagnosticStatus.OK, name=self.args.heartbeat,
+                message=f'recording {len(self.subscribed)} topics',
+                values=[KeyValue(key='messages', value=str(self.message_count))])
+            msg = DiagnosticArray(status=[status])
+            msg.header.stamp = self.node.get_clock().now().to_msg()
+            publisher.publish(msg)
+        self.node.create_timer(self.args.heartbeat_period, beat)
 
     def _skip(self, topic: str, reason: str):
         self.node.get_logger().warn(f"Not recording topic '{topic}': {reason}")
