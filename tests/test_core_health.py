@@ -3,7 +3,7 @@ import pytest
 
 from tank_msgs_py.codec import ConditionsMsg, DisturbancesMsg
 from tank_msgs_py.contract import (ERROR, HEARTBEAT_MISSES, HEARTBEAT_PERIOD_S, OK, STALE,
-                                   Structure, WARN)
+                                   Structure, tank_topic, WARN)
 from tank_plant.step_gate import StepGate
 from tank_sim.faults import FaultLog
 from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
@@ -21,7 +21,7 @@ def test_setpoint_messages_name_their_owner_by_layout(first, count, owner):
 
 def test_the_start_gate_names_every_endpoint_short_of_its_peers():
     """Peers are counted among the reporting nodes; more (a `ros2 topic echo`) is fine."""
-    demand_2, demand_3 = '/tank_line/tank_2/demand', '/tank_line/tank_3/demand'
+    demand_2, demand_3 = tank_topic(2), tank_topic(3)
     reports = {  # (publishers matched per subscribed topic, subscriptions per published one)
         'src_tank_2': ({demand_3: 0}, {demand_2: 1}),
         'src_tank_3': ({demand_2: 1}, {demand_3: 2}),
