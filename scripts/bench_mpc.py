@@ -14,9 +14,12 @@ how closely each closed loop follows IPOPT's.
     python scripts/bench_mpc.py                         # IPOPT collocation vs the QP (hpipm)
     python scripts/bench_mpc.py --qp-solvers hpipm,piqp,hpipm:res_m_max=1e-7
     python scripts/bench_mpc.py --tanks 20 --build-only # build time only
+    python scripts/bench_mpc.py --tanks 20 --build-only --with-conic  # and CasADi's hpipm path
     python scripts/bench_mpc.py --write-doc             # measure and write docs/mpc_benchmark.md
 
-A QP solver may carry options for its CasADi plugin: ``name:key=value;key=value``. Like the
+A QP solver may carry options (hpipm's, or its CasADi plugin's): ``name:key=value;key=value``.
+``hpipm`` is hpipm called directly (the default), ``hpipm_conic`` the same QP through CasADi's
+hpipm interface. Like the
 MPC node, the benchmark first lets glibc keep the solver's freed memory
 (tank_mpc.qp.keep_freed_solver_memory); ``--no-memory-tuning`` measures without.
 
@@ -50,7 +53,7 @@ IPOPT = 'ipopt (collocation)'
 BLOCK = 30
 #: What --write-doc measures: build times at these sizes, the closed loops at 3 tanks.
 DOC_BUILD_TANKS = (3, 10, 20)
-DOC_QP_SOLVERS = 'hpipm,hpipm:res_m_max=1e-7,piqp,osqp'
+DOC_QP_SOLVERS = 'hpipm,hpipm_conic,hpipm:res_m_max=1e-7,piqp,osqp'
 #: Generous: a benchmark measures, it must not fall back on the last plan.
 BUDGET_S = 60.0
 
@@ -63,7 +66,9 @@ def qp_variant(spec: str) -> Tuple[str, str, Dict]:
         key, _, value = item.partition('=')
         plugin_options[key.strip()] = ast.literal_eval(value.strip())
     label = f'qp {solver}' + (f' ({options})' if options else '')
-    return label, solver, ({solver: plugin_options} if plugin_options else {})
+    # Both hpipm paths read their options from solver_options['hpipm'] (tank_mpc.qp).
+    key = 'hpipm' if solver.startswith('hpipm') else solver
+    return label, solver, ({key: plugin_options} if plugin_options else {})
 
 
 class Loop:
@@ -148,14 +153,21 @@ def comparison(loops: Dict[str, Loop], name: str) -> Optional[Dict[str, float]]:
             'dq_kg_min': float(np.max(np.abs(np.array(loop.flows) - np.array(ref.flows))))}
 
 
-def build_times(n_tanks: int, with_ipopt: bool) -> Dict[str, float]:
-    """Build (construction) time of LineMpc for the QP (hpipm) and, optionally, IPOPT [s]."""
+def build_times(n_tanks: int, with_ipopt: bool, with_conic: bool = False) -> Dict[str, float]:
+    """Build (construction) time of LineMpc for the QP (hpipm called directly; with
+    ``with_conic`` also through CasADi's hpipm interface) and, optionally, IPOPT [s]."""
     params = LineParams(n_tanks=n_tanks)
     start = time.perf_counter()
     qp = LineMpc(params, MpcSettings(formulation='qp'))
     row = {'qp_s': time.perf_counter() - start, 'setup_s': qp.formulation.solver_setup_s,
            'variables': qp.formulation.n_variables}
     del qp
+    if with_conic:
+        start = time.perf_counter()
+        conic = LineMpc(params, MpcSettings(formulation='qp', solver='hpipm_conic'))
+        row['conic_s'] = time.perf_counter() - start
+        row['conic_setup_s'] = conic.formulation.solver_setup_s
+        del conic
     if with_ipopt:
         start = time.perf_counter()
         LineMpc(params, MpcSettings(formulation='ipopt'))
@@ -209,20 +221,23 @@ def write_doc(path: Path, builds: Dict[int, Dict[str, float]], loops: Dict[str, 
         '',
         '## Build time',
         '',
-        'Construction of `LineMpc` (default settings, N = 360): for the QP both QPs '
-        '(hard-bounded and soft), of which most is CasADi setting up its hpipm interface '
-        '(`solver_setup_s`; its `HpipmInterface::init` assigns the dense block pattern of '
-        'each of the N stages into one growing sparse matrix, so its time grows with N^2 '
-        'and with the square of the stage size); for IPOPT the collocation NLP.',
+        'Construction of `LineMpc` (default settings, N = 360). For the QP both QPs '
+        '(hard-bounded and soft), with hpipm called directly (`hpipm`, the default: '
+        'tank_mpc.hpipm, set-up = the stage split and hpipm\'s workspace) and through '
+        'CasADi\'s hpipm interface (`hpipm_conic`: its `HpipmInterface::init` assigns the '
+        'dense block pattern of each of the N stages into one growing sparse matrix, so its '
+        'set-up grows with N^2 and with the square of the stage size); for IPOPT the '
+        'collocation NLP.',
         '',
-        '| tanks | QP variables | QP build [s] | of which CasADi solver set-up [s] '
-        '| IPOPT build [s] |',
-        '|---:|---:|---:|---:|---:|',
+        '| tanks | QP variables | QP build `hpipm` [s] | of which set-up [s] '
+        '| QP build `hpipm_conic` [s] | of which set-up [s] | IPOPT build [s] |',
+        '|---:|---:|---:|---:|---:|---:|---:|',
     ]
     for n, row in builds.items():
-        ipopt = f'{row["ipopt_s"]:.2f}' if 'ipopt_s' in row else '-'
-        lines.append(f'| {n} | {row["variables"]} | {row["qp_s"]:.2f} | {row["setup_s"]:.2f} '
-                     f'| {ipopt} |')
+        def cell(key):
+            return f'{row[key]:.2f}' if key in row else '-'
+        lines.append(f'| {n} | {row["variables"]} | {cell("qp_s")} | {cell("setup_s")} '
+                     f'| {cell("conic_s")} | {cell("conic_setup_s")} | {cell("ipopt_s")} |')
     lines += [
         '',
         '## Solve time per sample, side by side',
@@ -249,8 +264,11 @@ def write_doc(path: Path, builds: Dict[int, Dict[str, float]], loops: Dict[str, 
                      f'({s["iter_max"]}) | {s["failures"]} | {ratio} | {dh} | {dq} |')
     lines += [
         '',
-        'Rows: `qp hpipm` is the default QP (hpipm stops when its mean complementarity '
-        '`res_m_max` falls below `MpcSettings.tolerance` = 1e-8). `qp hpipm (res_m_max=1e-7)` '
+        'Rows: `qp hpipm` is the default QP, hpipm called directly (hpipm stops when its mean '
+        'complementarity `res_m_max` falls below `MpcSettings.tolerance` = 1e-8). '
+        '`qp hpipm_conic` is the same QP with the same options through CasADi\'s hpipm '
+        'interface, which allocates hpipm\'s workspace and projects H and A onto the stage '
+        'blocks on every call. `qp hpipm (res_m_max=1e-7)` '
         'is the same QP stopped at a ten times larger mean complementarity, measured to show '
         'what that tolerance costs and buys; it is not the default because its plans keep a '
         'flow that sits on its bound with a vanishing multiplier further inside the bound '
@@ -285,6 +303,9 @@ def main(argv=None) -> int:
                         help="extra IPOPT options, e.g. \"{'ipopt.mu_init': 0.1}\"")
     parser.add_argument('--no-memory-tuning', action='store_true',
                         help="leave glibc's malloc as it is (the MPC node tunes it)")
+    parser.add_argument('--with-conic', action='store_true',
+                        help="with --build-only: also build the QP through CasADi's hpipm "
+                             'interface (solver hpipm_conic)')
     parser.add_argument('--write-doc', nargs='?', const=ROOT / 'docs' / 'mpc_benchmark.md',
                         type=Path, metavar='PATH',
                         help=f'measure build times at {DOC_BUILD_TANKS} tanks and the '
@@ -302,10 +323,10 @@ def main(argv=None) -> int:
         started, load_start, info = time.perf_counter(), load_average(), machine()
         builds = {}
         for n in DOC_BUILD_TANKS:
-            builds[n] = build_times(n, with_ipopt=True)
-            print(f'{n} tanks: QP build {builds[n]["qp_s"]:.2f} s (solver set-up '
-                  f'{builds[n]["setup_s"]:.2f} s), IPOPT build {builds[n]["ipopt_s"]:.2f} s',
-                  flush=True)
+            builds[n] = row = build_times(n, with_ipopt=True, with_conic=True)
+            print(f'{n} tanks: QP build {row["qp_s"]:.2f} s (set-up {row["setup_s"]:.2f} s), '
+                  f'through CasADi\'s interface {row["conic_s"]:.2f} s, IPOPT build '
+                  f'{row["ipopt_s"]:.2f} s', flush=True)
         loops = run_loops(3, args.minutes, DOC_QP_SOLVERS.split(','), True, extra)
         for loop in loops.values():
             print(loop.summary())
@@ -316,11 +337,14 @@ def main(argv=None) -> int:
 
     solvers = [s.strip() for s in args.qp_solvers.split(',') if s.strip()]
     if args.build_only:
-        row = build_times(args.tanks, with_ipopt=not args.no_ipopt)
+        row = build_times(args.tanks, with_ipopt=not args.no_ipopt,
+                          with_conic=args.with_conic)
         ipopt = f', IPOPT build {row["ipopt_s"]:.2f} s' if 'ipopt_s' in row else ''
+        conic = (f', through CasADi\'s hpipm interface {row["conic_s"]:.2f} s'
+                 if 'conic_s' in row else '')
         print(f'{args.tanks} tanks, N = {MpcSettings().horizon_steps}: QP build '
-              f'{row["qp_s"]:.2f} s (CasADi solver set-up {row["setup_s"]:.2f} s, '
-              f'{row["variables"]} variables){ipopt}')
+              f'{row["qp_s"]:.2f} s (solver set-up {row["setup_s"]:.2f} s, '
+              f'{row["variables"]} variables){conic}{ipopt}')
         return 0
     loops = run_loops(args.tanks, args.minutes, solvers, not args.no_ipopt, extra)
     n_samples = len(next(iter(loops.values())).times)

@@ -242,9 +242,11 @@ def main(args=None):
     def make_node() -> MpcNode:
         node = MpcNode(name)
         # glibc's malloc tuning is process-wide, so the library never does it on its own:
-        # the node owns its process and opts in, so that the workspace hpipm allocates and
-        # frees on every solve stays in the heap (see keep_freed_solver_memory).
-        if node.mpc.settings.formulation == 'qp':
+        # the node owns its process and opts in, so that the workspace a CasADi conic solver
+        # allocates and frees on every solve stays in the heap (see keep_freed_solver_memory;
+        # hpipm called directly keeps its workspace and needs none of it).
+        settings = node.mpc.settings
+        if settings.formulation == 'qp' and settings.solver_name != 'hpipm':
             tuned = keep_freed_solver_memory()
             node.get_logger().info('malloc keeps freed solver memory: '
                                    + ('yes' if tuned else 'no (mallopt unavailable or refused)'))

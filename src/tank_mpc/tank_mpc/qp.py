@@ -27,11 +27,22 @@ control ``v_k = (u_k, s_k)`` (flows [kg/min], level slacks [m] when there are an
 Stage 0 has no state (``h_0`` and ``u_prev`` are data, folded into the constraint constants
 and the gradient), the last stage only ``h_N`` (``p_N`` carries no cost). So
 ``nx = (0, n+m, ..., n+m, n)``, ``nu = (m+ns, ..., m+ns, 0)``, ``ng = (2 ns, ..., 2 ns, 0)``,
-variables ordered ``[v_0 x_1 v_1 ... x_N]`` and constraints ``[gap_0 con_0 gap_1 ...]``: the
-layout of CasADi's hpipm interface, which is given ``N``, ``nx``, ``nu``, ``ng`` instead of
-detecting them (:func:`ocp_layout`). H and A are constant (:func:`hessian`,
-:func:`constraint_matrix`); a sample changes only the gradient and the bounds, computed from
-the sample's data by :func:`qp_data_function`.
+variables ordered ``[v_0 x_1 v_1 ... x_N]`` and constraints ``[gap_0 con_0 gap_1 ...]``
+(:func:`ocp_layout`, also the layout of CasADi's hpipm interface). H and A are constant
+(:func:`hessian`, :func:`constraint_matrix`); a sample changes only the gradient and the
+bounds, computed from the sample's data by :func:`qp_data_function`.
+
+Who solves it
+-------------
+The default solver ``hpipm`` is HPIPM called directly (tank_mpc.hpipm): :class:`StagedQp`
+splits H and A into the stage matrices once, with numpy, and a sample is one call into HPIPM
+on buffers allocated once. The same QP through CasADi's conic interface (``hpipm_conic``,
+``piqp``, ``osqp``) goes through one CasADi Function (:func:`plan_function`). Both take the
+same options (``settings.solver_options['hpipm']``, CasADi's names) and return the same plans
+(src/tank_mpc/test/test_tank_mpc_hpipm.py); what each costs to build and per sample is in
+docs/mpc_benchmark.md. CasADi's interface, built once, took 22 s at 20 tanks: it assigns each
+stage's block pattern into one growing sparse matrix (N^2), and per call it allocates HPIPM's
+workspace and projects all of H and A onto the stage blocks again.
 
 What the solver sees, and why
 -----------------------------
@@ -43,24 +54,26 @@ samples; timings: docs/mpc_benchmark.md).
   centred is the middle of the box: 3.9 iterations, against 37 from the corner
   ``u = 0, h = 0`` of the uncentred variables.
 * Bounds without meaning (``p``, the levels without level bounds, one side of the soft rows)
-  are infinite; CasADi's interface declares every variable as bounded and passes them on as
-  1e8. A finite bound just out of reach, tried instead, saved nothing (3.9 iterations either
-  way) and kept the closed loop further from IPOPT's (0.27 against 0.04 kg/min).
+  are infinite; both paths declare every variable as bounded and pass them on as 1e8
+  (:data:`INFINITE_BOUND`). A finite bound just out of reach, tried instead, saved nothing
+  (3.9 iterations either way) and kept the closed loop further from IPOPT's (0.27 against
+  0.04 kg/min); leaving those variables unbounded, which only the direct path can, moved
+  the plans by up to 2e-6 m (the tests against the collocation NLP allow 1e-6 m).
 * ``h_0`` is data, not a variable pinned by ``lbx = ubx`` (a box of width zero, which an
   interior point can only approach).
 * No initial guess for hpipm: its warm start takes the primal point only and moves it 0.1
   (scaled) into the interior wherever it is closer to a bound, so the shifted previous plan
   needs 4.8 iterations against 3.9 from the centred cold start. osqp, or hpipm told to warm
   start through ``solver_options``, gets the previous plan shifted by one sample.
-* One CasADi Function per QP maps the sample's data (the 2n+2m+1 numbers of ProblemData) to
-  the plan (:func:`plan_function`) and is evaluated through a FunctionBuffer on numpy arrays
+* The sample's data (the numbers of ProblemData) become the QP's vectors through one CasADi
+  SX Function (:func:`qp_data_function`), evaluated through a FunctionBuffer on numpy arrays
   allocated once: no conversion of the ~4000-number vectors of the QP per sample.
 
-Per solve, CasADi's interface allocates hpipm's workspace and frees it on return. That the
-allocator keeps those pages for the next solve, rather than returning them to the kernel, is
-up to the process: :func:`keep_freed_solver_memory` sets it, process-wide, and the MPC node
-calls it in its ``main`` (a library must not retune the allocator of the process that
-imports it).
+Per solve, CasADi's conic interfaces allocate the solver's workspace and free it on return
+(the direct path keeps its own). That the allocator keeps those pages for the next solve,
+rather than returning them to the kernel, is up to the process:
+:func:`keep_freed_solver_memory` sets it, process-wide, and the MPC node calls it in its
+``main`` (a library must not retune the allocator of the process that imports it).
 
 Soft level bounds, exactly and cheaply
 --------------------------------------
@@ -98,6 +111,7 @@ import numpy as np
 
 from tank_plant.model import LineParams
 
+from .hpipm import OcpDims, OcpQpSolver, STATUS as HPIPM_STATUS
 from .problem import (Plan, ProblemData, discrete_model, disturbance_offset_matrix,
                       plan_cost, shift)
 from .settings import MpcSettings
@@ -321,7 +335,7 @@ def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSetting
     * level rows ``= -o`` (``-o - h~_0`` for k = 0), move rows ``= 0``; soft rows
       ``>= -h_c - o`` and ``<= h_max - h_c - o`` (``- h~_0`` for k = 0).
 
-    All other bounds are infinite (CasADi's hpipm interface passes them on as 1e8).
+    All other bounds are infinite (the solvers are given :data:`INFINITE_BOUND` for them).
     """
     n, m = params.n_tanks, params.n_flows
     sigma = params.q_max_kg_min
@@ -388,7 +402,7 @@ def solver_options(settings: MpcSettings, layout: OcpLayout) -> Dict:
     CasADi's names of hpipm's options: casadi/interfaces/hpipm/hpipm_interface.cpp.
     """
     name, tol = settings.solver_name, settings.tolerance
-    if name == 'hpipm':
+    if name in ('hpipm', 'hpipm_conic'):
         opts = {'N': len(layout.nx) - 1, 'nx': list(layout.nx), 'nu': list(layout.nu),
                 'ng': list(layout.ng),
                 'hpipm': dict(HPIPM_OPTIONS, iter_max=settings.iteration_limit,
@@ -413,42 +427,147 @@ def solver_options(settings: MpcSettings, layout: OcpLayout) -> Dict:
 
 
 def plan_function(name: str, solver: ca.Function, data_fn: ca.Function, hess: ca.DM,
-                  amat: ca.DM, layout: OcpLayout, params: LineParams,
-                  level_bounds: bool) -> ca.Function:
-    """Function ``(data, x0) -> (flows, levels, slacks, level_multiplier, lam_a)``: one QP.
+                  amat: ca.DM, layout: OcpLayout) -> ca.Function:
+    """Function ``(data, x0) -> (x, lam_x, lam_a)``: one QP through a CasADi conic solver.
 
-    ``flows`` are ``u_0..u_{N-1}`` [kg/min] and ``levels`` ``h_1..h_N`` [m], interval by
-    interval (reshape to N x m and N x n); ``slacks`` ``s_1..s_N`` (empty without slacks);
-    ``level_multiplier`` the largest ``|lambda|`` of the level bounds (0 without them), in
-    the scaled cost per metre; ``x0`` the initial guess in the solver's variables.
+    ``x`` is the solution in the solver's variables, ``lam_x`` the multipliers of their
+    bounds; ``x0`` the initial guess.
     """
-    sigma = params.q_max_kg_min
-    where = _data_slices(params.n_tanks, params.n_flows)    # the leading fields only
     data = ca.MX.sym('data', data_fn.size1_in(0))
     x0 = ca.MX.sym('x0', layout.n_variables)
     g, lbx, ubx, lba, uba = data_fn(data)
     sol = solver(h=hess, a=amat, g=g, lbx=lbx, ubx=ubx, lba=lba, uba=uba, x0=x0)
-    x = sol['x']
-    big_n = layout.u.shape[0]
-    u_c = data[where['flow_upper_kg_min']] / 2.0
-    flows = ca.repmat(u_c, big_n, 1) + sigma * x[layout.u.ravel().tolist()]
-    h_c = ca.DM(params.heights_m) / 2.0
-    levels = ca.repmat(h_c, big_n, 1) + x[layout.h.ravel().tolist()]
-    slacks = x[layout.s.ravel().tolist()]
-    multiplier = (ca.mmax(ca.fabs(sol['lam_x'][layout.h.ravel().tolist()])) if level_bounds
-                  else ca.MX(0.0))
     # lam_a is an output although nothing reads it: CasADi's hpipm interface writes the
     # dynamics multipliers without checking for a null output and crashes without it.
-    return ca.Function(name, [data, x0], [flows, levels, slacks, multiplier, sol['lam_a']],
-                       ['data', 'x0'], ['flows', 'levels', 'slacks', 'level_multiplier',
-                                        'lam_a'])
+    return ca.Function(name, [data, x0], [sol['x'], sol['lam_x'], sol['lam_a']],
+                       ['data', 'x0'], ['x', 'lam_x', 'lam_a'])
+
+
+# --- HPIPM called directly ------------------------------------------------------------------
+
+#: What HPIPM is given for the infinite side of a bound whose other side is finite (as CasADi's
+#: interface gives it): a bound the scaled variables (of order 1) never come near.
+INFINITE_BOUND = 1e8
+#: HPIPM minimises ``0.5 w^T H' w + g'^T w``; it is given ``H' = 0.5 H``, ``g' = 0.5 g`` of the
+#: objective above, as CasADi's interface gives them, so that its tolerances (on the mean
+#: complementarity, in the objective's scale) mean what they meant there; its multipliers are
+#: divided by the factor on the way back.
+HPIPM_OBJECTIVE_FACTOR = 0.5
+
+
+class StagedQp:
+    """A QP in the OCP layout (``w = [x_0 v_0 x_1 v_1 ... x_N]``, rows ``[gap_0 con_0 ...]``)
+    split into HPIPM's stages once, and solved by HPIPM directly (tank_mpc.hpipm).
+
+    ``H`` (block diagonal over the stages) gives each stage's ``Q, S, R``; ``A`` each gap
+    row block's ``A_k, B_k`` next to ``-I`` on ``x_{k+1}``, and each constraint row block's
+    ``C_k, D_k``. Per sample, the constraint constants become ``b_k = -lba`` of the gap rows
+    (there ``lba = uba``), ``g`` the stage gradients, and ``lbx, ubx, lba, uba`` the bounds.
+    Every variable is bounded, an infinite bound becoming :data:`INFINITE_BOUND`, as CasADi's
+    interface poses it (module docstring), so that both paths solve the same problem.
+
+    :raises ValueError: when H or A do not have the OCP structure of ``layout``.
+    """
+
+    def __init__(self, layout: OcpLayout, hess: ca.DM, amat: ca.DM, options: Dict):
+        nx, nu, ng = (np.asarray(a) for a in (layout.nx, layout.nu, layout.ng))
+        big_n = len(nx) - 1
+        stages = np.arange(big_n + 1)
+        # Each variable's stage, position within it, and whether it is a state of it.
+        stage_start = np.concatenate([[0], np.cumsum(nx + nu)])
+        var_stage = np.repeat(stages, nx + nu)
+        var_local = np.arange(layout.n_variables) - stage_start[var_stage]
+        var_state = var_local < nx[var_stage]
+        var_local = np.where(var_state, var_local, var_local - nx[var_stage])
+        # Each row's stage, position within its block, and whether it is a gap row.
+        nx_next = np.append(nx[1:], 0)
+        row_start = np.concatenate([[0], np.cumsum(nx_next + ng)])
+        row_stage = np.repeat(stages, nx_next + ng)
+        row_local = np.arange(layout.n_constraints) - row_start[row_stage]
+        row_gap = row_local < nx_next[row_stage]
+        row_local = np.where(row_gap, row_local, row_local - nx_next[row_stage])
+
+        idxbx = tuple(tuple(range(n)) for n in nx)      # every variable bounded (see above)
+        idxbu = tuple(tuple(range(n)) for n in nu)
+        self.solver = OcpQpSolver(OcpDims(tuple(int(v) for v in nx), tuple(int(v) for v in nu),
+                                          tuple(int(v) for v in ng), idxbx, idxbu), options)
+        factor = HPIPM_OBJECTIVE_FACTOR
+
+        rows, cols = (np.asarray(a, dtype=int) for a in hess.sparsity().get_triplet())
+        values = factor * np.asarray(hess.nonzeros())
+        k = var_stage[rows]
+        if np.any(k != var_stage[cols]):
+            raise ValueError('H couples variables of different stages')
+        state_r, state_c = var_state[rows], var_state[cols]
+        # S is the (control, state) block; the (state, control) entries are its transpose.
+        for name, part in (('Q', state_r & state_c), ('R', ~state_r & ~state_c),
+                           ('S', ~state_r & state_c)):
+            self.solver.set_entries(name, k[part], var_local[rows[part]],
+                                    var_local[cols[part]], values[part])
+
+        rows, cols = (np.asarray(a, dtype=int) for a in amat.sparsity().get_triplet())
+        values = np.asarray(amat.nonzeros())
+        k, kc = row_stage[rows], var_stage[cols]
+        identity = row_gap[rows] & (kc == k + 1)
+        if not np.all(var_state[cols[identity]] & (var_local[cols[identity]]
+                                                   == row_local[rows[identity]])
+                      & (values[identity] == -1.0)):
+            raise ValueError('a gap row is not x_(k+1) = A_k x_k + B_k u_k + b_k')
+        if np.any(kc[~identity] != k[~identity]):
+            raise ValueError('a constraint row reaches into another stage')
+        gap, state = row_gap[rows], var_state[cols]
+        for name, part in (('A', gap & state), ('B', gap & ~state), ('C', ~gap & state),
+                           ('D', ~gap & ~state)):
+            part &= ~identity
+            self.solver.set_entries(name, k[part], row_local[rows[part]],
+                                    var_local[cols[part]], values[part])
+
+        # Where the per-sample vectors come from, in the order of HPIPM's stage fields.
+        self._x_at = np.flatnonzero(var_state)
+        self._u_at = np.flatnonzero(~var_state)
+        self._gap_rows = np.flatnonzero(row_gap)
+        self._con_rows = np.flatnonzero(~row_gap)
+        # HPIPM's bound multipliers come per stage as [u bounds, x bounds].
+        nbx = np.array([len(b) for b in idxbx], dtype=int)
+        nbu = np.array([len(b) for b in idxbu], dtype=int)
+        lam_start = np.concatenate([[0], np.cumsum(nbx + nbu)])
+        self._lam_bu = np.concatenate([lam_start[k] + np.arange(nbu[k]) for k in stages])
+        self._lam_bx = np.concatenate([lam_start[k] + nbu[k] + np.arange(nbx[k])
+                                       for k in stages])
+        self._factor = factor
+        self.n_variables = layout.n_variables
+        s = self.solver
+        self._views = {name: s.vector(name) for name in (
+            'q', 'r', 'b', 'lbx', 'ubx', 'lbu', 'ubu', 'lg', 'ug', 'x', 'u', 'lam_lb', 'lam_ub')}
+
+    def solve(self, g, lbx, ubx, lba, uba, x0: Optional[np.ndarray] = None):
+        """``(status, iterations, w, lam_w)`` of the QP with this sample's vectors; ``x0`` an
+        initial guess (read by HPIPM only with its ``warm_start`` option)."""
+        v, factor, big = self._views, self._factor, INFINITE_BOUND
+        np.multiply(g[self._x_at], factor, out=v['q'])
+        np.multiply(g[self._u_at], factor, out=v['r'])
+        np.negative(lba[self._gap_rows], out=v['b'])
+        np.maximum(lbx[self._x_at], -big, out=v['lbx'])
+        np.minimum(ubx[self._x_at], big, out=v['ubx'])
+        np.maximum(lbx[self._u_at], -big, out=v['lbu'])
+        np.minimum(ubx[self._u_at], big, out=v['ubu'])
+        np.maximum(lba[self._con_rows], -big, out=v['lg'])
+        np.minimum(uba[self._con_rows], big, out=v['ug'])
+        if x0 is not None:
+            v['x'][:] = x0[self._x_at]
+            v['u'][:] = x0[self._u_at]
+        status, iterations = self.solver.solve(guess=x0 is not None)
+        w = np.empty(self.n_variables)
+        w[self._x_at] = v['x']
+        w[self._u_at] = v['u']
+        lam = (v['lam_ub'] - v['lam_lb']) / factor
+        lam_w = np.zeros(self.n_variables)
+        lam_w[self._x_at] = lam[self._lam_bx]
+        lam_w[self._u_at] = lam[self._lam_bu]
+        return status, iterations, w, lam_w
 
 
 # --- solving ---------------------------------------------------------------------------------
-
-_HPIPM_STATUS = {0: 'success', 1: 'maximum iterations', 2: 'minimum step length',
-                 3: 'NaN in solution', 4: 'inconsistent equality constraints'}
-
 
 @dataclass
 class QpSolution:
@@ -471,7 +590,11 @@ class QpSolution:
 
 
 class LineQp:
-    """One QP of the line in OCP layout, with or without level slacks; built once."""
+    """One QP of the line in OCP layout, with or without level slacks; built once.
+
+    Solved by HPIPM directly (:class:`StagedQp`, solver ``hpipm``) or through a CasADi conic
+    plugin (``hpipm_conic``, ``piqp``, ``osqp``): the same H, A and per-sample vectors.
+    """
 
     def __init__(self, params: LineParams, settings: MpcSettings, with_slacks: bool):
         n, m = params.n_tanks, params.n_flows
@@ -489,28 +612,34 @@ class LineQp:
         opts = solver_options(settings, self.layout)
         #: Only osqp (and hpipm when told to warm start) use the initial guess.
         self.uses_initial_guess = (self.solver_name == 'osqp'
-                                   or (self.solver_name == 'hpipm'
+                                   or (self.solver_name.startswith('hpipm')
                                        and bool(opts['hpipm'].get('warm_start', 0))))
-        suffix = '_soft' if with_slacks else ''
-        start = time.perf_counter()
-        self.solver = ca.conic('line_mpc_qp' + suffix, self.solver_name,
-                               {'h': self.hess.sparsity(), 'a': self.amat.sparsity()}, opts)
-        #: Wall time of CasADi's solver set-up [s], most of the build (its hpipm interface
-        #: assembles the block patterns of all N stages one by one: it grows with N^2).
-        self.solver_setup_s = time.perf_counter() - start
         data_fn = qp_data_function(self.layout, params, settings, weights, self.level_bounds,
                                    disturbance=True)
-        self.plan_fn = plan_function('line_mpc_plan' + suffix, self.solver, data_fn,
-                                     self.hess, self.amat, self.layout, params,
-                                     self.level_bounds)
         self._data_slices = _data_slices(n, m, disturbance=True)
         self._level_center = np.asarray(params.heights_m) / 2.0
+        suffix = '_soft' if with_slacks else ''
+        start = time.perf_counter()
+        if self.solver_name == 'hpipm':
+            self.staged = StagedQp(self.layout, self.hess, self.amat, opts['hpipm'])
+            evaluated = data_fn
+        else:
+            self.staged = None
+            conic_name = 'hpipm' if self.solver_name == 'hpipm_conic' else self.solver_name
+            solver = ca.conic('line_mpc_qp' + suffix, conic_name,
+                              {'h': self.hess.sparsity(), 'a': self.amat.sparsity()}, opts)
+            evaluated = plan_function('line_mpc_plan' + suffix, solver, data_fn, self.hess,
+                                      self.amat, self.layout)
+        #: Wall time of setting up the solver [s]: for ``hpipm_conic`` most of the build
+        #: (CasADi's hpipm interface assembles the block patterns of all N stages one by one,
+        #: which grows with N^2); for ``hpipm`` the stage split and HPIPM's workspace.
+        self.solver_setup_s = time.perf_counter() - start
         # Evaluated in place on arrays allocated once (the buffer keeps raw pointers to them:
         # they must live as long as it and never be reallocated).
-        self._buffer, self._evaluate = self.plan_fn.buffer()
-        self._inputs = [np.zeros(self.plan_fn.nnz_in(i)) for i in range(self.plan_fn.n_in())]
-        self._outputs = [np.zeros(self.plan_fn.nnz_out(i))
-                         for i in range(self.plan_fn.n_out())]
+        self._function = evaluated
+        self._buffer, self._evaluate = evaluated.buffer()
+        self._inputs = [np.zeros(evaluated.nnz_in(i)) for i in range(evaluated.n_in())]
+        self._outputs = [np.zeros(evaluated.nnz_out(i)) for i in range(evaluated.n_out())]
         for i, array in enumerate(self._inputs):
             self._buffer.set_arg(i, memoryview(array))
         for i, array in enumerate(self._outputs):
@@ -520,17 +649,38 @@ class LineQp:
     def n_variables(self) -> int:
         return self.layout.n_variables
 
-    def _set_guess(self, data: ProblemData,
-                   guess: Optional[Tuple[np.ndarray, np.ndarray]]) -> None:
-        x0 = self._inputs[1]
-        x0[:] = 0.0
+    def _initial_guess(self, data: ProblemData,
+                       guess: Optional[Tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """The guess in the solver's variables: zero (the centred middle of the box) when
+        there is none or the solver takes none."""
+        x0 = np.zeros(self.n_variables)
         if guess is None or not self.uses_initial_guess:
-            return
+            return x0
         flows, levels = guess
         lay = self.layout
         x0[lay.u] = (flows - data.flow_upper_kg_min / 2.0) / self.params.q_max_kg_min
         x0[lay.p] = x0[lay.u[:-1]]
         x0[lay.h] = levels[1:] - self._level_center
+        return x0
+
+    def _solve_variables(self, x0: np.ndarray):
+        """``(ok, status, iterations, w, lam_w)`` for the packed data in ``self._inputs[0]``."""
+        if self.staged is not None:
+            self._evaluate()
+            g, lbx, ubx, lba, uba = self._outputs
+            raw, iterations, w, lam_w = self.staged.solve(
+                g, lbx, ubx, lba, uba, x0 if self.uses_initial_guess else None)
+            return raw == 0, HPIPM_STATUS.get(raw, str(raw)), iterations, w, lam_w
+        self._inputs[1][:] = x0
+        self._evaluate()
+        stats = self._buffer.stats()
+        raw = stats.get('return_status', stats.get('unified_return_status', 'unknown'))
+        status = (HPIPM_STATUS.get(raw, str(raw)) if self.solver_name == 'hpipm_conic'
+                  else str(raw))
+        iterations = stats.get('iter_count', stats.get('iter', -1))
+        ok = self._buffer.ret() == 0 and bool(stats.get('success', False))
+        w, lam_w, _ = self._outputs
+        return ok, status, int(iterations) if iterations is not None else -1, w, lam_w
 
     def solve(self, data: ProblemData,
               guess: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> QpSolution:
@@ -539,24 +689,19 @@ class LineQp:
         for field_name, where in self._data_slices.items():
             value = getattr(data, field_name)
             packed[where] = 0.0 if value is None else value    # no disturbance: d = 0
-        self._set_guess(data, guess)
-        self._evaluate()
-        stats = self._buffer.stats()
-        flows_out, levels_out, slacks_out, multiplier, _ = self._outputs
-        big_n, n = self.layout.h.shape
-        flows = flows_out.reshape(big_n, -1).copy()
-        levels = np.vstack([data.levels_m, levels_out.reshape(big_n, n)])
-        raw = stats.get('return_status', stats.get('unified_return_status', 'unknown'))
-        status = _HPIPM_STATUS.get(raw, str(raw)) if self.solver_name == 'hpipm' else str(raw)
-        iterations = stats.get('iter_count', stats.get('iter', -1))
-        success = (self._buffer.ret() == 0 and bool(stats.get('success', False))
-                   and bool(np.all(np.isfinite(flows))))
+        ok, status, iterations, w, lam_w = self._solve_variables(
+            self._initial_guess(data, guess))
+        lay = self.layout
+        big_n, n = lay.h.shape
+        flows = data.flow_upper_kg_min / 2.0 + self.params.q_max_kg_min * w[lay.u]
+        levels = np.vstack([data.levels_m, self._level_center + w[lay.h]])
+        multiplier = float(np.max(np.abs(lam_w[lay.h]))) if self.level_bounds else 0.0
         return QpSolution(
-            success=success,
-            status=status, iterations=int(iterations) if iterations is not None else -1,
+            success=ok and bool(np.all(np.isfinite(flows))),
+            status=status, iterations=iterations,
             flows_kg_min=flows, levels_m=levels,
-            slacks_m=slacks_out.reshape(big_n, n).copy() if self.with_slacks else None,
-            level_multiplier=float(multiplier[0]))
+            slacks_m=w[lay.s].copy() if self.with_slacks else None,
+            level_multiplier=multiplier)
 
 
 class StructuredQpMpc:

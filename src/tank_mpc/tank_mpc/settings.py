@@ -12,9 +12,10 @@ Weight = Union[float, Sequence[float]]
 FORMULATIONS = ('ipopt', 'qp')
 #: The structure-exploiting QP solver chosen by measurement (see tank_mpc.qp).
 DEFAULT_QP_SOLVER = 'hpipm'
-#: QP solvers the qp formulation accepts (CasADi conic plugins; fatrop's conic plugin aborts
+#: QP solvers the qp formulation accepts: HPIPM called directly (tank_mpc.hpipm), and CasADi
+#: conic plugins: hpipm through CasADi's interface, piqp, osqp (fatrop's conic plugin aborts
 #: the process on this QP, daqp and qpOASES are dense: see tank_mpc.qp).
-QP_SOLVERS = ('hpipm', 'piqp', 'osqp')
+QP_SOLVERS = ('hpipm', 'hpipm_conic', 'piqp', 'osqp')
 
 
 @dataclass(frozen=True)
