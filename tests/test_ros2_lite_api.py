@@ -663,3 +663,18 @@ def test_interface_show_without_comments_strips_comments_and_blank_lines():
     assert 'DiagnosticStatus[] status' in lines and '' not in lines
     with pytest.raises(LookupError):
         interfaces.interface_lines('std_msgs/msg/NoSuchMessage')
+
+
+@pytest.mark.parametrize('profile, expected_s', [
+    ('fastdds_localhost.xml', 0.5),     # the project's: announces every 0.5 s
+    ('fastdds_udp.xml', 3.0),           # sets no period: Fast DDS's default
+    (None, 3.0),                        # no profile at all
+    ('missing.xml', 3.0),               # a path that does not exist
+])
+def test_graph_verbs_wait_for_the_announcement_period_of_the_profile(profile, expected_s):
+    from ros2_lite.api.graph import announcement_period_s, discovery_min_s, DISCOVERY_MARGIN_S
+    share = ament.package_share_directory('ros2_lite')
+    env = {} if profile is None else {
+        'FASTRTPS_DEFAULT_PROFILES_FILE': os.path.join(share, profile)}
+    assert announcement_period_s(env) == pytest.approx(expected_s, abs=1e-9)
+    assert discovery_min_s(env) == pytest.approx(expected_s + DISCOVERY_MARGIN_S, abs=1e-9)

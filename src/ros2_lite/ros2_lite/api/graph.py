@@ -3,7 +3,9 @@
 Discovery usually takes ~50 ms here but has outliers of seconds, so nothing waits a fixed time:
 every wait polls a condition until it holds or a deadline passes.
 """
+import os
 import time
+from typing import Mapping, Optional
 
 
 def wait_for(predicate, timeout_s: float, poll_s: float = 0.01):
@@ -88,11 +90,50 @@ def fully_qualified_node_names(names_and_namespaces, include_hidden: bool = Fals
 UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
 #: A graph that has not changed for this long is taken as settled [s] (see settled_graph).
 SETTLE_S = 0.5
-#: Spin at least this long [s]: a running participant that has heard our announcement tells
-#: us about itself only at its next periodic announcement (Fast DDS: every 3 s), so a newcomer
-#: learns the graph over up to ~3.5 s (measured here with 5 nodes: first seen after 0.2 to
-#: 3.5 s), and a graph that merely looks quiet before that can still be missing nodes.
-DISCOVERY_MIN_S = 3.5
+#: Fast DDS's participant announcement period without a profile that sets one [s].
+DEFAULT_ANNOUNCEMENT_S = 3.0
+#: Spin at least the peers' announcement period plus this [s] (:func:`discovery_min_s`): a
+#: running participant that has heard our announcement tells us about itself only at its
+#: next periodic one, so a newcomer learns the graph over up to a period and a bit (measured
+#: here: first seen after 0.2 to 3.5 s with Fast DDS's 3 s, within 1.7 s with the project's
+#: 0.5 s), and a graph that merely looks quiet before that can still be missing nodes.
+DISCOVERY_MARGIN_S = 1.2
+
+
+def announcement_period_s(env: Optional[Mapping[str, str]] = None) -> float:
+    """The participant announcement period of the Fast DDS profile in force [s].
+
+    Read from the ``leaseAnnouncement`` of the default participant profile in the file
+    ``FASTRTPS_DEFAULT_PROFILES_FILE`` names; Fast DDS's default when there is none, or it
+    cannot be read. The line's processes all run with the same profile
+    (ros2_lite.api.ament.ros_environment), so a tool's own period is its peers'.
+    """
+    import xml.etree.ElementTree as ET
+    path = (os.environ if env is None else env).get('FASTRTPS_DEFAULT_PROFILES_FILE')
+    if not path:
+        return DEFAULT_ANNOUNCEMENT_S
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError):
+        return DEFAULT_ANNOUNCEMENT_S
+    for element in root.iter():
+        if element.tag.rsplit('}', 1)[-1] != 'participant':
+            continue
+        if element.get('is_default_profile') != 'true':
+            continue
+        for lease in element.iter():
+            if lease.tag.rsplit('}', 1)[-1] == 'leaseAnnouncement':
+                parts = {child.tag.rsplit('}', 1)[-1]: child.text for child in lease}
+                try:
+                    return float(parts.get('sec') or 0) + float(parts.get('nanosec') or 0) * 1e-9
+                except ValueError:
+                    return DEFAULT_ANNOUNCEMENT_S
+    return DEFAULT_ANNOUNCEMENT_S
+
+
+def discovery_min_s(env: Optional[Mapping[str, str]] = None) -> float:
+    """How long a graph verb spins at least [s]: announcement period + DISCOVERY_MARGIN_S."""
+    return announcement_period_s(env) + DISCOVERY_MARGIN_S
 
 
 def graph_snapshot(node) -> tuple:
@@ -118,17 +159,19 @@ def has_unknown_endpoints(snapshot) -> bool:
 
 
 def settled_graph(node, timeout_s: float, settle_s: float = SETTLE_S,
-                  min_s: float = DISCOVERY_MIN_S, poll_s: float = 0.05, clock=time.monotonic):
+                  min_s: Optional[float] = None, poll_s: float = 0.05, clock=time.monotonic):
     """Spin ``node`` until the graph has settled; return its :func:`graph_snapshot`.
 
     Settled: at least ``min_s`` after the start (every running participant has announced
-    itself by then), unchanged for ``settle_s`` and every endpoint's node known. DDS discovery
+    itself by then; default :func:`discovery_min_s`), unchanged for ``settle_s`` and every endpoint's node known. DDS discovery
     announces a participant, then its endpoints, then (on ``ros_discovery_info``) which node
     owns each, so a fresh process first sees nodes without endpoints, then endpoints without
     node names (``_NODE_NAME_UNKNOWN_``); counting before that is what made ``topic info``
     report 0 publishers. Returns the last snapshot at ``timeout_s`` if the graph never settles
     (a graph that keeps changing, e.g. nodes starting).
     """
+    if min_s is None:
+        min_s = discovery_min_s()
     start = clock()
     last, since = None, start
     while True:

@@ -15,9 +15,9 @@ import threading
 import time
 
 # The longest a verb that reports the graph spins to discover it (ros2cli's --spin-time). It
-# returns as soon as the graph has settled (api.graph.settled_graph: at least 3.5 s, the
-# participants' announcement period, then unchanged for a second with every endpoint's node
-# known): ros2cli asks its daemon, which already knows the graph, but every command here
+# returns as soon as the graph has settled (api.graph.settled_graph: at least the
+# participants' announcement period and 1.2 s, then unchanged for 0.5 s with every endpoint's
+# node known): ros2cli asks its daemon, which already knows the graph, but every command here
 # discovers the graph itself.
 DEFAULT_SPIN_TIME = 15.0
 # Verbs that look up one topic wait for it up to this long, returning as soon as it appears.
