@@ -38,22 +38,15 @@ from ros2_lite.api.graph import wait_for
 from ros2_lite.api.processes import ManagedProcess
 from ros2_lite.api.processes import stop_all
 
-ROS2 = os.path.join(os.path.dirname(sys.executable), 'ros2')
+from cli_helpers import cli_environment, ROS2, ros2
+
 DEADLINE_S = 30.0  # for discovery and for a recorder to show messages on disk
 TOPIC = '/lite_fault_seq'
 
 
 @pytest.fixture(scope='module')
 def ros_env():
-    """Environment of every child: this process's own domain, localhost only."""
-    assert os.path.exists(ROS2), 'run scripts/bootstrap.sh to install the ros2 command'
-    return ros_environment(domain_id=unique_domain_id(), localhost_only=True)
-
-
-def ros2(env, *args, timeout=60.0) -> subprocess.CompletedProcess:
-    """Run ``ros2 args...`` to completion and return its result (text output)."""
-    return subprocess.run([ROS2, *args], env=env, capture_output=True, text=True,
-                          timeout=timeout)
+    return cli_environment()
 
 
 @pytest.fixture

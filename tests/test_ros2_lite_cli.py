@@ -8,7 +8,6 @@ at teardown. No assertion is about timing.
 import os
 import re
 import signal
-import subprocess
 import sys
 import textwrap
 
@@ -18,29 +17,20 @@ from rosbags.highlevel import AnyReader
 import yaml
 
 from ros2_lite.api import bag
-from ros2_lite.api.ament import ros_environment
-from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.graph import wait_for
 from ros2_lite.api.interfaces import get_message
 from ros2_lite.api.processes import ManagedProcess
 from ros2_lite.api.processes import stop_all
 
-ROS2 = os.path.join(os.path.dirname(sys.executable), 'ros2')
+from cli_helpers import cli_environment, ROS2, ros2
+
 DEADLINE_S = 20.0         # for anything that needs discovery (outliers of ~3 s here)
 TOPIC_WAIT = ['--spin-time', '10']  # verbs return as soon as the topic is discovered
 
 
 @pytest.fixture(scope='module')
 def ros_env():
-    """Environment of every child: this process's own domain, localhost only."""
-    assert os.path.exists(ROS2), 'run scripts/bootstrap.sh to install the ros2 command'
-    return ros_environment(domain_id=unique_domain_id(), localhost_only=True)
-
-
-def ros2(env, *args, timeout=60.0) -> subprocess.CompletedProcess:
-    """Run ``ros2 args...`` to completion and return its result (text output)."""
-    return subprocess.run([ROS2, *args], env=env, capture_output=True, text=True,
-                          timeout=timeout)
+    return cli_environment()
 
 
 def ros2_until(env, predicate, *args, timeout_s=DEADLINE_S):

@@ -48,14 +48,15 @@ import numpy as np
 from tank_plant.model import LineParams
 
 from .collocation import radau_collocation_matrix
-from .problem import Plan, ProblemData, disturbance_offset_matrix, plan_cost, shift
+from .problem import (Plan, ProblemData, WarmStartMemory, disturbance_offset_matrix, plan_cost,
+                      shift)
 from .settings import MpcSettings
 
 #: Cost scaling inside the NLP (divides eq. 32); the reported cost is unscaled.
 COST_SCALE = 1e-3
 
 
-class CollocationMpc:
+class CollocationMpc(WarmStartMemory):
     """Radau collocation NLP of the line, built once, solved per sample with IPOPT."""
 
     def __init__(self, params: LineParams, settings: MpcSettings):
@@ -149,20 +150,6 @@ class CollocationMpc:
     @property
     def n_variables(self) -> int:
         return self._stage * self.settings.horizon_steps
-
-    def reset(self) -> None:
-        """Forget the warm start."""
-        self._guess = None
-
-    @property
-    def warm_start(self):
-        """The warm start for the next sample (arrays, None: cold), for a checkpoint."""
-        return self._guess
-
-    @warm_start.setter
-    def warm_start(self, arrays) -> None:
-        self._guess = None if arrays is None else tuple(
-            None if a is None else np.asarray(a, dtype=float) for a in arrays)
 
     def _unpack(self, x: np.ndarray):
         w = x.reshape(self._stage, self.settings.horizon_steps, order='F')

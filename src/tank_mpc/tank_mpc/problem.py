@@ -172,3 +172,27 @@ def shift(array: np.ndarray, steps: int = 1) -> np.ndarray:
     if steps >= a.shape[0]:
         return np.repeat(a[-1:], a.shape[0], axis=0)
     return np.concatenate([a[steps:], np.repeat(a[-1:], steps, axis=0)], axis=0)
+
+
+class WarmStartMemory:
+    """The warm start a formulation keeps between samples (``_guess``), for both formulations.
+
+    A tuple of arrays (a formulation's previous plan, shifted) or None (cold start);
+    :attr:`warm_start` reads and restores it, as a checkpoint does.
+    """
+
+    _guess: Optional[Tuple[Optional[np.ndarray], ...]] = None
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        self._guess = None
+
+    @property
+    def warm_start(self):
+        """The warm start for the next sample (arrays, None: cold), for a checkpoint."""
+        return self._guess
+
+    @warm_start.setter
+    def warm_start(self, arrays) -> None:
+        self._guess = None if arrays is None else tuple(
+            None if a is None else np.asarray(a, dtype=float) for a in arrays)

@@ -112,8 +112,8 @@ import numpy as np
 from tank_plant.model import LineParams
 
 from .hpipm import OcpDims, OcpQpSolver, STATUS as HPIPM_STATUS
-from .problem import (Plan, ProblemData, discrete_model, disturbance_offset_matrix,
-                      plan_cost, shift)
+from .problem import (Plan, ProblemData, WarmStartMemory, discrete_model,
+                      disturbance_offset_matrix, plan_cost, shift)
 from .settings import MpcSettings
 
 #: Cost scaling inside the QP (multiplies eq. 32); the reported cost is unscaled.
@@ -704,7 +704,7 @@ class LineQp:
             level_multiplier=multiplier)
 
 
-class StructuredQpMpc:
+class StructuredQpMpc(WarmStartMemory):
     """The line MPC as OCP-structured QPs (hard-bounded first, soft when needed)."""
 
     def __init__(self, params: LineParams, settings: MpcSettings):
@@ -732,20 +732,6 @@ class StructuredQpMpc:
     def solver_setup_s(self) -> float:
         """Wall time CasADi spent setting up the solvers of both QPs [s]."""
         return self.box_qp.solver_setup_s + (self.soft_qp.solver_setup_s if self.soft_qp else 0.0)
-
-    def reset(self) -> None:
-        """Forget the warm start."""
-        self._guess: Optional[Tuple[np.ndarray, np.ndarray]] = None
-
-    @property
-    def warm_start(self):
-        """The warm start for the next sample (arrays, None: cold), for a checkpoint."""
-        return self._guess
-
-    @warm_start.setter
-    def warm_start(self, arrays) -> None:
-        self._guess = None if arrays is None else tuple(
-            None if a is None else np.asarray(a, dtype=float) for a in arrays)
 
     def solve(self, data: ProblemData) -> Plan:
         """Solve one sample; on return the warm start is shifted for the next sample."""

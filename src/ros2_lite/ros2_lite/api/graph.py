@@ -163,12 +163,13 @@ def settled_graph(node, timeout_s: float, settle_s: float = SETTLE_S,
     """Spin ``node`` until the graph has settled; return its :func:`graph_snapshot`.
 
     Settled: at least ``min_s`` after the start (every running participant has announced
-    itself by then; default :func:`discovery_min_s`), unchanged for ``settle_s`` and every endpoint's node known. DDS discovery
-    announces a participant, then its endpoints, then (on ``ros_discovery_info``) which node
-    owns each, so a fresh process first sees nodes without endpoints, then endpoints without
-    node names (``_NODE_NAME_UNKNOWN_``); counting before that is what made ``topic info``
-    report 0 publishers. Returns the last snapshot at ``timeout_s`` if the graph never settles
-    (a graph that keeps changing, e.g. nodes starting).
+    itself by then; default :func:`discovery_min_s`), unchanged for ``settle_s`` and every
+    endpoint's node known. DDS discovery announces a participant, then its endpoints, then
+    (on ``ros_discovery_info``) which node owns each, so a fresh process first sees nodes
+    without endpoints, then endpoints without node names (``_NODE_NAME_UNKNOWN_``); counting
+    before that is what made ``topic info`` report 0 publishers. Returns the last snapshot at
+    ``timeout_s`` if the graph never settles (a graph that keeps changing, e.g. nodes
+    starting).
     """
     if min_s is None:
         min_s = discovery_min_s()
