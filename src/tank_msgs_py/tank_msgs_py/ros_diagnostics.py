@@ -5,11 +5,23 @@ or hung stops beating whatever the simulation speed, and the supervisor sees it 
 ``contract.HEARTBEAT_MISSES`` periods. Each beat also carries the node's matched endpoints
 (:func:`matched_endpoints`), from which the start script sees that every subscription has
 matched its publishers before it starts the line.
+
+The beats come from a thread of their own, not from an executor timer: every wake of an rclpy
+executor costs about a millisecond of CPU (measured here on an idle node: a 20 Hz timer
+alone took 2 % of a core, the 20 Hz heartbeat on a timer 3.3 %, this one 1.1 %; with the
+timer, the 53 processes of a 50-tank line spent most of the 2 cores on beating and ran 5x
+slower in lockstep than with one beat per 0.5 s). The executor
+only proves every :data:`EXECUTOR_PROOF_PERIOD_S` that it still runs, and the thread beats
+while that proof is at most :data:`EXECUTOR_STALL_S` old: a killed or stopped (SIGSTOP)
+process stops beating at once, as before, and a node whose executor is stuck in a callback
+stops within EXECUTOR_STALL_S.
 """
 from __future__ import annotations
 
 import json
-from typing import Callable, Dict, Tuple
+import threading
+import time
+from typing import Callable, Dict, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -46,22 +58,85 @@ def matched_endpoints(node: Node) -> Tuple[Dict[str, int], Dict[str, int]]:
             fewest(node.publishers, lambda pub: pub.get_subscription_count()))
 
 
-class Heartbeat:
-    """Publishes ``state()`` of ``node`` on /diagnostics every HEARTBEAT_PERIOD_S."""
+#: How often the executor proves to the heartbeat thread that it still runs [s of wall time].
+EXECUTOR_PROOF_PERIOD_S = 0.25
+#: The thread beats only while the executor's proof is at most this old [s]: longer than any
+#: callback of the line's nodes takes (an MPC solve: tens of ms), so that only a stuck
+#: executor silences the heartbeat.
+EXECUTOR_STALL_S = 1.0
 
-    def __init__(self, node: Node, state: Callable[[], State]):
+
+class Heartbeat:
+    """Publishes ``state()`` of ``node`` on /diagnostics every HEARTBEAT_PERIOD_S of wall time,
+    from its own thread, while the node's executor runs (module docstring).
+
+    ``state`` is called from that thread: it must only read the node (a snapshot of a few
+    attributes); when it raises, the beat carries the last state it returned.
+    """
+
+    def __init__(self, node: Node, state: Callable[[], State],
+                 period_s: float = contract.HEARTBEAT_PERIOD_S):
         self.node = node
         self.state = state
+        self.period_s = period_s
         self.pub = node.create_publisher(DiagnosticArray, contract.DIAGNOSTICS,
                                          topic_qos(contract.DIAGNOSTICS))
-        self.timer = node.create_timer(contract.HEARTBEAT_PERIOD_S, self.beat,
+        self._proof_s = time.monotonic()
+        self._matched: Dict[str, str] = {}
+        self._prove_alive()
+        self.timer = node.create_timer(EXECUTOR_PROOF_PERIOD_S, self._prove_alive,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._last_state: Optional[State] = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True,
+                                        name=f'heartbeat of {node.get_name()}')
+        self._thread.start()
+
+    def _prove_alive(self) -> None:
+        """In the executor: the proof that it runs, and the matched endpoints of the node.
+
+        The endpoints are counted here, every EXECUTOR_PROOF_PERIOD_S, not for every beat:
+        they change only when peers come and go, and counting them per beat was half the
+        heartbeat's cost (measured on an idle node: 2.3 % of a core with them counted per
+        beat, 1.1 % this way).
+        """
+        publishers, subscriptions = matched_endpoints(self.node)
+        self._matched = {contract.MATCHED_PUBLISHERS: json.dumps(publishers),
+                         contract.MATCHED_SUBSCRIPTIONS: json.dumps(subscriptions)}
+        self._proof_s = time.monotonic()
+
+    def _run(self) -> None:
+        next_s = time.monotonic()
+        while not self._stop.wait(max(0.0, next_s - time.monotonic())):
+            now = time.monotonic()
+            # The next beat one period on; after a pause (a SIGSTOP) from now, not in a burst.
+            next_s = max(next_s + self.period_s, now)
+            if now - self._proof_s > EXECUTOR_STALL_S:
+                continue
+            try:
+                self.beat()
+            except Exception:   # the node is being destroyed, or the context shut down
+                if not self.node.context.ok():
+                    return
+
+    def stop(self) -> None:
+        """Stop beating (before the node is destroyed)."""
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+
+    def _current_state(self) -> State:
+        try:
+            self._last_state = self.state()
+        except Exception:
+            if self._last_state is None:
+                raise
+        return self._last_state
 
     def beat(self) -> None:
-        level, message, values = self.state()
-        publishers, subscriptions = matched_endpoints(self.node)
-        values = dict(values, **{contract.MATCHED_PUBLISHERS: json.dumps(publishers),
-                                 contract.MATCHED_SUBSCRIPTIONS: json.dumps(subscriptions)})
+        """Publish one beat now."""
+        level, message, values = self._current_state()
+        values = dict(values, **self._matched)
         msg = DiagnosticArray()
         msg.header.stamp = self.node.get_clock().now().to_msg()
         msg.status = [status_msg(self.node.get_name(), level, message, values)]

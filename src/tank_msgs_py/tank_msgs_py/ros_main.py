@@ -45,6 +45,9 @@ def run_node(make_node: Callable[[], Node], args=None, program: str = 'node') ->
             raise
     finally:
         if node is not None:
+            heartbeat = getattr(node, 'heartbeat', None)    # its thread must not outlive node
+            if heartbeat is not None:
+                heartbeat.stop()
             node.destroy_node()
         rclpy.try_shutdown()
     return status
