@@ -87,6 +87,7 @@ class Heartbeat:
         self.timer = node.create_timer(EXECUTOR_PROOF_PERIOD_S, self._prove_alive,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._last_state: Optional[State] = None
+        self._failed = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True,
                                         name=f'heartbeat of {node.get_name()}')
@@ -115,9 +116,12 @@ class Heartbeat:
                 continue
             try:
                 self.beat()
-            except Exception:   # the node is being destroyed, or the context shut down
-                if not self.node.context.ok():
+            except Exception as exc:
+                if not self.node.context.ok():      # shutting down: the node goes with it
                     return
+                if not self._failed:
+                    self._failed = True
+                    self.node.get_logger().error(f'heartbeat failed (retrying): {exc!r}')
 
     def stop(self) -> None:
         """Stop beating (before the node is destroyed)."""
