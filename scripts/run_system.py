@@ -44,7 +44,7 @@ from tank_sim.closed_loop import DEFAULT_DURATION_MIN
 from tank_sim.assemble import RecordAssembler
 from tank_sim.faults import FaultLog
 from tank_sim.outputs import write_outputs
-from tank_sim.recording import feed, RECORDED_TOPICS
+from tank_sim.recording import feed, RECORDED_TOPICS, RecorderDrain
 from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
 
 READY_TIMEOUT_S = 60.0
@@ -349,6 +349,7 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
         node.create_subscription(msg_type, topic, callback, topic_qos(topic))
 
     plant_report = {}
+    recorder_drain = RecorderDrain()
     # Each node's matched endpoints, from its newest heartbeat (its own participant's view).
     endpoints = {}
 
@@ -366,6 +367,8 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
                 # The plant counts the samples it integrated without a fresh setpoint, and
                 # those whose setpoints came from two publishers.
                 plant_report.update(values)
+            elif status.name == RECORDER:
+                recorder_drain.heard(now, values.get('messages'))
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, on_diagnostics,
                              topic_qos(contract.DIAGNOSTICS))
     start_pub = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
@@ -471,6 +474,15 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
             watch()
             if time.monotonic() > deadline:
                 raise RunFailed('no heartbeat of the plant after the last sample')
+        if opts.record:
+            # The recorder is stopped once it has written what was sent to it (RecorderDrain).
+            end_s, deadline = time.monotonic(), time.monotonic() + 5.0
+            while not recorder_drain.drained(end_s):
+                watch()
+                if time.monotonic() > deadline:
+                    print('warning: the recorder kept receiving for 5 s after the run; '
+                          'stopping it', file=sys.stderr)
+                    break
     finally:
         codes = {}
         if group is not None:

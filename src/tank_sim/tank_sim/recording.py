@@ -42,3 +42,38 @@ def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data)
         values = list(data)
         if len(values) == len(contract.MPC_DIAGNOSTIC_FIELDS):
             assembler.add_diagnostic('mpc_solve_time_s', values[0], values[1])
+
+
+#: A recorder has written all it was sent once its message count has not changed for this
+#: long [s of wall time] after the run, as its own heartbeats report it (they come every
+#: 0.05 s): local delivery takes milliseconds, so nothing is on its way to it by then.
+RECORDER_QUIET_S = 0.2
+
+
+class RecorderDrain:
+    """When a recorder may be stopped after a run: every message sent to it written (pure).
+
+    The coordinator's own record is complete when the run ends, but the last sample's
+    messages can still be on their way to the recorder, a process of its own; stopping it
+    then lost them (seen in CI: a bag without the last conditions and disturbances). Fed the
+    recorder's heartbeats (wall time, message count), :meth:`drained` holds once a beat at
+    least ``quiet_s`` after the end and after the count last changed shows the same count.
+    """
+
+    def __init__(self, quiet_s: float = RECORDER_QUIET_S):
+        self.quiet_s = quiet_s
+        self.count = None
+        self.changed_s = float('-inf')
+        self.heard_s = float('-inf')
+
+    def heard(self, now_s: float, count) -> None:
+        """A heartbeat of the recorder at wall time ``now_s`` reporting ``count`` messages."""
+        if count != self.count:
+            self.count = count
+            self.changed_s = now_s
+        self.heard_s = max(self.heard_s, now_s)
+
+    def drained(self, end_s: float) -> bool:
+        """True once the count has been quiet for ``quiet_s`` after the run ended at
+        ``end_s`` (both on the same wall clock)."""
+        return self.heard_s - max(self.changed_s, end_s) >= self.quiet_s
