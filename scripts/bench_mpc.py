@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from tank_mpc import LineMpc, MpcSettings
-from tank_mpc.qp import keep_freed_solver_memory
+from tank_mpc.qp import keep_freed_solver_memory, options_key
 from tank_plant.model import LineParams, TankLine
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,9 +66,7 @@ def qp_variant(spec: str) -> Tuple[str, str, Dict]:
         key, _, value = item.partition('=')
         plugin_options[key.strip()] = ast.literal_eval(value.strip())
     label = f'qp {solver}' + (f' ({options})' if options else '')
-    # Both hpipm paths read their options from solver_options['hpipm'] (tank_mpc.qp).
-    key = 'hpipm' if solver.startswith('hpipm') else solver
-    return label, solver, ({key: plugin_options} if plugin_options else {})
+    return label, solver, ({options_key(solver): plugin_options} if plugin_options else {})
 
 
 class Loop:

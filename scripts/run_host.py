@@ -24,6 +24,7 @@ from pathlib import Path
 import signal
 import sys
 
+from rclpy.executors import ExternalShutdownException
 from ros2_lite.api.deployment import DeploymentError, discovery_environment, load_deployment
 
 from run_system import (interrupt, join_graph, line_run, RunFailed, run_once, RunOptions,
@@ -88,7 +89,8 @@ def main(argv=None):
     except RunFailed as exc:
         print(f'run_host.py: {exc}', file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # As in run_system.py: rclpy's signal handler may shut the context down first.
         print('run_host.py: interrupted, nodes stopped', file=sys.stderr)
         return 130
     write_outputs([record], args.out, plot=not args.no_plot)

@@ -10,11 +10,9 @@ reason of the table (``param_table.fixed_reason``), SIMC for the retune, the pub
 topic contract names for each topic, and the samples the test itself published.
 """
 import math
-import os
 from pathlib import Path
 import re
 import subprocess
-import sys
 
 import pytest
 import yaml
@@ -22,20 +20,20 @@ import yaml
 from ros2_lite.api.ament import package_share_directory
 from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.graph import UNKNOWN_NODE_NAME
+from ros2_lite.api.processes import stop_all
+from cli_helpers import ROS2, ros2 as cli_ros2
 from system_helpers import env, node_process
 from tank_msgs_py import codec, contract
 from tank_msgs_py.param_table import find, fixed_reason
 from tank_plant.plant_node import PARAMETERS as PLANT_PARAMETERS
 
-ROS2 = os.path.join(os.path.dirname(sys.executable), 'ros2')
 START_S = 30.0      # a node's start line (rclpy import and discovery under load)
 N_SAMPLES = 40      # retained samples the echo test publishes
 
 
 def ros2(*args, timeout=90.0) -> subprocess.CompletedProcess:
     """Run ``ros2 args...`` once in the test's domain and return its result."""
-    return subprocess.run([ROS2, *args], env=env(), capture_output=True, text=True,
-                          timeout=timeout)
+    return cli_ros2(env(), *args, timeout=timeout)
 
 
 def config_file(structure: str) -> str:
@@ -261,9 +259,7 @@ def line(tmp_path_factory):
             started(proc, pattern)
         yield procs
     finally:
-        for proc in procs:
-            if proc.pid is not None:
-                proc.stop()
+        stop_all(procs)
 
 
 def test_node_list_shows_every_running_node(line):
@@ -272,7 +268,8 @@ def test_node_list_shows_every_running_node(line):
     assert result.stdout.splitlines() == sorted('/' + name for name in LINE_NODES)
 
 
-# One topic per kind of publisher in the contract (each call takes the ~4-5 s of settling).
+# One topic per kind of publisher in the contract (each call takes the ~2 s of settling
+# with the project's profile).
 INFO_TOPICS = [contract.LEVELS, contract.CONDITIONS, contract.FLOW_SETPOINTS,
                contract.tank_topic(2), contract.DIAGNOSTICS]
 

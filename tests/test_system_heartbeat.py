@@ -28,6 +28,7 @@ SILENT_S = 4 * contract.HEARTBEAT_MISSES * contract.HEARTBEAT_PERIOD_S
 def test_beats_follow_the_executor_not_each_executor_wake():
     context = Context()
     rclpy.init(context=context, domain_id=unique_domain_id())
+    beating = listener = heartbeat = None
     try:
         beating = rclpy.create_node('beating', context=context)
         heartbeat = Heartbeat(beating, lambda: (contract.OK, 'ok', {}))
@@ -69,8 +70,10 @@ def test_beats_follow_the_executor_not_each_executor_wake():
         resumed = time.monotonic()
         assert wait_for(lambda: spin(True) or len(beats_since(resumed)) >= 3, DEADLINE_S,
                         poll_s=0.0), 'the beats did not come back with the executor'
-        heartbeat.stop()
-        beating.destroy_node()
-        listener.destroy_node()
     finally:
+        if heartbeat is not None:       # its thread first: it publishes on ``beating``
+            heartbeat.stop()
+        for node in (beating, listener):
+            if node is not None:
+                node.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -26,7 +26,7 @@ from netns_helpers import network_for, start_hosts, stop_hosts, unavailable
 from ros2_lite.api.deployment import load_deployment
 from ros2_lite.api.domain import unique_domain_id
 from system_helpers import drivers_in_time, env, read_record
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, contract, redundancy
 from tank_plant.model import LineParams
 
 WHY_NOT = unavailable()
@@ -48,10 +48,12 @@ def deployment_text(scenario):
     timeout = 0.5 * PERIOD_S
     takeover = 0.6 * PERIOD_S
 
+    def member(i, role):
+        return redundancy.member_name(f'src_tank_{i}', role)
+
     def stations(role):
-        suffix = '_standby' if role == 'standby' else ''
         return '\n'.join(
-            f'      - {{name: src_tank_{i}{suffix}, package: tank_src_controllers, '
+            f'      - {{name: {member(i, role)}, package: tank_src_controllers, '
             f'executable: src_node, parameters: {{structure: src_tracking, tank: {i}, '
             f'neighbour_timeout_s: {timeout:.6f}, takeover_s: {takeover:.6f}, '
             f'role: {role}}}}}' for i in (1, 2, 3))
@@ -125,6 +127,11 @@ def bag_messages(bag):
     return out
 
 
+def by_standbys(members):
+    """Every one of ``members`` (publisher names) is a standby."""
+    return all(redundancy.role_of(x) == redundancy.STANDBY for x in members)
+
+
 def test_partition_of_the_primary_host_standbys_take_over_and_no_split_brain(tmp_path):
     scenario = tmp_path / 'partition_plug.yaml'
     scenario.write_text(f'name: partition_plug\ndescription: q3 plug during the partition\n'
@@ -181,15 +188,15 @@ def test_partition_of_the_primary_host_standbys_take_over_and_no_split_brain(tmp
     two = {key: p for key, p in drivers.items() if len(p) > 1}
     print(f'late answers: {sorted(late)}; two answers before the next sample in the bag: '
           f'{sorted(two)}')
-    taken = {j: min((k for (k, jj), p in drivers.items() if jj == j and k >= cut_at
-                     and all(x.endswith('_standby') for x in p)), default=None)
+    taken = {j: min((k for (k, jj), p in drivers.items()
+                     if jj == j and k >= cut_at and by_standbys(p)), default=None)
              for j in range(4)}
     print(f'partition at sample {cut_at}: the standbys drove q0..q3 from samples {taken}')
     # The standbys drove every flow of the samples inside the partition.
     inside = range(cut_at + 2, healed_at)
     for k in inside:
         for j in range(4):
-            assert all(p.endswith('_standby') for p in drivers.get((k, j), ())), (k, j, drivers)
+            assert by_standbys(drivers.get((k, j), ())), (k, j, drivers)
     assert sum(1 for k in inside for j in range(4) if drivers.get((k, j))) >= \
         4 * (len(inside) - 1), 'the standbys did not drive during the partition'
 

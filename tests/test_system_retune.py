@@ -8,12 +8,10 @@ the plant continue (``ros2 param set /plant duration_min``). Every level of ever
 equal the in-process run to 1e-9, and differ from a run without the retune (so the retune did
 something the comparison can see).
 """
-import os
-import subprocess
-import sys
 
 import numpy as np
 
+from cli_helpers import ros2 as cli_ros2
 from system_helpers import env, LevelsWatcher, node_process
 from tank_msgs_py import contract
 from tank_msgs_py.param_table import LINE_PARAMETERS
@@ -21,7 +19,6 @@ from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario
 from tank_sim.closed_loop import simulate
 
-ROS2 = os.path.join(os.path.dirname(sys.executable), 'ros2')
 DT_S = 10.0
 HOLD_K = 75            # hold after sample 75 (12.5 min: the q3 plug at 10 min is acting)
 END_MIN = 25.0         # then continue to 25 min (150 samples)
@@ -32,8 +29,7 @@ DEADLINE_S = 120.0
 
 
 def ros2(*args):
-    result = subprocess.run([ROS2, *args], env=env(), capture_output=True, text=True,
-                            timeout=120)
+    result = cli_ros2(env(), *args, timeout=120)
     assert result.returncode == 0, (args, result.stdout, result.stderr)
     return result
 

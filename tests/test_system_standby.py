@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray, String
 from system_helpers import drivers_in_time, LevelsWatcher, read_record
 from test_fault_matrix import PI_INCREMENT
 from test_system_faults import DT_S, finish, LIMITS, pid_of, start_system
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, contract, redundancy
 from tank_msgs_py.contract import Structure
 from tank_msgs_py.ros_messages import publisher_of_msg
 from tank_msgs_py.ros_qos import topic_qos
@@ -80,7 +80,7 @@ class SetpointWatcher(LevelsWatcher):
         return None, None
 
 
-def kill_and_watch(tmp_path, structure, primary, first, duration_min, hand_back_t_s=None):
+def kill_and_watch(tmp_path, structure, primary, duration_min, hand_back_t_s=None):
     """Run the line with standbys, kill ``primary`` at KILL_T_S; optionally hand it back."""
     watcher = SetpointWatcher()
     proc, out, console = start_system(tmp_path, structure, duration_min, '--standby')
@@ -102,6 +102,9 @@ def kill_and_watch(tmp_path, structure, primary, first, duration_min, hand_back_
         code, console_text = finish(proc, console, tmp_path, timeout_s=180)
     finally:
         watcher.close()
+        if proc.poll() is None:         # a failed wait: stop the line (run_system stops its nodes)
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=60)
     assert code == 0, f'run_system did not survive the kill ({code}):\n{console_text}'
     processes = json.loads((out / 'processes.json').read_text())
     assert processes[primary]['restarts'] == 1 and processes[primary]['pid'] != pid
@@ -110,7 +113,7 @@ def kill_and_watch(tmp_path, structure, primary, first, duration_min, hand_back_
 
 
 def takeover_figures(watcher, primary, first, kill_t_s, killed_at):
-    standby = primary + '_standby'
+    standby = redundancy.member_name(primary, redundancy.STANDBY)
     t_takeover, received = watcher.first_from(standby, first, kill_t_s - DT_S)
     assert t_takeover is not None, f'{standby} never drove'
     samples = round((t_takeover - kill_t_s) / DT_S)
@@ -134,7 +137,7 @@ def test_killed_primary_station_standby_takes_over_and_the_primary_returns_as_st
         tmp_path):
     hand_back_t_s = 6 * 60.0
     watcher, out, metrics, kill_t_s, killed_at = kill_and_watch(
-        tmp_path, 'src_tracking', 'src_tank_2', 2, 12, hand_back_t_s)
+        tmp_path, 'src_tracking', 'src_tank_2', 12, hand_back_t_s)
     t_takeover, samples, wall_ms = takeover_figures(watcher, 'src_tank_2', 2, kill_t_s,
                                                     killed_at)
     assert samples <= 2 and wall_ms <= 500.0, (samples, wall_ms)
@@ -156,7 +159,7 @@ def test_killed_primary_station_standby_takes_over_and_the_primary_returns_as_st
 
 
 def test_killed_primary_mpc_standby_takes_over_without_falling_back(tmp_path):
-    watcher, out, metrics, kill_t_s, killed_at = kill_and_watch(tmp_path, 'mpc', 'mpc', 0, 5)
+    watcher, out, metrics, kill_t_s, killed_at = kill_and_watch(tmp_path, 'mpc', 'mpc', 5)
     t_takeover, samples, wall_ms = takeover_figures(watcher, 'mpc', 0, kill_t_s, killed_at)
     assert samples <= 2 and wall_ms <= 500.0, (samples, wall_ms)
     assert metrics['conflicting_setpoint_samples'] == [0, 0, 0, 0], metrics

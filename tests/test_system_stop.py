@@ -22,9 +22,13 @@ def alive(pid):
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    # A zombie (exited, not yet reaped by a parent that is gone) counts as stopped.
-    with open(f'/proc/{pid}/stat') as stat:
-        return stat.read().split(')')[-1].split()[0] != 'Z'
+    # A zombie (exited, not yet reaped by a parent that is gone) counts as stopped; a process
+    # reaped between the two looks has no /proc entry left.
+    try:
+        with open(f'/proc/{pid}/stat') as stat:
+            return stat.read().split(')')[-1].split()[0] != 'Z'
+    except OSError:
+        return False
 
 
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
@@ -48,9 +52,13 @@ def test_a_stopped_run_stops_its_nodes(tmp_path, signum):
         proc.send_signal(signum)
         code = proc.wait(timeout=DEADLINE_S)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        if proc.poll() is None:         # let it stop its nodes first, then make sure
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=DEADLINE_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
     console = (tmp_path / 'console.txt').read_text()
     assert code == 130, f'exit {code}:\n{console}'
     assert 'Traceback' not in console, console

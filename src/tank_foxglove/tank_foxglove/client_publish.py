@@ -109,7 +109,7 @@ def accept_channel(topic: str, encoding: str, schema_name: str) -> CommandChanne
 
 
 def check_command(topic: str, data: Any, limits: codec.LineLimits) -> str:
-    """Check a command's ``data`` field as the supervisor does; return what it commands.
+    """Check a command's ``data`` field as its receiver does; return what it commands.
 
     :raises codec.InvalidMessage: with the supervisor's reason (NaN, an index outside the
         line, a flow above the maximum, an unknown structure, ...).

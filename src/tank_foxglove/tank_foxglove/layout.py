@@ -43,10 +43,11 @@ def plot(title: str, paths: List[dict]) -> dict:
 
 
 def publish(title: str, topic: str, value: dict) -> dict:
+    row = contract.find_topic(topic)
     return {'foxglovePanelTitle': title, 'topicName': topic,
-            'datatype': contract.find_topic(topic).type, 'buttonText': f'Publish {title}',
-            'buttonTooltip': f'{topic}: checked by the bridge, applied by the supervisor at '
-                             'the next sample', 'advancedView': True,
+            'datatype': row.type, 'buttonText': f'Publish {title}',
+            'buttonTooltip': f'{topic}: checked by the bridge, applied by the {row.subscribers}'
+                             f': {row.description}', 'advancedView': True,
             'value': json.dumps(value, indent=2)}
 
 

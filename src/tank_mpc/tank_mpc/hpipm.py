@@ -14,7 +14,7 @@ solves, over stages ``k = 0..N`` with states ``x_k`` and controls ``u_k``,
 
 Why not through CasADi's ``conic('hpipm')``: that interface derives the stage blocks from
 the sparsity of the whole QP at construction, assigning each stage's dense block into one
-growing sparse matrix (its time grows with N^2: 22 s for 20 tanks at N = 360, see
+growing sparse matrix (its time grows with N^2: 21-27 s for 20 tanks at N = 360 here,
 docs/mpc_benchmark.md), and on every call it allocates HPIPM's workspace, projects the whole
 H and A onto the blocks again and bounds every variable (infinite bounds as 1e8). Here the
 dimensions, the bounded indices and the workspace are set up once (milliseconds), and a solve

@@ -50,7 +50,8 @@ _RETUNE = ' (changeable while running: from the next solve)'
 PARAMETERS = LINE_PARAMETERS + (
     Param('formulation', DEFAULTS.formulation, 'qp (structured QP) or ipopt (report: Radau '
           'collocation NLP)', choices=('qp', 'ipopt'), read_only=True, why_fixed=_BUILT),
-    Param('solver', '', 'CasADi solver plugin (empty: the formulation\'s default)',
+    Param('solver', '', 'Solver: for qp hpipm (called directly), hpipm_conic, piqp or osqp '
+          '(CasADi plugins); for ipopt ipopt (empty: the formulation\'s default)',
           read_only=True, why_fixed=_BUILT),
     Param('horizon_steps', DEFAULTS.horizon_steps, 'Prediction horizon in samples', (1, 10000),
           read_only=True, why_fixed=_BUILT),

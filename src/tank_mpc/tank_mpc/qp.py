@@ -40,7 +40,7 @@ on buffers allocated once. The same QP through CasADi's conic interface (``hpipm
 ``piqp``, ``osqp``) goes through one CasADi Function (:func:`plan_function`). Both take the
 same options (``settings.solver_options['hpipm']``, CasADi's names) and return the same plans
 (src/tank_mpc/test/test_tank_mpc_hpipm.py); what each costs to build and per sample is in
-docs/mpc_benchmark.md. CasADi's interface, built once, took 22 s at 20 tanks: it assigns each
+docs/mpc_benchmark.md. CasADi's interface, built once, took 21-27 s at 20 tanks: it assigns each
 stage's block pattern into one growing sparse matrix (N^2), and per call it allocates HPIPM's
 workspace and projects all of H and A onto the stage blocks again.
 
@@ -394,6 +394,12 @@ def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSetting
                        ['data'], ['g', 'lbx', 'ubx', 'lba', 'uba'])
 
 
+def options_key(solver_name: str) -> str:
+    """The key of ``solver_name``'s options in ``settings.solver_options``: ``'hpipm'`` for
+    both hpipm paths (called directly and ``hpipm_conic``), else the solver's name."""
+    return 'hpipm' if solver_name in ('hpipm', 'hpipm_conic') else solver_name
+
+
 def solver_options(settings: MpcSettings, layout: OcpLayout) -> Dict:
     """CasADi conic options of ``settings.solver_name``, ``settings.solver_options`` merged in.
 
@@ -402,7 +408,7 @@ def solver_options(settings: MpcSettings, layout: OcpLayout) -> Dict:
     CasADi's names of hpipm's options: casadi/interfaces/hpipm/hpipm_interface.cpp.
     """
     name, tol = settings.solver_name, settings.tolerance
-    if name in ('hpipm', 'hpipm_conic'):
+    if options_key(name) == 'hpipm':
         opts = {'N': len(layout.nx) - 1, 'nx': list(layout.nx), 'nu': list(layout.nu),
                 'ng': list(layout.ng),
                 'hpipm': dict(HPIPM_OPTIONS, iter_max=settings.iteration_limit,
@@ -612,7 +618,7 @@ class LineQp:
         opts = solver_options(settings, self.layout)
         #: Only osqp (and hpipm when told to warm start) use the initial guess.
         self.uses_initial_guess = (self.solver_name == 'osqp'
-                                   or (self.solver_name.startswith('hpipm')
+                                   or (options_key(self.solver_name) == 'hpipm'
                                        and bool(opts['hpipm'].get('warm_start', 0))))
         data_fn = qp_data_function(self.layout, params, settings, weights, self.level_bounds,
                                    disturbance=True)

@@ -78,11 +78,13 @@ class MpcSettings:
 
     tolerance: float = 1e-8
     """Convergence tolerance passed to the solver: IPOPT's ``tol``; the QP solvers' residual
-    limits (piqp and osqp ``eps_abs``, ``eps_rel``; hpipm's ``res_*_max`` except ``res_m_max``,
-    the limit its default mode stops on: tank_mpc.qp.HPIPM_OPTIONS)."""
+    limits (piqp and osqp ``eps_abs``, ``eps_rel``; hpipm's ``res_*_max``, of which its
+    default mode stops on ``res_m_max``, the mean complementarity: tank_mpc.qp.HPIPM_OPTIONS)."""
 
     solver_options: Dict[str, Any] = field(default_factory=dict)
-    """Extra options merged into the solver's options (CasADi plugin dictionary)."""
+    """Extra options merged into the solver's options: a CasADi plugin dictionary; under
+    ``'hpipm'`` the options of both hpipm paths (CasADi's names or HPIPM's own fields for the
+    direct one, tank_mpc.hpipm.translate_options)."""
 
     offset_free: bool = True
     """Estimate before solving (tank_mpc.offset_free, tank_mpc.estimator): the levels and an

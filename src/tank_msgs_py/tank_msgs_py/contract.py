@@ -161,10 +161,11 @@ HEALTH = '/tank_line/health'
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 LEVEL_NAMES = ('OK', 'WARN', 'ERROR', 'STALE')
 #: Every node's heartbeat on /diagnostics [s of wall time]; a node not heard for
-#: HEARTBEAT_MISSES periods is STALE (4 x 0.05 s: a dead or hung node is seen within 0.2 s at
+#: HEARTBEAT_MISSES periods is STALE (4 x 0.05 s: a dead or stopped node is seen within 0.2 s at
 #: any simulation speed, inside the 500 ms a redundant DCS pair is specified for, and within 2
 #: samples at x60, where a sample is 167 ms: the loss is seen 0.15-0.2 s after it, plus the
-#: watcher's check; Honeywell's C300 beats every 20 ms for 50-100 ms regulatory failover).
+#: watcher's check; Honeywell's C300 beats every 20 ms for 50-100 ms regulatory failover). A
+#: node alive but stuck in a callback stops beating after ros_diagnostics.EXECUTOR_STALL_S.
 HEARTBEAT_PERIOD_S = 0.05
 HEARTBEAT_MISSES = 4
 #: Values of every heartbeat: JSON {topic: count} of the endpoints the node has matched, per

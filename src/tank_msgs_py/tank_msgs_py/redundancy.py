@@ -11,7 +11,8 @@ reaches both members), so both measure from the same event.
 
 Detection is the partner's missing answer at the sample (each member sees its partner's
 answers on the topic it publishes to): faster than any heartbeat (a heartbeat is lost only
-after 3 x 0.1 s), and tied to the sample the plant is waiting for.
+after contract.HEARTBEAT_MISSES x HEARTBEAT_PERIOD_S = 0.2 s), and tied to the sample the
+plant is waiting for.
 
 1. **Start.** A primary drives; a standby stands by. A member restarted from a checkpoint
    that knew its partner stands by: a returning primary comes back as standby.
@@ -93,6 +94,7 @@ def primary_of(name: str) -> str:
 
 
 def role_of(name: str) -> str:
+    """The role the member named ``name`` has by its name (PRIMARY or STANDBY)."""
     return STANDBY if name.endswith(STANDBY_SUFFIX) else PRIMARY
 
 

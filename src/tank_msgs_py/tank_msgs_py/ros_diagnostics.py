@@ -74,11 +74,9 @@ class Heartbeat:
     attributes); when it raises, the beat carries the last state it returned.
     """
 
-    def __init__(self, node: Node, state: Callable[[], State],
-                 period_s: float = contract.HEARTBEAT_PERIOD_S):
+    def __init__(self, node: Node, state: Callable[[], State]):
         self.node = node
         self.state = state
-        self.period_s = period_s
         self.pub = node.create_publisher(DiagnosticArray, contract.DIAGNOSTICS,
                                          topic_qos(contract.DIAGNOSTICS))
         self._proof_s = time.monotonic()
@@ -111,7 +109,7 @@ class Heartbeat:
         while not self._stop.wait(max(0.0, next_s - time.monotonic())):
             now = time.monotonic()
             # The next beat one period on; after a pause (a SIGSTOP) from now, not in a burst.
-            next_s = max(next_s + self.period_s, now)
+            next_s = max(next_s + contract.HEARTBEAT_PERIOD_S, now)
             if now - self._proof_s > EXECUTOR_STALL_S:
                 continue
             try:

@@ -88,10 +88,9 @@ def declare_parameters(node: Node, table: Sequence[Param],
 
     def unchanged(spec, param):
         try:
-            current = node.get_parameter(spec.name).value
+            current = _value(node.get_parameter(spec.name))
         except ParameterUninitializedException:
             return False
-        current = list(current) if isinstance(current, (list, tuple)) else current
         return type(current) is type(_value(param)) and current == _value(param)
 
     def on_set(params):

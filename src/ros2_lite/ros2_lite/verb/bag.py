@@ -194,8 +194,9 @@ class Recorder:
             self.timer.cancel()
 
     def _start_heartbeat(self):
-        """--heartbeat: a status on /diagnostics every period of wall time (a timer)."""
+        """--heartbeat: a status on /diagnostics every period of wall time (a steady timer)."""
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        from rclpy.clock import Clock, ClockType
         publisher = self.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
 
         def beat():
@@ -206,7 +207,9 @@ class Recorder:
             msg = DiagnosticArray(status=[status])
             msg.header.stamp = self.node.get_clock().now().to_msg()
             publisher.publish(msg)
-        self.node.create_timer(self.args.heartbeat_period, beat)
+        # On the wall clock whatever --use-sim-time says: a hung recorder stops beating.
+        self.node.create_timer(self.args.heartbeat_period, beat,
+                               clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _skip(self, topic: str, reason: str):
         self.node.get_logger().warn(f"Not recording topic '{topic}': {reason}")

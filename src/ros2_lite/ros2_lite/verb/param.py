@@ -26,7 +26,8 @@ def _node_verb(verbs, name, main, help_text, node_help='Name of the ROS node'):
                      help='Consider hidden nodes as well')
     sub.add_argument('--timeout', metavar='N', type=float, default=DEFAULT_TOPIC_WAIT,
                      help='Wait for N seconds until node becomes available (default '
-                          f'{DEFAULT_TOPIC_WAIT:g} sec: discovery here takes up to ~3 s)')
+                          f'{DEFAULT_TOPIC_WAIT:g} sec: discovery here takes up to the '
+                          'announcement period and 1.2 s, api.graph.discovery_min_s)')
     return sub
 
 

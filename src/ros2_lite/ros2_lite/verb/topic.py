@@ -1,8 +1,8 @@
 """``ros2 topic list | echo | pub | hz | info | type | find`` (ros2topic), ros2cli's output.
 
 The graph verbs (list, info, type, find) report the settled graph (``api.graph.settled_graph``):
-they return once it has not changed for a second with every endpoint's node known, at most
-after ``--spin-time``.
+they return once it has not changed for ``api.graph.SETTLE_S`` (0.5 s) with every endpoint's
+node known, at most after ``--spin-time``.
 """
 import time
 
@@ -368,8 +368,9 @@ def info_main(args) -> int:
     """Print the type of a topic and its publishers and subscriptions, once the graph settled."""
     with cli_node(args) as node:
         topic = expand_topic(node, args.topic_name)
-        # Wait for the topic first (as soon as it appears), then for the graph to settle.
-        graph.wait_for_topic(node, topic, args.spin_time)
+        # Wait for the topic first (as soon as it appears, as the one-topic verbs wait), then
+        # for the graph to settle.
+        graph.wait_for_topic(node, topic, min(args.spin_time, DEFAULT_TOPIC_WAIT))
         types = dict(settle(node, args.spin_time)[1]).get(topic)
         if not types:
             raise CommandError(f"Unknown topic '{args.topic_name}'")
