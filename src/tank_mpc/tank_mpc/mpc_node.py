@@ -199,11 +199,20 @@ class MpcNode(Node):
         if not isinstance(reply, MpcReply):
             return
         self.last_result = reply.result
+
+        def save() -> None:
+            if self.state_file:
+                checkpoint.save(self.state_file, dict(self.protocol.state(reply),
+                                                      pair=self.arbiter.state()))
+
+        def save_then_publish() -> None:
+            # Write-ahead, as the stations do: a kill between the two resends this reply.
+            save()
+            self.publish_reply(reply)
+
         # The standby solved the same sample; only the member that drives publishes.
-        self.pair.offer(reply.t_s, lambda: self.publish_reply(reply))
-        if self.state_file:
-            checkpoint.save(self.state_file, dict(self.protocol.state(reply),
-                                                  pair=self.arbiter.state()))
+        if not self.pair.offer(reply.t_s, save_then_publish):
+            save()
         self.samples += 1
         if self.samples % 1000 == 0:
             self.get_logger().info(f'{self.samples} samples, RSS {rss_mb():.0f} MB '

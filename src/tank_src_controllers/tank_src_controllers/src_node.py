@@ -160,11 +160,22 @@ class SrcNode(Node):
             self.get_logger().warning(f'no {" and no ".join(reply.substituted)} message by the '
                                       f'deadline at t = {reply.t_s:g} s: using substitutes')
         self.last_reply = reply
+
+        def save() -> None:
+            if self.state_file:
+                checkpoint.save(self.state_file, dict(self.protocol.state(reply),
+                                                      pair=self.arbiter.state()))
+
+        def save_then_publish() -> None:
+            # Write-ahead: a process killed between the two resends this reply on restart
+            # (StationProtocol.restore); the other order could lose the sample: restarted one
+            # sample behind, the station reseeded instead of continuing (seen in CI).
+            save()
+            self.publish(reply)
+
         # The standby computed the same sample; only the member that drives publishes.
-        self.pair.offer(reply.t_s, lambda: self.publish(reply))
-        if self.state_file:
-            checkpoint.save(self.state_file, dict(self.protocol.state(reply),
-                                                  pair=self.arbiter.state()))
+        if not self.pair.offer(reply.t_s, save_then_publish):
+            save()
 
     def publish(self, reply: StationReply) -> None:
         d = reply.demand
