@@ -12,6 +12,8 @@ for the tests' skip reason.
 
 :meth:`HostNetwork.cut` / :meth:`HostNetwork.heal` take a host's link down and up at the
 bridge (a partition: the host keeps its address, its packets go nowhere).
+:meth:`HostNetwork.sever` / :meth:`HostNetwork.mend` break and restore the unicast path
+between two hosts only (a partial partition: each still reaches every other host).
 """
 import itertools
 import os
@@ -116,6 +118,20 @@ class HostNetwork:
     def heal(self, host: str) -> None:
         """Bring the link of ``host`` back up."""
         _ip('-n', self.switch, 'link', 'set', self._ports[host], 'up')
+
+    def sever(self, a: str, b: str) -> None:
+        """Drop the unicast packets between hosts ``a`` and ``b`` (a blackhole route to the
+        other's address in each): DDS sends its data unicast, so no message of one reaches
+        the other, while both still reach the rest (multicast discovery goes on)."""
+        for here, there in ((a, b), (b, a)):
+            _ip('-n', self.namespaces[here], 'route', 'add', 'blackhole',
+                f'{self.addresses[there]}/32')
+
+    def mend(self, a: str, b: str) -> None:
+        """Undo :meth:`sever`."""
+        for here, there in ((a, b), (b, a)):
+            _ip('-n', self.namespaces[here], 'route', 'del', 'blackhole',
+                f'{self.addresses[there]}/32')
 
     def close(self) -> None:
         """Delete every namespace made (and with them their links); safe to call twice."""

@@ -1,13 +1,17 @@
 """Hot standby: the pure arbitration of a redundant pair (tank_msgs_py.redundancy), the
-plant's count of setpoints from two publishers (StepGate) and the health's drivers."""
+plant's count of setpoints from two publishers (StepGate), its setpoint receipts (codec)
+and the health's drivers."""
 import random
+import re
 
 import pytest
 
-from tank_msgs_py.contract import OK, Structure
+from tank_msgs_py import codec
+from tank_msgs_py.contract import OK, RECEIPT_FIELDS, Structure
 from tank_msgs_py.redundancy import (Arbiter, member_name, primary_of, PRIMARY, PUBLISH,
                                      REJOIN_GRACE_S, role_in_args, SILENT, STANDBY, WAIT)
-from tank_plant.step_gate import LOCKSTEP, StepGate
+from tank_plant.model import LineParams
+from tank_plant.step_gate import LOCKSTEP, REALTIME, StepGate
 from tank_supervisor.health import LineHealth
 
 DT_S = 10.0
@@ -153,15 +157,17 @@ def test_lockstep_standby_never_takes_over_on_time():
     assert standby.due(1e9) is None
 
 
-def simulate_pair(seed, samples=200, kill_at=None, cut=None):
+def simulate_pair(seed, samples=200, kill_at=None, cut=None, sever=None):
     """A primary and a standby exchanging answers over a link with random latencies.
 
     Each sample's inputs reach both members at the reference time; each member's reply is
     ready after a random processing delay below fence_s; a published answer reaches the
-    partner after a random link delay below takeover_s - fence_s. ``kill_at``: the primary
-    is dead from that sample on; ``cut``: (first, last) samples the primary receives nothing
-    and reaches nobody (a partition). Events run in time order. Returns, per sample, who
-    published it.
+    partner after a random link delay below takeover_s - fence_s, directly and through the
+    plant's receipt (two hops, each below half that). ``kill_at``: the primary is dead from
+    that sample on; ``cut``: (first, last) samples the primary receives nothing and reaches
+    nobody (a partition); ``sever``: (first, last) samples the direct link between the
+    members is down (both reach the plant). Events run in time order. Returns, per sample,
+    who published it.
     """
     rng = random.Random(seed)
     primary, standby = pair()
@@ -193,9 +199,14 @@ def simulate_pair(seed, samples=200, kill_at=None, cut=None):
                 published_now = True
             if published_now:
                 who.append(m)
+                severed = sever is not None and sever[0] <= k <= sever[1]
                 if reachable[other]:
-                    link = rng.uniform(0.0, 0.9) * (TAKEOVER_S - primary.fence_s)
-                    events.append((at + link, 1, 'deliver', other))
+                    budget = TAKEOVER_S - primary.fence_s
+                    if not severed:
+                        events.append((at + rng.uniform(0.0, 0.9) * budget, 1, 'deliver',
+                                       other))
+                    receipt = rng.uniform(0.0, 0.45) * budget + rng.uniform(0.0, 0.45) * budget
+                    events.append((at + receipt, 1, 'deliver', other))
             events.sort()
         published.append(who)
     return published
@@ -214,6 +225,16 @@ def test_a_simulated_pair_has_one_driver_per_sample_through_a_kill_and_a_partiti
     assert all(who == ['s'] for who in published[60:70]), published[60:70]
     # After the heal the primary comes back silent: the standby keeps the valves.
     assert all(who == ['s'] for who in published[70:]), published[70:]
+
+
+@pytest.mark.parametrize('seed', range(20))
+def test_a_pair_whose_direct_link_is_down_keeps_its_driver_through_the_plant_receipts(seed):
+    # The primary's answers reach the standby only as the plant's receipts: the standby
+    # never takes over, for one sample (a cut's edge: the answer reached the plant, not the
+    # partner) or for many.
+    for sever in ((60, 60), (60, 69)):
+        published = simulate_pair(seed, sever=sever)
+        assert all(who == ['p'] for who in published), (sever, published)
 
 
 def test_plant_counts_samples_whose_setpoints_came_from_two_publishers():
@@ -237,6 +258,53 @@ def test_plant_counts_samples_whose_setpoints_came_from_two_publishers():
     step = gate.poll(1.0)
     assert step.setpoints[2] == 4300.0
     assert gate.conflicting_samples == [0, 0, 1]
+    # The step names the flow and its publishers (the plant logs the split brain).
+    assert step.conflicts == ((2, ('src_tank_2', 'src_tank_2_standby')),), step.conflicts
+
+
+def test_setpoints_are_taken_only_for_a_sample_not_yet_integrated():
+    # Whether they were taken is what the plant's receipt reports.
+    gate = StepGate(3, REALTIME, [4500.0] * 3)
+    gate.sample_published(0.0, 0.0)
+    assert gate.add_setpoints(0.0, 0, [4000.0, 4100.0, 4200.0], 'src_tank_1')
+    gate.add_conditions(0.0, object())
+    gate.add_disturbances(0.0, object())
+    gate.tick()
+    assert gate.poll(0.0) is not None
+    # Stepped, the next sample not yet published (or the run at its end): sample 0 is past.
+    assert not gate.add_setpoints(0.0, 2, [4200.0], 'src_tank_2_standby')
+    gate.sample_published(10.0, 1.0)
+    assert not gate.add_setpoints(0.0, 2, [4200.0], 'src_tank_2_standby')
+    assert gate.add_setpoints(10.0, 2, [4200.0], 'src_tank_2')
+    gate.tick()
+    gate.tick()
+    step = gate.poll(1.0)
+    assert step.conflicts == () and gate.conflicting_samples == [0, 0, 0]
+
+
+RECEIPT_LIMITS = codec.LineLimits.of(LineParams(n_tanks=3))
+
+
+def test_a_receipt_names_its_sample_flows_and_the_setpoints_publisher():
+    values = codec.pack_receipt(20.0, 2, 2)
+    assert len(values) == len(RECEIPT_FIELDS)
+    assert codec.unpack_receipt(values, RECEIPT_LIMITS) == (20.0, 2, 2)
+    labels = [','.join(RECEIPT_FIELDS), codec.received_from_label('src_tank_2_standby')]
+    assert codec.received_from(labels) == 'src_tank_2_standby'
+    assert codec.publisher_of(labels) == '', 'the receipt is the plant\'s, not the station\'s'
+
+
+@pytest.mark.parametrize('data, words', [
+    ([0.0, 0.0], 'expected [t_s, first_flow_index, n_flows], got 2 values'),
+    ([float('nan'), 0.0, 1.0], 'not a finite number'),
+    ([-10.0, 0.0, 1.0], 'negative sample stamp'),
+    ([0.0, 4.0, 1.0], 'first flow index 4 outside 0..3'),
+    ([0.0, 2.0, 3.0], 'number of flows 3 outside 1..2'),
+    ([0.0, 0.0, 0.0], 'number of flows 0 outside 1..4'),
+])
+def test_a_bad_receipt_is_refused_for_its_reason(data, words):
+    with pytest.raises(codec.InvalidMessage, match=re.escape(words)):
+        codec.unpack_receipt(data, RECEIPT_LIMITS)
 
 
 def test_health_lists_roles_and_who_drives():

@@ -15,6 +15,12 @@ What must hold (issue 10 item 3), from the data:
   came from two publishers (``conflicting_setpoint_samples``), before, during and after;
 * the bag recorded on the plant's host misses no sample of that host's topics.
 
+And a partial partition (the second test): the primaries' host loses its path to the
+standbys' host only. The standbys see none of their partners' answers, but the plant's
+receipts of them (contract.SETPOINT_RECEIPTS): they must not take over, so no valve has two
+drivers. It is also the cut's edge case held for 10 samples: a primary's answer sent as the
+link goes down can reach the plant and not its standby.
+
 Needs root for ``ip netns``; where it is missing the test skips, saying why.
 """
 import json
@@ -132,7 +138,11 @@ def by_standbys(members):
     return all(redundancy.role_of(x) == redundancy.STANDBY for x in members)
 
 
-def test_partition_of_the_primary_host_standbys_take_over_and_no_split_brain(tmp_path):
+def run_partitioned(tmp_path, split, join):
+    """Run the three hosts; ``split(network)`` at sample CUT_K, ``join(network)``
+    CUT_SAMPLES samples later. Returns (metrics, drivers {(k, j): {publisher}}, cut_at,
+    healed_at, out directory), after checking that the run ended well and that the bag on
+    the plant's host misses no sample of that host's topics."""
     scenario = tmp_path / 'partition_plug.yaml'
     scenario.write_text(f'name: partition_plug\ndescription: q3 plug during the partition\n'
                         f'events:\n  - {{t_min: {PLUG_T_MIN}, kind: flow_max, target: 3, '
@@ -148,10 +158,10 @@ def test_partition_of_the_primary_host_standbys_take_over_and_no_split_brain(tmp
         try:
             coordinator = processes['plant']
             wait_for_sample(out, CUT_K, coordinator, timeout_s=180)
-            network.cut('stations')
+            split(network)
             cut_at = plant_sample(out)
             wait_for_sample(out, cut_at + CUT_SAMPLES, coordinator, timeout_s=60)
-            network.heal('stations')
+            join(network)
             healed_at = plant_sample(out)
             code = coordinator.wait(120)
         finally:
@@ -170,9 +180,6 @@ def test_partition_of_the_primary_host_standbys_take_over_and_no_split_brain(tmp
           f'{metrics["conflicting_setpoint_samples"]}, bag gaps '
           f'{ {t: len(g) for t, g in gaps.items()} }')
     assert all(not g for g in gaps.values()), gaps
-
-    # No split brain, before, during and after the heal.
-    assert metrics['conflicting_setpoint_samples'] == [0, 0, 0, 0], metrics
     # Who drove each valve, as the bag saw it: an answer recorded after the next sample's
     # levels drove nothing (e.g. a primary's reply sent into the cut link, delivered at the
     # heal; the plant drops answers to past samples).
@@ -182,12 +189,23 @@ def test_partition_of_the_primary_host_standbys_take_over_and_no_split_brain(tmp
         t_s, first, flows = codec.unpack_setpoints(data, LIMITS)
         setpoints.append((t_s, first, len(flows), publisher, at))
     drivers, late = drivers_in_time(setpoints, levels_at, DT_S)
-    # The valve's view is the plant's count above: which of two answers the plant used, and
-    # whether the second came after its step, the recorder's arrival order cannot tell (a
-    # second answer that reaches the plant after the step drives nothing). Reported only.
+    # The valve's view is the plant's count (conflicting_setpoint_samples): which of two
+    # answers the plant used, and whether the second came after its step, the recorder's
+    # arrival order cannot tell (a second answer that reaches the plant after the step
+    # drives nothing). Reported only.
     two = {key: p for key, p in drivers.items() if len(p) > 1}
     print(f'late answers: {sorted(late)}; two answers before the next sample in the bag: '
           f'{sorted(two)}')
+    return metrics, drivers, cut_at, healed_at, out
+
+
+def test_partition_of_the_primary_host_standbys_take_over_and_no_split_brain(tmp_path):
+    metrics, drivers, cut_at, healed_at, out = run_partitioned(
+        tmp_path, lambda network: network.cut('stations'),
+        lambda network: network.heal('stations'))
+    # No split brain, before, during and after the heal; at the cut too, where a primary's
+    # last answer can reach the plant and not its standby (the plant's receipt tells it).
+    assert metrics['conflicting_setpoint_samples'] == [0, 0, 0, 0], metrics
     taken = {j: min((k for (k, jj), p in drivers.items()
                      if jj == j and k >= cut_at and by_standbys(p)), default=None)
              for j in range(4)}
@@ -207,3 +225,23 @@ def test_partition_of_the_primary_host_standbys_take_over_and_no_split_brain(tmp
     assert final[-1] == pytest.approx(3500.0, abs=1e-6), final
     assert max(abs(q - 3500.0) for q in final) <= 100.0, f'not at capacity: {final}'
     assert not metrics['overflow_events'], metrics['overflow_events']
+
+
+def test_primaries_cut_off_from_their_standbys_only_keep_driving_alone(tmp_path):
+    """A partial partition: the link between the primaries' and the standbys' hosts breaks,
+    and both still reach the plant. The standbys see none of their partners' answers, but
+    the plant's receipts of them: they do not take over, and no valve gets two drivers."""
+    metrics, drivers, cut_at, healed_at, out = run_partitioned(
+        tmp_path, lambda network: network.sever('stations', 'standbys'),
+        lambda network: network.mend('stations', 'standbys'))
+    assert metrics['conflicting_setpoint_samples'] == [0, 0, 0, 0], metrics
+    assert metrics['stale_setpoint_samples'] == [0, 0, 0, 0], metrics
+    steps = int(round(DURATION_MIN * 60.0 / DT_S))
+    standby_driven = sorted(key for key, p in drivers.items() if not all(
+        redundancy.role_of(x) == redundancy.PRIMARY for x in p))
+    assert not standby_driven, f'a standby drove (samples {cut_at}..{healed_at} severed): ' \
+        f'{standby_driven}'
+    assert all(drivers.get((k, j)) for k in range(steps) for j in range(4)), \
+        'a sample had no answer in the bag'
+    final = read_record(out / 'plant' / 'timeseries.csv').flows[-1]
+    assert final[-1] == pytest.approx(3500.0, abs=1e-6), final

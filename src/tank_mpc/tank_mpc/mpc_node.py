@@ -119,7 +119,7 @@ class MpcNode(Node):
         self.state_file = p['state_file']
         saved = checkpoint.load(self.state_file)
         resend = self.protocol.restore(saved) if saved is not None else None
-        self.pair = PairShell(self, p, saved)
+        self.pair = PairShell(self, p, self.limits, saved)
         self.arbiter = self.pair.arbiter
         if p['conditions_timeout_s'] > 0.0:
             # Nothing arrives from a lost supervisor: look at the deadline on the wall clock.

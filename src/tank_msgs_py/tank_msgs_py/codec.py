@@ -265,6 +265,33 @@ def unpack_setpoints(data: Sequence[float], limits: LineLimits
     return _stamp(values[0], what), first, [_flow(q, limits, what) for q in flows]
 
 
+def pack_receipt(t_s: float, first_index: int, n_flows: int) -> List[float]:
+    """A setpoint receipt's values (contract.RECEIPT_FIELDS)."""
+    return [float(t_s), float(first_index), float(n_flows)]
+
+
+def unpack_receipt(data: Sequence[float], limits: LineLimits) -> Tuple[float, int, int]:
+    """(t_s, first flow index, number of flows) of a setpoint receipt."""
+    what = contract.SETPOINT_RECEIPTS
+    if len(data) != len(contract.RECEIPT_FIELDS):
+        raise InvalidMessage(f'{what}: expected [t_s, first_flow_index, n_flows], got '
+                             f'{len(data)} values')
+    values = _finite(data, what)
+    first = _index(values[1], 0, limits.n_tanks, what, 'first flow index')
+    count = _index(values[2], 1, limits.n_tanks + 1 - first, what, 'number of flows')
+    return _stamp(values[0], what), first, count
+
+
+def received_from_label(name: str) -> str:
+    """The layout label of a receipt naming the setpoints' publisher."""
+    return contract.RECEIVED_FROM_LABEL_PREFIX + name
+
+
+def received_from(labels: Sequence[str]) -> str:
+    """The setpoints' publisher a receipt names among its layout labels ('' if none)."""
+    return _labelled(labels, contract.RECEIVED_FROM_LABEL_PREFIX)
+
+
 def publisher_label(name: str) -> str:
     """The layout label that names a message's publisher (contract.PUBLISHER_LABEL_PREFIX)."""
     return contract.PUBLISHER_LABEL_PREFIX + name
@@ -272,9 +299,13 @@ def publisher_label(name: str) -> str:
 
 def publisher_of(labels: Sequence[str]) -> str:
     """The publisher named among a message's layout labels ('' if none: e.g. topic pub)."""
+    return _labelled(labels, contract.PUBLISHER_LABEL_PREFIX)
+
+
+def _labelled(labels: Sequence[str], prefix: str) -> str:
     for label in labels:
-        if label.startswith(contract.PUBLISHER_LABEL_PREFIX):
-            return label[len(contract.PUBLISHER_LABEL_PREFIX):]
+        if label.startswith(prefix):
+            return label[len(prefix):]
     return ''
 
 

@@ -144,6 +144,7 @@ DISTURBANCES = '/tank_line/plant/disturbances'
 TRUE_LEVELS = '/tank_line/plant/true_levels'
 STRUCTURE = '/tank_line/structure'
 FLOW_SETPOINTS = '/tank_line/flow_setpoints'
+SETPOINT_RECEIPTS = '/tank_line/plant/setpoint_receipts'
 MPC_DIAGNOSTICS = '/tank_line/mpc/diagnostics'
 MPC_STATUS = '/tank_line/mpc/status'
 MPC_ESTIMATE = '/tank_line/mpc/estimate'
@@ -209,6 +210,10 @@ SETPOINT_FIELDS_HEAD = ['t_s', 'first_flow_index']
 #: ``layout.dim`` whose label is this prefix and the name: the plant counts setpoints of one
 #: flow and sample from two publishers, and a standby sees its partner's answers.
 PUBLISHER_LABEL_PREFIX = 'publisher='
+#: A setpoint receipt names the publisher of the setpoints it acknowledges in a layout label
+#: with this prefix (the receipt's own publisher is the plant).
+RECEIVED_FROM_LABEL_PREFIX = 'from='
+RECEIPT_FIELDS = ['t_s', 'first_flow_index', 'n_flows']
 MPC_DIAGNOSTIC_FIELDS = ['t_s', 'solve_time_s', 'success', 'iterations', 'cost',
                          'fallback_used', 'consecutive_failures']
 
@@ -267,6 +272,12 @@ TOPICS: Tuple[Topic, ...] = (
           'q0, q1; station i: q_i; mpc: q0..qN). layout.dim[1].label = "publisher=<node>" '
           'names the publisher (a standby that drives: src_tank_<i>_standby, mpc_standby).',
           CONTROL),
+    Topic(SETPOINT_RECEIPTS, FLOAT64_MULTI_ARRAY, STREAM, 'plant',
+          'redundant stations and mpc (real time)', '[t_s, first_flow_index, n_flows]', '-',
+          'The plant took setpoints of flows first..first+n-1 for sample t_k, sent at once '
+          'on arrival; layout.dim[1].label = "from=<node>" names their publisher. A standby '
+          'whose partner\'s answer reached the plant but not itself sees it here, and does '
+          'not take that sample over. Published only while someone subscribes.', CONTROL),
     Topic(MPC_DIAGNOSTICS, FLOAT64_MULTI_ARRAY, STREAM, 'mpc', 'recorder, people',
           '[t_s, solve_time_s, success, iterations, cost, fallback_used, '
           'consecutive_failures]', 's, -', 'Per-sample MPC solver diagnostics.'),

@@ -10,9 +10,10 @@ timestamps are on it; across hosts the clocks must be synchronised, e.g. NTP). A
 reaches both members), so both measure from the same event.
 
 Detection is the partner's missing answer at the sample (each member sees its partner's
-answers on the topic it publishes to): faster than any heartbeat (a heartbeat is lost only
-after contract.HEARTBEAT_MISSES x HEARTBEAT_PERIOD_S = 0.2 s), and tied to the sample the
-plant is waiting for.
+answers on the topic it publishes to, and in real time the plant's receipts of them, so an
+answer that reached the valve but not the partner still counts as given): faster than
+any heartbeat (a heartbeat is lost only after contract.HEARTBEAT_MISSES x
+HEARTBEAT_PERIOD_S = 0.2 s), and tied to the sample the plant is waiting for.
 
 1. **Start.** A primary drives; a standby stands by. A member restarted from a checkpoint
    that knew its partner stands by: a returning primary comes back as standby.

@@ -11,19 +11,23 @@ from tank_msgs_py.ros_qos import topic_qos
 
 
 def array_msg(values: Sequence[float], fields: Optional[Sequence[str]] = None,
-              publisher: Optional[str] = None) -> Float64MultiArray:
+              publisher: Optional[str] = None,
+              received_from: Optional[str] = None) -> Float64MultiArray:
     """A Float64MultiArray whose layout names its fields (readable with topic echo).
 
     ``publisher``: a second, empty dimension labelled with the publisher's node name
-    (codec.publisher_label), which a receiver reads with :func:`publisher_of_msg`.
+    (codec.publisher_label), which a receiver reads with :func:`publisher_of_msg`;
+    ``received_from``: likewise, the publisher of the setpoints a receipt acknowledges
+    (codec.received_from_label).
     """
     msg = Float64MultiArray()
     label = ','.join(fields) if fields is not None else ''
     dims = [MultiArrayDimension(label=label, size=len(values), stride=len(values))]
-    if publisher is not None:
-        dims.append(MultiArrayDimension(label=codec.publisher_label(publisher), size=0,
-                                        stride=0))
-    if fields is not None or publisher is not None:
+    for name, labelled in ((publisher, codec.publisher_label),
+                           (received_from, codec.received_from_label)):
+        if name is not None:
+            dims.append(MultiArrayDimension(label=labelled(name), size=0, stride=0))
+    if len(dims) > 1 or fields is not None:
         msg.layout.dim = dims
     msg.data = [float(v) for v in values]
     return msg
@@ -36,13 +40,15 @@ def publisher_of_msg(msg: Float64MultiArray) -> str:
 
 def subscribe_validated(node: Node, msg_type, topic: str, unpack: Callable,
                         store: Callable, on_update: Optional[Callable[[], None]] = None,
-                        on_message: Optional[Callable[[object, dict], None]] = None):
+                        on_message: Optional[Callable[[object, dict], None]] = None,
+                        with_labels: bool = False):
     """Subscribe to a contract topic: ``store(unpack(msg.data))``, then ``on_update()``.
 
     A message that breaks the contract (codec.InvalidMessage) is logged with its reason and
     dropped, so bad input never reaches a node's state. ``on_message(msg, info)``, if
     given, sees each valid message and its rmw message info (source_timestamp [ns], ...)
-    before ``store``.
+    before ``store``. ``with_labels``: ``store(value, labels)``, with the message's layout
+    labels (which name its publisher, codec.publisher_of).
     """
     def callback(msg, info):
         try:
@@ -52,7 +58,10 @@ def subscribe_validated(node: Node, msg_type, topic: str, unpack: Callable,
             return
         if on_message is not None:
             on_message(msg, info)
-        store(value)
+        if with_labels:
+            store(value, [d.label for d in msg.layout.dim])
+        else:
+            store(value)
         if on_update is not None:
             on_update()
     return node.create_subscription(msg_type, topic, callback, topic_qos(topic))

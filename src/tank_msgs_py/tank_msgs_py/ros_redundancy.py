@@ -8,6 +8,11 @@ deadline. The check runs in a timer, and the takeover itself in a guard conditio
 callback: rclpy's executor runs ready timers before ready subscriptions, so a partner's
 answer that came in just before the deadline is taken (and seen) before the takeover is
 decided.
+
+In real time it also reads the plant's setpoint receipts (contract.SETPOINT_RECEIPTS): a
+partner's answer that reached the plant but not this member (the link between the two
+members down, or going down as the answer is sent) counts as seen, so the member does not
+take that sample over and give the valve a second driver.
 """
 from __future__ import annotations
 
@@ -16,11 +21,11 @@ from typing import Callable, Optional
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.redundancy import Arbiter, PUBLISH, WAIT
-from tank_msgs_py.ros_messages import publisher_of_msg
+from tank_msgs_py.ros_messages import publisher_of_msg, subscribe_validated
 from tank_msgs_py.ros_qos import topic_qos
 
 #: Wall seconds between looks for the partner's node in the graph.
@@ -36,11 +41,13 @@ class PairShell:
     """Feeds a member's Arbiter from ``node``; :meth:`offer` publishes or holds a reply.
 
     ``parameters``: the node's values (role, dt_s, takeover_s: param_table's
-    REDUNDANCY_PARAMETERS); ``saved``: its checkpoint, whose ``pair`` entry (Arbiter.state)
-    makes a restarted member that knew its partner stand by.
+    REDUNDANCY_PARAMETERS); ``limits``: the line's, to validate the receipts; ``saved``: its
+    checkpoint, whose ``pair`` entry (Arbiter.state) makes a restarted member that knew its
+    partner stand by.
     """
 
-    def __init__(self, node: Node, parameters: dict, saved: Optional[dict] = None):
+    def __init__(self, node: Node, parameters: dict, limits: codec.LineLimits,
+                 saved: Optional[dict] = None):
         pair = (saved or {}).get('pair', {})
         arbiter = Arbiter(node.get_name(), parameters['role'], parameters['dt_s'],
                           parameters['takeover_s'],
@@ -65,6 +72,11 @@ class PairShell:
                                             clock=wall)
             self._check.cancel()
             self._guard = node.create_guard_condition(self._take_over_if_due)
+            # Lockstep has no takeover on time: no receipts needed (nor their traffic).
+            subscribe_validated(node, Float64MultiArray, contract.SETPOINT_RECEIPTS,
+                                lambda d: codec.unpack_receipt(d, limits),
+                                lambda v, labels: self._on_receipt(
+                                    v[0], codec.received_from(labels)), with_labels=True)
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -86,6 +98,12 @@ class PairShell:
     def partner_message(self, msg, t_s: float) -> None:
         """A message on a topic the pair publishes: the partner's answer if it names it."""
         if publisher_of_msg(msg) == self.arbiter.partner:
+            self.arbiter.partner_answered(t_s)
+            self._log_change()
+
+    def _on_receipt(self, t_s: float, publisher: str) -> None:
+        """The plant took setpoints of ``publisher`` for sample ``t_s``."""
+        if publisher == self.arbiter.partner:
             self.arbiter.partner_answered(t_s)
             self._log_change()
 

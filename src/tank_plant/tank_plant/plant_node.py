@@ -34,7 +34,7 @@ from tank_msgs_py import checkpoint
 from tank_msgs_py.param_table import DOUBLE_ARRAY, LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import NodeExit, run_node
-from tank_msgs_py.ros_messages import array_msg, publisher_of_msg, subscribe_validated
+from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LevelNoise, LineParams, TankLine
@@ -137,13 +137,12 @@ class PlantNode(Node):
         subscribe_validated(self, Float64MultiArray, contract.DISTURBANCES,
                             lambda d: codec.unpack_disturbances(d, self.limits),
                             lambda d: self.gate.add_disturbances(d.t_s, d), self.try_step)
-        publisher = {'name': ''}
+        self.pub_receipts = self.create_publisher(Float64MultiArray, contract.SETPOINT_RECEIPTS,
+                                                  topic_qos(contract.SETPOINT_RECEIPTS))
         subscribe_validated(self, Float64MultiArray, contract.FLOW_SETPOINTS,
                             lambda d: codec.unpack_setpoints(d, self.limits),
-                            lambda v: self.gate.add_setpoints(*v, publisher['name']),
-                            self.try_step,
-                            on_message=lambda msg, _info: publisher.update(
-                                name=publisher_of_msg(msg)))
+                            lambda v, labels: self.take_setpoints(*v, codec.publisher_of(labels)),
+                            self.try_step, with_labels=True)
         self.create_subscription(Empty, contract.CMD_START, lambda _msg: self.start(),
                                  topic_qos(contract.CMD_START))
         # Wall-clock timers: with use_sim_time the node's clock is the /clock we publish,
@@ -252,6 +251,15 @@ class PlantNode(Node):
 
     # --- stepping -------------------------------------------------------------------------
 
+    def take_setpoints(self, t_s: float, first: int, flows, publisher: str) -> None:
+        """Setpoints arrived: to the gate, and a receipt at once to the redundant pairs
+        (a standby whose partner's answer reached us but not itself does not take over)."""
+        if self.gate.add_setpoints(t_s, first, flows, publisher) and \
+                self.pub_receipts.get_subscription_count() > 0:
+            self.pub_receipts.publish(array_msg(codec.pack_receipt(t_s, first, len(flows)),
+                                                contract.RECEIPT_FIELDS,
+                                                received_from=publisher))
+
     def on_realtime_tick(self) -> None:
         self.gate.tick()
         self.try_step()
@@ -273,6 +281,9 @@ class PlantNode(Node):
                     f'realtime: answers for t = {self.t_s:g} s late by a sample (no setpoint '
                     f'of {list(decision.late_flows)}): stepping with the newest values',
                     throttle_duration_sec=10.0)
+            for j, publishers in decision.conflicts:
+                self.get_logger().error(f'split brain at t = {self.t_s:g} s: setpoints of q{j} '
+                                        f'from {", ".join(publishers)} (the newest is used)')
             self.last_step = decision
             self.advance(decision)
 

@@ -56,6 +56,9 @@ class Step:
     timed_out_flows: Tuple[int, ...] = ()
     #: Disturbances (true flow maxima, leaks) stamped likewise; None: none received yet.
     disturbances: object = None
+    #: Flows whose setpoints for this sample came from two or more publishers (a split
+    #: brain): ((flow index, (publisher, ...)), ...), the publishers sorted.
+    conflicts: Tuple[Tuple[int, Tuple[str, ...]], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -93,6 +96,9 @@ class StepGate:
         self._publishers: Dict[int, Dict[int, set]] = {}
         self.timeout_s = lockstep_timeout_s
         self.t_s: Optional[float] = None
+        #: The key of the last sample integrated (its answers are past even while no sample
+        #: is published: between a step and the next sample, and at the end of a run).
+        self._stepped: Optional[int] = None
         self._published_at_s = 0.0
         self._setpoints: Dict[int, Dict[int, float]] = {}
         self._conditions: Dict[int, object] = {}
@@ -115,16 +121,19 @@ class StepGate:
         self._disturbances[stamp_key(t_s)] = disturbances
 
     def add_setpoints(self, t_s: float, first: int, flows: Sequence[float],
-                      publisher: str = '') -> None:
-        """Setpoints of q_first.. for sample ``t_s`` from ``publisher``; past samples dropped."""
+                      publisher: str = '') -> bool:
+        """Setpoints of q_first.. for sample ``t_s`` from ``publisher``; whether they were
+        taken (those of past samples are dropped)."""
         key = stamp_key(t_s)
-        if self.t_s is not None and key < stamp_key(self.t_s):
-            return
+        if (self.t_s is not None and key < stamp_key(self.t_s)) or (
+                self._stepped is not None and key <= self._stepped):
+            return False
         slot = self._setpoints.setdefault(key, {})
         publishers = self._publishers.setdefault(key, {})
         for j, q in enumerate(flows, start=first):
             slot[j] = float(q)
             publishers.setdefault(j, set()).add(publisher)
+        return True
 
     def tick(self) -> None:
         """Real time: the wall clock says the current sample is due."""
@@ -171,8 +180,10 @@ class StepGate:
         for j in range(self.n_flows):
             self.stale_run[j] = self.stale_run[j] + 1 if j in late else 0
             self.stale_samples[j] += j in late
-        for j, publishers in self._publishers.get(stamp_key(self.t_s), {}).items():
-            self.conflicting_samples[j] += len(publishers) > 1
+        conflicts = tuple((j, tuple(sorted(publishers))) for j, publishers in sorted(
+            self._publishers.get(stamp_key(self.t_s), {}).items()) if len(publishers) > 1)
+        for j, _publishers in conflicts:
+            self.conflicting_samples[j] += 1
         timed_out = tuple(j for j in late if self.stale_run[j] > self.command_timeout_samples)
         held = [slot.get(j, self.last_setpoints[j]) for j in range(self.n_flows)]
         # The last fresh setpoints are kept apart from the fail action, so a flow that times
@@ -180,7 +191,7 @@ class StepGate:
         self.last_setpoints = list(held)
         setpoints = tuple(self.fail_flows[j] if self.fail_flows is not None and j in timed_out
                           else q for j, q in enumerate(held))
-        done = stamp_key(self.t_s)
+        done = self._stepped = stamp_key(self.t_s)
         self._setpoints = {k: v for k, v in self._setpoints.items() if k > done}
         self._publishers = {k: v for k, v in self._publishers.items() if k > done}
         self._conditions = _keep_in_force(self._conditions, done)
@@ -188,7 +199,7 @@ class StepGate:
         # A forced step's tick is also the next sample's tick: it is due at once.
         self._due, self._forced = self._forced, False
         self.t_s = None
-        return Step(conditions, setpoints, late, timed_out, disturbances)
+        return Step(conditions, setpoints, late, timed_out, disturbances, conflicts)
 
     def describe_missing(self) -> str:
         """Which node did not answer the current sample (for the timeout message)."""

@@ -83,7 +83,7 @@ class SrcNode(Node):
         self.state_file = p['state_file']
         saved = checkpoint.load(self.state_file)
         resent = self.protocol.restore(saved) if saved is not None else None
-        self.pair = PairShell(self, p, saved)
+        self.pair = PairShell(self, p, self.limits, saved)
         self.arbiter = self.pair.arbiter
         self.last_reply = None
         self.wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
