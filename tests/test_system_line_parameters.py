@@ -3,12 +3,18 @@
 The start script gives every node the same LINE_PARAMETERS values; each node turns them into
 its LineParams. A plant started with other tank areas therefore gets stations tuned for, and
 an MPC that predicts with, those areas (before, the MPC node ignored ``areas_m2``).
+
+The parameter files (``src/tank_plant/config/<structure>.yaml``, for ``ros2 run ...
+--params-file``) give each node what the start script gives it in real time x60: every key
+is in that node's parameter table, in its range, and equal to the start script's value (or
+the table's default where the script sets none).
 """
 import argparse
 from pathlib import Path
 import runpy
 
 import numpy as np
+import yaml
 from numpy.testing import assert_allclose
 import pytest
 import rclpy
@@ -76,3 +82,39 @@ def test_a_plant_with_other_areas_gets_an_mpc_and_stations_that_model_them():
                                                         rel=1e-12)
     assert station.protocol.station.kc != pytest.approx(TankStation(2, LineParams()).kc), \
         'station 2 is not tuned for its own area'
+
+
+def node_tables():
+    """{node name prefix: parameter table} of the line's nodes."""
+    from tank_mpc.mpc_node import PARAMETERS as MPC
+    from tank_plant.plant_node import PARAMETERS as PLANT
+    from tank_src_controllers.src_node import PARAMETERS as STATION
+    from tank_supervisor.supervisor_node import PARAMETERS as SUPERVISOR
+    return {'plant': PLANT, 'supervisor': SUPERVISOR, 'src_tank_': STATION, 'mpc': MPC}
+
+
+@pytest.mark.parametrize('structure', [s.value for s in Structure])
+def test_a_parameter_file_gives_each_node_what_the_start_script_gives_it(structure):
+    from tank_msgs_py.param_table import check_value, find
+    path = ROOT / 'src' / 'tank_plant' / 'config' / f'{structure}.yaml'
+    sections = yaml.safe_load(path.read_text())
+    common = sections.pop('/**')['ros__parameters']
+    node_specs = runpy.run_path(str(ROOT / 'scripts' / 'run_system.py'))['node_specs']
+    args = argparse.Namespace(tanks=3, realtime=True, speed=60.0, duration=10.0,
+                              lockstep_timeout=10.0, mpc_param=[], state_dir=None)
+    specs = {name: p for name, _pkg, _exe, p in node_specs(
+        Structure(structure), args, LineParams(n_tanks=3), 'q3_plug.yaml', 10.0)}
+    assert set(sections) == set(specs), f'{path.name}: nodes {sorted(sections)}'
+    tables = node_tables()
+    for node, section in sections.items():
+        table = next(t for prefix, t in tables.items() if node.startswith(prefix))
+        for key, value in dict(common, **section['ros__parameters']).items():
+            try:
+                row = find(table, key)
+            except KeyError:
+                raise AssertionError(f'{path.name}: {node} has no parameter {key}') from None
+            assert check_value(row, value) is None, f'{path.name}: {node}: ' \
+                f'{check_value(row, value)}'
+            expected = specs[node].get(key, row.default)
+            assert value == expected, f'{path.name}: {node}.{key} = {value!r}, the start ' \
+                f'script gives {expected!r}'

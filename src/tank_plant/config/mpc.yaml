@@ -20,17 +20,17 @@ supervisor:
 src_tank_1:
   ros__parameters:
     tank: 1
-    structure: src_bias
+    structure: src_tracking
     tau_c_min: 3.0  # SIMC tau_c = 3 min, theta = 0 (appendix B)
 src_tank_2:
   ros__parameters:
     tank: 2
-    structure: src_bias
+    structure: src_tracking
     tau_c_min: 3.0  # SIMC tau_c = 3 min, theta = 0 (appendix B)
 src_tank_3:
   ros__parameters:
     tank: 3
-    structure: src_bias
+    structure: src_tracking
     tau_c_min: 3.0  # SIMC tau_c = 3 min, theta = 0 (appendix B)
 mpc:
   ros__parameters:
