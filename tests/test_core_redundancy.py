@@ -282,6 +282,14 @@ def test_setpoints_are_taken_only_for_a_sample_not_yet_integrated():
     assert step.conflicts == () and gate.conflicting_samples == [0, 0, 0]
 
 
+def test_a_restarted_plant_takes_no_answer_to_a_sample_before_the_one_it_resumes_at():
+    # Its subscriptions get every writer's latched backlog before it publishes again.
+    gate = StepGate(3, REALTIME, [4500.0] * 3)
+    gate.resume_at(30.0)
+    assert not gate.add_setpoints(20.0, 0, [4000.0, 4100.0, 4200.0], 'src_tank_1')
+    assert gate.add_setpoints(30.0, 0, [4000.0, 4100.0, 4200.0], 'src_tank_1')
+
+
 RECEIPT_LIMITS = codec.LineLimits.of(LineParams(n_tanks=3))
 
 

@@ -140,9 +140,10 @@ def by_standbys(members):
 
 def run_partitioned(tmp_path, split, join):
     """Run the three hosts; ``split(network)`` at sample CUT_K, ``join(network)``
-    CUT_SAMPLES samples later. Returns (metrics, drivers {(k, j): {publisher}}, cut_at,
-    healed_at, out directory), after checking that the run ended well and that the bag on
-    the plant's host misses no sample of that host's topics."""
+    CUT_SAMPLES samples later. Returns (metrics, drivers {(k, j): {publisher}}, late
+    answers (likewise), cut_at, healed_at, out directory), after checking that the run
+    ended well and that the bag on the plant's host misses no sample of that host's
+    topics."""
     scenario = tmp_path / 'partition_plug.yaml'
     scenario.write_text(f'name: partition_plug\ndescription: q3 plug during the partition\n'
                         f'events:\n  - {{t_min: {PLUG_T_MIN}, kind: flow_max, target: 3, '

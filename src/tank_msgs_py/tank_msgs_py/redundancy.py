@@ -23,7 +23,8 @@ HEARTBEAT_PERIOD_S = 0.2 s), and tied to the sample the plant is waiting for.
    ``WINDOW_FRACTION * takeover_s`` after it opens: a member starved of CPU past it leaves
    the sample (the plant holds the setpoint). The driver publishes only within ``fence_s``
    (rule 3), so the windows [0, fence_s) and [takeover_s, 1.5 takeover_s) never overlap and
-   an answer has ``takeover_s - fence_s`` to reach the other member. A member back from a
+   an answer has ``takeover_s - fence_s`` to reach the other member (directly, or as the
+   plant's receipt: two hops and the plant's callback). A member back from a
    gap (its previous reply was not of the previous sample: a healed partition's backlog
    holds its partner's answers, seconds late) takes over nothing for ``REJOIN_GRACE_S``
    unless commanded. Only one member stands

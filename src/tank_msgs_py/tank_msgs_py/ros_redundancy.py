@@ -75,8 +75,8 @@ class PairShell:
             # Lockstep has no takeover on time: no receipts needed (nor their traffic).
             subscribe_validated(node, Float64MultiArray, contract.SETPOINT_RECEIPTS,
                                 lambda d: codec.unpack_receipt(d, limits),
-                                lambda v, labels: self._on_receipt(
-                                    v[0], codec.received_from(labels)), with_labels=True)
+                                lambda v, labels: self._answered(
+                                    codec.received_from(labels), v[0]), with_labels=True)
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -97,12 +97,10 @@ class PairShell:
 
     def partner_message(self, msg, t_s: float) -> None:
         """A message on a topic the pair publishes: the partner's answer if it names it."""
-        if publisher_of_msg(msg) == self.arbiter.partner:
-            self.arbiter.partner_answered(t_s)
-            self._log_change()
+        self._answered(publisher_of_msg(msg), t_s)
 
-    def _on_receipt(self, t_s: float, publisher: str) -> None:
-        """The plant took setpoints of ``publisher`` for sample ``t_s``."""
+    def _answered(self, publisher: str, t_s: float) -> None:
+        """``publisher`` answered sample ``t_s`` (its message, or the plant's receipt)."""
         if publisher == self.arbiter.partner:
             self.arbiter.partner_answered(t_s)
             self._log_change()

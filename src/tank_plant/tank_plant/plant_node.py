@@ -116,6 +116,7 @@ class PlantNode(Node):
             self.gate.stale_samples = [int(x) for x in saved['stale_samples']]
             self.gate.conflicting_samples = [int(x) for x in saved.get(
                 'conflicting_samples', self.gate.conflicting_samples)]
+            self.gate.resume_at(self.t_s)
             self.get_logger().warning(f'plant: continuing from {self.state_file} at '
                                       f't = {self.t_s:g} s')
 
@@ -253,8 +254,11 @@ class PlantNode(Node):
 
     def take_setpoints(self, t_s: float, first: int, flows, publisher: str) -> None:
         """Setpoints arrived: to the gate, and a receipt at once to the redundant pairs
-        (a standby whose partner's answer reached us but not itself does not take over)."""
-        if self.gate.add_setpoints(t_s, first, flows, publisher) and \
+        (a standby whose partner's answer reached us but not itself does not take over).
+        Only for the current sample: not one the gate dropped as past, nor one stamped
+        ahead of the line (e.g. by hand)."""
+        taken = self.gate.add_setpoints(t_s, first, flows, publisher)
+        if taken and codec.stamp_key(t_s) <= codec.stamp_key(self.t_s) and \
                 self.pub_receipts.get_subscription_count() > 0:
             self.pub_receipts.publish(array_msg(codec.pack_receipt(t_s, first, len(flows)),
                                                 contract.RECEIPT_FIELDS,
@@ -282,8 +286,11 @@ class PlantNode(Node):
                     f'of {list(decision.late_flows)}): stepping with the newest values',
                     throttle_duration_sec=10.0)
             for j, publishers in decision.conflicts:
-                self.get_logger().error(f'split brain at t = {self.t_s:g} s: setpoints of q{j} '
-                                        f'from {", ".join(publishers)} (the newest is used)')
+                names = ', '.join(p or '(unnamed)' for p in publishers)
+                self.get_logger().error(
+                    f'split brain at t = {self.t_s:g} s: setpoints of q{j} from {names} (the '
+                    f'newest is used; {self.gate.conflicting_samples[j]} such samples)',
+                    throttle_duration_sec=1.0)
             self.last_step = decision
             self.advance(decision)
 

@@ -114,6 +114,11 @@ class StepGate:
         self.t_s = t_s
         self._published_at_s = now_s
 
+    def resume_at(self, t_s: float) -> None:
+        """A restarted plant continues at sample ``t_s``: answers to earlier samples (the
+        latched backlog of every writer) are past, before the sample is published."""
+        self._stepped = stamp_key(t_s) - 1
+
     def add_conditions(self, t_s: float, conditions) -> None:
         self._conditions[stamp_key(t_s)] = conditions
 
