@@ -123,14 +123,15 @@ class HostNetwork:
         """Drop the unicast packets between hosts ``a`` and ``b`` (a blackhole route to the
         other's address in each): DDS sends its data unicast, so no message of one reaches
         the other, while both still reach the rest (multicast discovery goes on)."""
-        for here, there in ((a, b), (b, a)):
-            _ip('-n', self.namespaces[here], 'route', 'add', 'blackhole',
-                f'{self.addresses[there]}/32')
+        self._blackholes(a, b, 'add')
 
     def mend(self, a: str, b: str) -> None:
         """Undo :meth:`sever`."""
+        self._blackholes(a, b, 'del')
+
+    def _blackholes(self, a: str, b: str, verb: str) -> None:
         for here, there in ((a, b), (b, a)):
-            _ip('-n', self.namespaces[here], 'route', 'del', 'blackhole',
+            _ip('-n', self.namespaces[here], 'route', verb, 'blackhole',
                 f'{self.addresses[there]}/32')
 
     def close(self) -> None:

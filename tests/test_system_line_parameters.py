@@ -14,14 +14,14 @@ from pathlib import Path
 import runpy
 
 import numpy as np
-import yaml
 from numpy.testing import assert_allclose
 import pytest
 import rclpy
+import yaml
 
 from ros2_lite.api.ament import ros_args
 from tank_msgs_py.contract import Structure
-from tank_msgs_py.param_table import LINE_PARAMETER_NAMES
+from tank_msgs_py.param_table import check_value, find, LINE_PARAMETER_NAMES
 from tank_plant.model import LineParams
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -29,11 +29,13 @@ AREAS = [40.0, 55.2655, 70.0]
 RHO = 1000.0
 
 
-def specs_for(structure):
+def specs_for(structure, params=None, realtime=False, speed=1.0):
+    """{node: parameters} that run_system.py gives the line of ``structure`` (3 tanks of
+    AREAS unless ``params``)."""
+    params = params or LineParams(n_tanks=3, areas_m2=tuple(AREAS))
     node_specs = runpy.run_path(str(ROOT / 'scripts' / 'run_system.py'))['node_specs']
-    args = argparse.Namespace(tanks=3, realtime=False, speed=1.0, duration=10.0,
+    args = argparse.Namespace(tanks=3, realtime=realtime, speed=speed, duration=10.0,
                               lockstep_timeout=10.0, mpc_param=[], state_dir=None)
-    params = LineParams(n_tanks=3, areas_m2=tuple(AREAS))
     return {name: p for name, _pkg, _exe, p in
             node_specs(Structure(structure), args, params, 'q3_plug.yaml', 10.0)}
 
@@ -95,15 +97,10 @@ def node_tables():
 
 @pytest.mark.parametrize('structure', [s.value for s in Structure])
 def test_a_parameter_file_gives_each_node_what_the_start_script_gives_it(structure):
-    from tank_msgs_py.param_table import check_value, find
     path = ROOT / 'src' / 'tank_plant' / 'config' / f'{structure}.yaml'
     sections = yaml.safe_load(path.read_text())
     common = sections.pop('/**')['ros__parameters']
-    node_specs = runpy.run_path(str(ROOT / 'scripts' / 'run_system.py'))['node_specs']
-    args = argparse.Namespace(tanks=3, realtime=True, speed=60.0, duration=10.0,
-                              lockstep_timeout=10.0, mpc_param=[], state_dir=None)
-    specs = {name: p for name, _pkg, _exe, p in node_specs(
-        Structure(structure), args, LineParams(n_tanks=3), 'q3_plug.yaml', 10.0)}
+    specs = specs_for(structure, LineParams(n_tanks=3), realtime=True, speed=60.0)
     assert set(sections) == set(specs), f'{path.name}: nodes {sorted(sections)}'
     tables = node_tables()
     for node, section in sections.items():

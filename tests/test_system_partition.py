@@ -17,9 +17,11 @@ What must hold (issue 10 item 3), from the data:
 
 And a partial partition (the second test): the primaries' host loses its path to the
 standbys' host only. The standbys see none of their partners' answers, but the plant's
-receipts of them (contract.SETPOINT_RECEIPTS): they must not take over, so no valve has two
-drivers. It is also the cut's edge case held for 10 samples: a primary's answer sent as the
-link goes down can reach the plant and not its standby.
+receipts of them (contract.SETPOINT_RECEIPTS), so they take no sample over while their
+primaries answer, and no valve has two drivers (a standby that answers a sample because its
+primary fenced itself under load answers it alone: reported only). It is also the cut's
+edge case held for 10 samples: a primary's answer sent as the link goes down can reach the
+plant and not its standby.
 
 Needs root for ``ip netns``; where it is missing the test skips, saying why.
 """
@@ -231,7 +233,7 @@ def test_partition_of_the_primary_host_standbys_take_over_and_no_split_brain(tmp
 def test_primaries_cut_off_from_their_standbys_only_keep_driving_alone(tmp_path):
     """A partial partition: the link between the primaries' and the standbys' hosts breaks,
     and both still reach the plant. The standbys see none of their partners' answers, but
-    the plant's receipts of them: they do not take over, and no valve gets two drivers."""
+    the plant's receipts of them: no valve gets two drivers."""
     metrics, drivers, late, cut_at, healed_at, out = run_partitioned(
         tmp_path, lambda network: network.sever('stations', 'standbys'),
         lambda network: network.mend('stations', 'standbys'))

@@ -274,7 +274,7 @@ def unpack_receipt(data: Sequence[float], limits: LineLimits) -> Tuple[float, in
     """(t_s, first flow index, number of flows) of a setpoint receipt."""
     what = contract.SETPOINT_RECEIPTS
     if len(data) != len(contract.RECEIPT_FIELDS):
-        raise InvalidMessage(f'{what}: expected [t_s, first_flow_index, n_flows], got '
+        raise InvalidMessage(f"{what}: expected [{', '.join(contract.RECEIPT_FIELDS)}], got "
                              f'{len(data)} values')
     values = _finite(data, what)
     first = _index(values[1], 0, limits.n_tanks, what, 'first flow index')

@@ -96,9 +96,10 @@ class StepGate:
         self._publishers: Dict[int, Dict[int, set]] = {}
         self.timeout_s = lockstep_timeout_s
         self.t_s: Optional[float] = None
-        #: The key of the last sample integrated (its answers are past even while no sample
-        #: is published: between a step and the next sample, and at the end of a run).
-        self._stepped: Optional[int] = None
+        #: The key of the first sample whose answers are taken: those of earlier ones are
+        #: past, also while no sample is published (between a step and the next sample, at
+        #: the end of a run, for a restarted plant before it publishes again).
+        self._open_from = 0
         self._published_at_s = 0.0
         self._setpoints: Dict[int, Dict[int, float]] = {}
         self._conditions: Dict[int, object] = {}
@@ -112,12 +113,13 @@ class StepGate:
     def sample_published(self, t_s: float, now_s: float) -> None:
         """The plant published sample ``t_s`` at wall time ``now_s`` [s]."""
         self.t_s = t_s
+        self._open_from = max(self._open_from, stamp_key(t_s))
         self._published_at_s = now_s
 
     def resume_at(self, t_s: float) -> None:
         """A restarted plant continues at sample ``t_s``: answers to earlier samples (the
         latched backlog of every writer) are past, before the sample is published."""
-        self._stepped = stamp_key(t_s) - 1
+        self._open_from = stamp_key(t_s)
 
     def add_conditions(self, t_s: float, conditions) -> None:
         self._conditions[stamp_key(t_s)] = conditions
@@ -130,8 +132,7 @@ class StepGate:
         """Setpoints of q_first.. for sample ``t_s`` from ``publisher``; whether they were
         taken (those of past samples are dropped)."""
         key = stamp_key(t_s)
-        if (self.t_s is not None and key < stamp_key(self.t_s)) or (
-                self._stepped is not None and key <= self._stepped):
+        if key < self._open_from:
             return False
         slot = self._setpoints.setdefault(key, {})
         publishers = self._publishers.setdefault(key, {})
@@ -196,7 +197,8 @@ class StepGate:
         self.last_setpoints = list(held)
         setpoints = tuple(self.fail_flows[j] if self.fail_flows is not None and j in timed_out
                           else q for j, q in enumerate(held))
-        done = self._stepped = stamp_key(self.t_s)
+        done = stamp_key(self.t_s)
+        self._open_from = done + 1
         self._setpoints = {k: v for k, v in self._setpoints.items() if k > done}
         self._publishers = {k: v for k, v in self._publishers.items() if k > done}
         self._conditions = _keep_in_force(self._conditions, done)
