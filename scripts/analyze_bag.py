@@ -45,7 +45,10 @@ def read_bag(path: Path):
     levels = [m.data for topic, m in messages if topic == contract.LEVELS]
     if len(levels) < 2:
         raise BagError(f'{path}: fewer than two samples of {contract.LEVELS}')
-    n_tanks = len(levels[0]) - 1
+    # The line's length from the valve feedback [t_s, q0..qN] (the levels topic carries a
+    # quality per reading, and an older bag none).
+    applied = [m.data for topic, m in messages if topic == contract.APPLIED_FLOWS]
+    n_tanks = len(applied[0]) - 2 if applied else len(levels[0]) - 1
     stamps = sorted({float(data[0]) for data in levels})
     dt_s = stamps[1] - stamps[0]
     structures = [m.data for topic, m in messages if topic == contract.STRUCTURE]

@@ -21,7 +21,7 @@ A QP solver may carry options (hpipm's, or its CasADi plugin's): ``name:key=valu
 ``hpipm`` is hpipm called directly (the default), ``hpipm_conic`` the same QP through CasADi's
 hpipm interface. Like the
 MPC node, the benchmark first lets glibc keep the solver's freed memory
-(tank_mpc.qp.keep_freed_solver_memory); ``--no-memory-tuning`` measures without.
+(tank_mpc.process_memory.keep_freed_solver_memory); ``--no-memory-tuning`` measures without.
 
 A benchmark, not a test: the numbers depend on the machine and its load (reported with them).
 """
@@ -43,7 +43,8 @@ import casadi as ca
 import numpy as np
 
 from tank_mpc import LineMpc, MpcSettings
-from tank_mpc.qp import keep_freed_solver_memory, options_key
+from tank_mpc.process_memory import keep_freed_solver_memory
+from tank_mpc.qp import options_key
 from tank_plant.model import LineParams, TankLine
 
 ROOT = Path(__file__).resolve().parents[1]

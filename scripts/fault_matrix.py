@@ -6,7 +6,8 @@
 
 Each case runs scripts/run_system.py in real time (x60, 10 s samples) on a q3 plug that
 comes after the fault (at PLUG_T_MIN), recorded to a bag. At FAULT_T_MIN the case either
-kills the node (SIGKILL, by the PID in processes.json; run_system respawns it) or stops it
+kills the node (SIGKILL, by a pidfd on the process processes.json names; run_system respawns
+it) or stops it
 (SIGSTOP for STOP_SAMPLES samples of wall time, then SIGCONT). A fault-free run of the same
 structure is the reference. Per case it measures:
 
@@ -36,9 +37,13 @@ ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = ROOT / 'scripts'
 DT_S = 10.0
 SPEED = 60.0
-DURATION_MIN = 6.0
+DURATION_MIN = 12.0
 FAULT_T_MIN = 1.5
-PLUG_T_MIN = 4.0
+#: The plug comes 6.5 simulated min (6.5 s of wall time, 39 samples) after the fault: a
+#: respawned node is back before it even on a loaded machine (seen in CI: a station 22
+#: samples after its SIGKILL, the MPC more), so the plug is handled by the whole line and
+#: the node's return is looked at on a line at rest, in every row alike.
+PLUG_T_MIN = 8.0
 STOP_SAMPLES = 6
 NODES = ('src_tank_1', 'src_tank_2', 'src_tank_3', 'supervisor', 'mpc', 'plant', 'bag_record')
 FAULTS = ('kill', 'stop')
@@ -100,9 +105,11 @@ def ros_env(domain_id):
     return ros_environment(domain_id)
 
 
-def pid_of(out, name, timeout_s=60.0):
-    from ros2_lite.api.processes import wait_for_pid
-    return wait_for_pid(out / 'processes.json', name, timeout_s)
+def open_node(out, name, timeout_s=60.0):
+    """A handle on node ``name`` of the run in ``out`` (a pidfd checked against its start
+    time: a PID read from the file may be another process's by now)."""
+    from ros2_lite.api.processes import open_child
+    return open_child(out / 'processes.json', name, timeout_s)
 
 
 def run_case(node, fault, work, domain_id):
@@ -117,25 +124,27 @@ def run_case(node, fault, work, domain_id):
            '--scenario', str(scenario), '--duration', str(DURATION_MIN), '--realtime',
            '--speed', str(SPEED), '--out', str(out), '--record', str(out / 'bag'),
            '--no-plot', '--domain-id', str(domain_id)]
+    # A status file of an earlier run here names processes that are gone.
+    (out / 'processes.json').unlink(missing_ok=True)
     timing = {}
     watcher = Watcher(domain_id)
     proc = ManagedProcess(name, cmd, ros_env(domain_id), work / f'{name}.console.txt')
+    handles = []
     try:
         proc.start()
         if fault:
-            pids = [pid_of(out, n) for n in node.split('+')]
+            handles = [open_node(out, n) for n in node.split('+')]
             if not watcher.wait_until(FAULT_T_MIN * 60.0, 120.0, proc):
                 raise RuntimeError(f'{name}: the run did not reach {FAULT_T_MIN:g} min')
             timing['fault_t_s'] = watcher.t_s
             # CLOCK_MONOTONIC is one clock for every process of the machine: run_system's
             # detection times (faults[].detected_monotonic_s) compare with it.
             timing['fault_monotonic_s'] = time.monotonic()
-            if fault == 'kill':
-                for pid in pids:
-                    os.kill(pid, signal.SIGKILL)
-            else:
-                for pid in pids:
-                    os.kill(pid, signal.SIGSTOP)
+            sent = [h.send_signal(signal.SIGKILL if fault == 'kill' else signal.SIGSTOP)
+                    for h in handles]
+            if not all(sent):
+                raise RuntimeError(f'{name}: a node had exited before the fault: {handles}')
+            if fault == 'stop':
                 try:
                     # Hung for STOP_SAMPLES samples of wall time (the plant's own samples
                     # stop too when the plant is the one hung).
@@ -143,10 +152,12 @@ def run_case(node, fault, work, domain_id):
                     while time.monotonic() < end:
                         watcher.executor.spin_once(timeout_sec=0.01)
                 finally:
-                    for pid in pids:
-                        os.kill(pid, signal.SIGCONT)
+                    for handle in handles:
+                        handle.send_signal(signal.SIGCONT)
         code = proc.wait(DURATION_MIN * 60.0 / SPEED + 180.0)
     finally:
+        for handle in handles:
+            handle.close()
         watcher.close()
         proc.stop()
     if code != 0:

@@ -46,13 +46,16 @@ def row(m, u):
     """One structure: measured | unmeasured for each metric (u None: nothing to hide)."""
     def pair(key, fmt):
         return fmt(m[key]) if u is None else f'{fmt(m[key])} \\| {fmt(u[key])}'
-    return ('| {structure} | {tpm} | {dev} | {iae} | {loss} | {tv} | {ov} |'
+    return ('| {structure} | {tpm} | {dev} | {iae} | {loss} | {tv} | {lc} | {ov} |'
             .format(structure=m['structure'],
                     tpm=pair('tpm_response_min', fmt_tpm),
                     dev=pair('max_abs_level_dev_m', lambda v: f'{max(v):.3f}'),
                     iae=pair('iae_level_m_min', lambda v: f'{sum(v):.2f}'),
                     loss=pair('throughput_loss_kg', lambda v: f'{v:.0f}'),
                     tv=pair('flow_total_variation', lambda v: f'{sum(v):.0f}'),
+                    lc=pair('flow_swing_reversals', lambda v: str(max(v))) + (
+                        ' LC' if m['limit_cycle'] or (u is not None and u['limit_cycle'])
+                        else ''),
                     ov=pair('overflow_events', lambda v: str(len(v)))))
 
 
@@ -111,7 +114,10 @@ def build(structures, scenarios, n_tanks, duration, command):
         'largest level deviation of any tank, m (true levels, not the noisy readings); '
         '**IAE** = summed over the tanks, m min; **loss** = throughput lost against the '
         'line\'s true capacity min(flow maxima, TPM setpoint), kg; **TV** = total variation '
-        'of the flows summed over q0..qN, kg/min; **ovf** = overflow events.',
+        'of the flows summed over q0..qN, kg/min; **cycle** = the largest number of flow '
+        'swing reversals in any 94-min window (tank_sim.metrics, docs/structures.md section 7: '
+        'above 10 is a limit cycle), with **LC** marking a detected limit cycle (this or '
+        'Hagglund\'s on the levels); **ovf** = overflow events.',
         '',
         'MPC rows (only with `--with-mpc`) are the offset-free MPC (tank_mpc.offset_free: '
         'a Kalman filter of levels and unmeasured outflows, and the capacity of unmeasured '
@@ -124,8 +130,8 @@ def build(structures, scenarios, n_tanks, duration, command):
         has_plug = hidden != scenario
         lines += ['', f'## {name}', '', scenario.description.strip(), '',
                   '| structure | TPM [min] | max abs(h-h_s) [m] | IAE [m min] | loss [kg] '
-                  '| TV [kg/min] | ovf |',
-                  '|---|---:|---:|---:|---:|---:|---:|']
+                  '| TV [kg/min] | cycle | ovf |',
+                  '|---|---:|---:|---:|---:|---:|---:|---:|']
         results[name] = {}
         for structure in structures:
             m = compute_metrics(simulate(params, structure, scenario, duration))

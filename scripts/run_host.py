@@ -21,14 +21,13 @@ deployment file.
 import argparse
 from dataclasses import replace
 from pathlib import Path
-import signal
 import sys
 
 from rclpy.executors import ExternalShutdownException
 from ros2_lite.api.deployment import DeploymentError, discovery_environment, load_deployment
 
-from run_system import (interrupt, join_graph, line_run, RunFailed, run_once, RunOptions,
-                        serve)
+from run_system import (join_graph, line_run, RunFailed, run_once, RunOptions,
+                        serve, STOP)
 from tank_sim.outputs import write_outputs
 
 
@@ -76,7 +75,7 @@ def main(argv=None):
             serve(deployment, host.name, args.out, log_dir, state_dir)
             return 0
         # SIGTERM ends the run as Ctrl-C does: this host's nodes are stopped, not orphaned.
-        signal.signal(signal.SIGTERM, interrupt)
+        STOP.install()
         join_graph(env)
         import rclpy
         rclpy.init()
@@ -87,10 +86,17 @@ def main(argv=None):
         finally:
             rclpy.try_shutdown()
     except RunFailed as exc:
-        print(f'run_host.py: {exc}', file=sys.stderr)
-        return 1
+        if not STOP.requested:
+            print(f'run_host.py: {exc}', file=sys.stderr)
+            return 1
+        record = None
     except (KeyboardInterrupt, ExternalShutdownException):
-        # As in run_system.py: rclpy's signal handler may shut the context down first.
+        record = None
+    except Exception:
+        if not STOP.requested:
+            raise
+        record = None      # as in run_system.py: rclpy used after its handler shut down
+    if record is None or STOP.requested:
         print('run_host.py: interrupted, nodes stopped', file=sys.stderr)
         return 130
     write_outputs([record], args.out, plot=not args.no_plot)

@@ -36,6 +36,7 @@ from ros2_lite.api.respawn import NO_RESPAWN, RespawnPolicy
 
 from tank_msgs_py import codec, contract, redundancy
 from tank_msgs_py.contract import ERROR, OK, STALE, Structure, STRUCTURES
+from tank_msgs_py.pace import heartbeat_period_s
 from tank_msgs_py.param_table import LINE_PARAMETERS
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
@@ -44,19 +45,18 @@ from tank_sim.closed_loop import DEFAULT_DURATION_MIN
 from tank_sim.assemble import RecordAssembler
 from tank_sim.faults import FaultLog
 from tank_sim.outputs import write_outputs
-from tank_sim.recording import feed, RECORDED_TOPICS, RecorderDrain
+from tank_sim.recording import feed, recorded_topics, RecorderDrain
 from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
 
+#: Wall seconds for the nodes of a host to be up (beating) and matched: at least
+#: READY_TIMEOUT_S, and READY_S_PER_NODE per node it starts (a 50-tank line is 53 processes
+#: that import rclpy and discover each other on 2 cores: 60-90 s on the CI machine).
 READY_TIMEOUT_S = 60.0
+READY_S_PER_NODE = 3.0
+#: Wall seconds for the plant's heartbeat after the last sample to reach this process.
+END_REPORT_S = 60.0
 #: Wall seconds per node for the whole line to stop on SIGTERM before it is killed.
 STOP_S_PER_NODE = 0.25
-#: Real time: a neighbour's demand is replaced after this fraction of the sample period.
-NEIGHBOUR_TIMEOUT_FRACTION = 0.5
-#: Real time, --standby: a standby drives when its primary's answer is missing this fraction
-#: of the sample period after the sample's inputs; its window (1.5 times as long,
-#: tank_msgs_py.redundancy) closes before the plant's tick; the driver publishes within half
-#: of it, and its answer has the other half to reach the standby (network and scheduler).
-TAKEOVER_FRACTION = {'station': 0.6, 'mpc': 0.6}
 
 
 class RunFailed(RuntimeError):
@@ -82,12 +82,10 @@ def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
                       fallback_on_lost_mpc=bool(args.realtime))
     if getattr(args, 'unmeasured', False):
         supervisor['unmeasured'] = True
+    # The real-time deadlines (neighbour_timeout_s, takeover_s, conditions_timeout_s) are
+    # not given: every node derives them from the plant's pace (tank_msgs_py.pace), as a
+    # node started by hand does.
     station = dict(common, structure=structure if structure.is_src else contract.DEFAULT_FALLBACK)
-    if args.realtime:
-        # A neighbour's demand normally comes within a millisecond; after 50 % of the sample
-        # period it is taken as lost and replaced (StationProtocol rule 4), early enough for
-        # the plant's tick.
-        station['neighbour_timeout_s'] = NEIGHBOUR_TIMEOUT_FRACTION * dt_s / args.speed
     specs = [('plant', 'tank_plant', 'plant_node', plant),
              ('supervisor', 'tank_supervisor', 'supervisor_node', supervisor)]
     # Without --standby the nodes get exactly the parameters they had before the standbys.
@@ -95,20 +93,14 @@ def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
     roles = redundancy.ROLES if standby else (redundancy.PRIMARY,)
     if standby:
         supervisor['with_standbys'] = True
-        if args.realtime:
-            station['takeover_s'] = TAKEOVER_FRACTION['station'] * dt_s / args.speed
 
     def member(parameters, role):
         return dict(parameters, role=role) if standby else dict(parameters)
-    specs += [(redundancy.member_name(f'src_tank_{i}', role), 'tank_src_controllers',
+    specs += [(redundancy.member_name(contract.station_name(i), role), 'tank_src_controllers',
                'src_node', member(dict(station, tank=i), role))
               for i in range(1, n + 1) for role in roles]
     if structure is Structure.MPC:
         mpc = dict(common, **dict(args.mpc_param))
-        if args.realtime:
-            mpc['conditions_timeout_s'] = station['neighbour_timeout_s']
-        if standby and args.realtime:
-            mpc['takeover_s'] = TAKEOVER_FRACTION['mpc'] * dt_s / args.speed
         specs += [(redundancy.member_name('mpc', role), 'tank_mpc', 'mpc_node',
                    member(mpc, role)) for role in roles]
     return specs
@@ -260,11 +252,12 @@ RECORDER = 'bag_record'
 def recorder_process(line, bag_dir, storage, log_path, env):
     """`ros2 bag record` of every system topic, and the topics it must be subscribed to."""
     n_tanks, structure = line.params.n_tanks, line.structure
-    topics = list(RECORDED_TOPICS) + [contract.tank_topic(i) for i in range(1, n_tanks + 1)]
+    topics = recorded_topics(n_tanks)
     ros2 = str(Path(sys.executable).parent / 'ros2')
     # It beats on /diagnostics as every node does, so a hung recorder is seen too.
+    period_s = heartbeat_period_s((line.dt_s, line.speed) if line.realtime else None)
     cmd = [ros2, 'bag', 'record', '-o', str(bag_dir), '-s', storage, '--heartbeat', RECORDER,
-           '--heartbeat-period', str(contract.HEARTBEAT_PERIOD_S)] + topics
+           '--heartbeat-period', f'{period_s:g}'] + topics
     # Topics with a publisher from the start; command topics get one only when used.
     needed = [contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
               contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.DISTURBANCES,
@@ -300,6 +293,7 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     stops this host's processes at the end.
     """
     from diagnostic_msgs.msg import DiagnosticArray
+    import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from std_msgs.msg import Empty, Float64MultiArray, String
@@ -380,11 +374,20 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     executor.add_node(node)
 
     def watch():
-        """Spin once, then follow the processes and the health (RunFailed if one is dead)."""
-        executor.spin_once(timeout_sec=0.02)
-        # spin_once runs one callback: drain what is ready, or heartbeats queue up behind
-        # the data streams and the health sees nodes stale that are not.
-        spin_ready(executor)
+        """Spin once, then follow the processes and the health (RunFailed if one is dead);
+        KeyboardInterrupt once a stop was asked for (StopRequest)."""
+        STOP.check()
+        try:
+            executor.spin_once(timeout_sec=0.02)
+            # spin_once runs one callback: drain what is ready, or heartbeats queue up
+            # behind the data streams and the health sees nodes stale that are not.
+            spin_ready(executor)
+        except Exception:
+            # rclpy's signal handler shuts the context down before ours notes the request:
+            # the spin fails (ExternalShutdownException, an invalid context) first.
+            if STOP.requested or not rclpy.ok():
+                raise KeyboardInterrupt from None
+            raise
         now = time.monotonic()
         for event in poll_group(group, structure):
             if event.kind == LOST:
@@ -405,12 +408,13 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
         # Ready means beating: a node's heartbeat starts when it spins, after its
         # constructor (the MPC builds its solver there) and its subscriptions are made.
         up_since = time.monotonic()
-        deadline = up_since + READY_TIMEOUT_S
+        ready_s = max(READY_TIMEOUT_S, READY_S_PER_NODE * len(node_names))
+        deadline = up_since + ready_s
         while missing := [n for n in node_names if health.state(n, time.monotonic()).level
                           == STALE]:
             watch()
             if time.monotonic() > deadline:
-                raise RunFailed(f'nodes not up within {READY_TIMEOUT_S:g} s: '
+                raise RunFailed(f'nodes not up within {ready_s:g} s: '
                                 f'{", ".join(sorted(missing))}')
         # Ready means matched too: every subscription of every node (and of this script) has
         # matched each publisher of its topic among them, and every publisher each
@@ -421,7 +425,7 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
             watch()
             if time.monotonic() > deadline:
                 more = f'\n  ... and {len(unmatched) - 10} more' if len(unmatched) > 10 else ''
-                raise RunFailed(f'endpoints not matched within {READY_TIMEOUT_S:g} s:\n  '
+                raise RunFailed(f'endpoints not matched within {ready_s:g} s:\n  '
                                 + '\n  '.join(unmatched[:10]) + more)
         print(f'  {structure}: {len(node_names)} nodes up and matched after '
               f'{time.monotonic() - up_since:.1f} s', flush=True)
@@ -468,8 +472,10 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
                 raise RunFailed(f'run not complete after {wall_limit:g} s: missing '
                                 f'{assembler.missing(steps)}')
         wall = time.monotonic() - wall_start
-        # The plant's count of stale samples, from a heartbeat sent after the last sample.
-        deadline = time.monotonic() + 5.0
+        # The plant's count of stale samples, from a heartbeat sent after the last sample. A
+        # deadline, not a wait: this process drains its subscriptions behind the line (seen
+        # here at 50 tanks on 2 cores: the plant's last sample 45 s before the record's).
+        deadline = time.monotonic() + END_REPORT_S
         while float(plant_report.get('t_s', -1.0)) < steps * dt_s - 1e-6:
             watch()
             if time.monotonic() > deadline:
@@ -526,14 +532,36 @@ def key_value(text):
     return name, value
 
 
-def interrupt(_signum, _frame):
-    """SIGTERM ends a run as Ctrl-C does: the nodes are stopped, not orphaned.
+class StopRequest:
+    """SIGTERM and Ctrl-C (SIGINT) ask a run to stop; the run stops at its next look.
 
-    Installed before rclpy.init(), whose own handlers call it after shutting the context
-    down; without it, rclpy passes SIGTERM on to the default action and this process dies
-    with its children still running.
+    Installed before rclpy.init(), whose own handlers shut the context down and then call
+    it; without it, rclpy passes SIGTERM on to the default action and this process dies
+    with its children still running. It only notes the request: :meth:`check`, at the top
+    of every wait of the run (``watch``), raises KeyboardInterrupt there, so that the nodes
+    are stopped by the ``finally`` of the run. An exception raised from the signal handler
+    itself lands at whatever bytecode runs, inside rclpy too: seen here as a Task half
+    built, a timer made on a context already shut down, a stop that did not return.
     """
-    raise KeyboardInterrupt
+
+    def __init__(self):
+        self.requested = False
+
+    def install(self) -> None:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, _signum, _frame) -> None:
+        self.requested = True
+
+    def check(self) -> None:
+        """KeyboardInterrupt if a stop was asked for."""
+        if self.requested:
+            raise KeyboardInterrupt
+
+
+#: The run's stop request (one per process: the signal handlers are process-wide).
+STOP = StopRequest()
 
 
 def main(argv=None):
@@ -606,7 +634,7 @@ def main(argv=None):
     log_dir.mkdir(parents=True, exist_ok=True)
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    signal.signal(signal.SIGTERM, interrupt)
+    STOP.install()
     rclpy.init()
     print(f'run_system: {", ".join(structures)} on {scenario.name}, {args.tanks} tanks, '
           f'{args.duration:g} min, {"realtime x%g" % args.speed if args.realtime else "lockstep"},'
@@ -622,14 +650,22 @@ def main(argv=None):
             records.append(run_once(deployment, 'localhost', line_run(deployment), opts,
                                     log_dir))
     except (RunFailed, DeploymentError) as exc:
-        print(f'run_system.py: {exc}', file=sys.stderr)
-        return 1
+        if not STOP.requested:
+            print(f'run_system.py: {exc}', file=sys.stderr)
+            return 1
+        records = None      # a node stopped by the same Ctrl-C (its process group) first
     except (KeyboardInterrupt, ExternalShutdownException):
-        # Ctrl-C or SIGTERM (rclpy's handlers shut the context down): the nodes are stopped.
-        print('run_system.py: interrupted, nodes stopped', file=sys.stderr)
-        return 130
+        records = None
+    except Exception:
+        if not STOP.requested:
+            raise
+        records = None      # rclpy used by the run after its handler shut the context down
     finally:
         rclpy.try_shutdown()
+    if records is None or STOP.requested:
+        # Ctrl-C or SIGTERM: the run's finally stopped the nodes.
+        print('run_system.py: interrupted, nodes stopped', file=sys.stderr)
+        return 130
     metrics = write_outputs(records, args.out, plot=not args.no_plot)
     for name, m in metrics.items():
         dev = ', '.join(f'{d:.4f}' for d in m['max_abs_level_dev_m'])

@@ -76,8 +76,10 @@ class LevelsWatcher:
         self.received = {topic: [] for topic in topics}
 
         def on_levels(msg):
+            # [t_s, h1..hN, quality1..qualityN]: the readings.
+            n = (len(msg.data) - 1) // 2
             self.stamps.append(msg.data[0])
-            self.levels[msg.data[0]] = list(msg.data[1:])
+            self.levels[msg.data[0]] = list(msg.data[1:n + 1])
         self.node.create_subscription(Float64MultiArray, contract.LEVELS, on_levels,
                                       topic_qos(contract.LEVELS))
         for topic in topics:

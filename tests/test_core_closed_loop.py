@@ -4,13 +4,13 @@ Sources of truth:
 
 * steady state: at rest every level is at its setpoint and every flow equals the line's
   capacity, the smallest of the flow maxima and the TPM setpoint (mass balance of a line at
-  rest; DESIGN.md "moving the TPM to wherever the bottleneck is"); the capacities below are
+  rest; docs/design.md "moving the TPM to wherever the bottleneck is"); the capacities below are
   read from the scenario descriptions, not from the code;
 * pi_outlet under a downstream plug: the report's figure 7 structure cannot move the TPM, so
   the plugged tank fills at (q_in - q_plug)/(rho A) until it overflows (eq. 23);
 * report chapter 4: SRC moves the TPM only after a long windup delay on the q3 plug (figure
   14), much shorter on the q1 plug (figure 13); the bias update shortens it (figures 15, 16);
-* DESIGN.md item 5: the windup-free SRC (src_tracking) moves the TPM within samples;
+* docs/design.md §2 item 5: the windup-free SRC (src_tracking) moves the TPM within samples;
 * mass balance of the whole line, eq. 22;
 * metrics: definitions in tank_sim/metrics.py, checked by hand on small synthetic records.
 """

@@ -24,6 +24,7 @@ SUPERVISOR_CHECKS = {
     contract.CMD_STRUCTURE: lambda data: codec.parse_structure(data),
     contract.CMD_FLOW_MAX: lambda data: codec.parse_cmd_flow_max(data, LIMITS),
     contract.CMD_LEAK: lambda data: codec.parse_cmd_leak(data, LIMITS),
+    contract.CMD_SENSOR: lambda data: codec.parse_cmd_sensor(data, LIMITS),
     contract.CMD_TPM_SETPOINT: lambda data: codec.parse_cmd_tpm_setpoint(data, LIMITS),
     contract.CMD_LEVEL_SETPOINT: lambda data: codec.parse_cmd_level_setpoint(data, LIMITS),
     contract.CMD_START: lambda data: None,     # the plant starts on any Empty

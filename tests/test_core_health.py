@@ -2,8 +2,10 @@
 import pytest
 
 from tank_msgs_py.codec import ConditionsMsg, DisturbancesMsg
-from tank_msgs_py.contract import (ERROR, HEARTBEAT_MISSES, HEARTBEAT_PERIOD_S, OK, STALE,
+from tank_msgs_py.contract import (ERROR, HEARTBEAT_FASTEST_S, HEARTBEAT_MISSES,
+                                   HEARTBEAT_PERIOD_KEY, HEARTBEAT_UNPACED_S, OK, STALE,
                                    Structure, tank_topic, WARN)
+from tank_msgs_py.pace import heartbeat_period_s
 from tank_plant.step_gate import StepGate
 from tank_sim.faults import FaultLog
 from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
@@ -36,23 +38,57 @@ def test_the_start_gate_names_every_endpoint_short_of_its_peers():
         f'src_tank_1 subscribes to {demand_2}: 0 of 1 publishers matched']
 
 
-def test_a_silent_node_is_stale_after_its_missed_heartbeats():
-    timeout_s = HEARTBEAT_MISSES * HEARTBEAT_PERIOD_S
+@pytest.mark.parametrize('announced, period_s', [
+    (None, HEARTBEAT_FASTEST_S),            # a beat that names no period: the fastest
+    ('0.05', 0.05), ('1', 1.0), ('0.5', 0.5),
+    ('nan', HEARTBEAT_FASTEST_S), ('-1', HEARTBEAT_FASTEST_S), ('fast', HEARTBEAT_FASTEST_S)])
+def test_a_silent_node_is_stale_after_the_beats_its_own_period_gives(announced, period_s):
+    timeout_s = HEARTBEAT_MISSES * period_s
     health = LineHealth(NODES, 3, DT_S)
     assert health.state('plant', 0.0).level == STALE, 'never heard: stale'
     assert health.lost(0.0, ['plant']) == [], 'a node not yet heard is not lost'
-    health.heard('plant', 10.0, WARN, 'late')
+    values = {} if announced is None else {HEARTBEAT_PERIOD_KEY: announced}
+    health.heard('plant', 10.0, WARN, 'late', values)
     assert health.state('plant', 10.0 + timeout_s - 0.01).level == WARN, \
         'its own level is passed through'
     assert health.state('plant', 10.0 + timeout_s + 0.01).level == STALE
     assert health.lost(10.0 + timeout_s + 0.01, ['plant']) == ['plant']
 
 
-def test_a_loss_is_seen_within_two_samples_at_x60_and_500_ms():
-    """Worst case: the node dies just before its next beat; the watcher checks each period."""
-    worst_s = HEARTBEAT_MISSES * HEARTBEAT_PERIOD_S + HEARTBEAT_PERIOD_S
-    assert worst_s <= 0.5, worst_s
-    assert worst_s <= 2 * DT_S / 60.0, f'{worst_s} s is more than 2 samples at x60'
+@pytest.mark.parametrize('speed', [1.0, 2.0, 6.0, 10.0, 30.0, 60.0])
+def test_a_loss_is_seen_within_two_samples_at_any_speed_up_to_x60(speed):
+    """A node beats at its paced period, naming it; its last beat arrives one period late and
+    it dies just after; the watcher looks at the fastest period. The health (not a formula
+    of its constants) must call it lost within 2 samples of wall time, and at x60 also
+    within the 500 ms of a redundant pair."""
+    sample_s = DT_S / speed
+    period_s = heartbeat_period_s((DT_S, speed))
+    values = {HEARTBEAT_PERIOD_KEY: f'{period_s:g}'}
+    health = LineHealth(NODES, 3, DT_S)
+    beats = [k * period_s for k in range(20)]
+    for at in beats[:-1]:
+        health.heard('src_tank_2', at, OK, 'running', values)
+    died_s = beats[-1] + period_s          # the last beat, one period late; then nothing
+    health.heard('src_tank_2', died_s, OK, 'running', values)
+    look_s = died_s
+    while not health.lost(look_s, ['src_tank_2']):
+        look_s += HEARTBEAT_FASTEST_S
+        assert look_s - died_s < 10 * sample_s, 'never reported lost'
+    # The loss counts from the last beat that came on time (the late one was its last).
+    seen_after_s = look_s - beats[-1]
+    assert seen_after_s <= 2 * sample_s, \
+        f'x{speed:g}: lost after {seen_after_s:.3f} s, more than 2 samples ({sample_s:g} s)'
+    if speed >= 60.0:
+        assert seen_after_s <= 0.5, seen_after_s
+    assert health.state('src_tank_2', look_s - HEARTBEAT_FASTEST_S).level == OK
+
+
+@pytest.mark.parametrize('dt_s, speed, expected_s', [
+    (10.0, 60.0, 0.05), (10.0, 600.0, HEARTBEAT_FASTEST_S), (10.0, 30.0, 0.1),
+    (10.0, 1.0, 1.0), (10.0, 0.0, HEARTBEAT_UNPACED_S), (None, None, HEARTBEAT_UNPACED_S)])
+def test_the_heartbeat_period_follows_the_pace_within_its_bounds(dt_s, speed, expected_s):
+    pace = None if dt_s is None else (dt_s, speed)
+    assert heartbeat_period_s(pace) == pytest.approx(expected_s)
 
 
 def test_a_controller_that_stops_answering_is_an_error_two_samples_later():

@@ -2,7 +2,7 @@
 
 Source of truth: the mass balance of each tank, report eqs. 22-23,
 ``rho A_i dh_i/dt = q_{i-1} - q_i``, with piecewise-constant flows (so a level is linear in
-time between limits), and the physical limits of DESIGN.md: an empty tank cannot deliver
+time between limits), and the physical limits of docs/design.md §1: an empty tank cannot deliver
 more than its inflow, a full tank overflows, both are reported. Expected values are worked
 out by hand in each test.
 """

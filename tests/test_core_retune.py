@@ -74,7 +74,9 @@ def test_station_retune_then_error_moves_by_the_new_tunings_increment():
     for _ in range(3):
         station.step(_inputs(4.0), DT_MIN)
     station.retune(1.0)
-    error = -0.2   # level 0.2 m above setpoint
+    # Level 0.05 m above setpoint: a reading a level can reach in one sample (the station
+    # rejects a larger jump as a failed transmitter, tank_plant.level_observer).
+    error = -0.05
     out = station.step(_inputs(4.0 - error), DT_MIN)
     # v on the outlet's segment with alpha_1 = 1: the outlet moves exactly as v does.
     expected = 4500.0 + station.kc * DT_MIN / station.tau_i_min * error

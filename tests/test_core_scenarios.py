@@ -1,6 +1,6 @@
 """Scenario files (tank_plant.scenario): shipped scenarios, refusal of malformed files, timing.
 
-Source of truth: the scenario format documented in tank_plant/scenario.py and DESIGN.md
+Source of truth: the scenario format documented in tank_plant/scenario.py and docs/design.md §4
 ("scenarios are data"), the report's cases (q1 plug to 2250, q3 plug to 3500), and the line's
 physical ranges (flow index 0..N, flows 0..9000 kg/min, level setpoints inside the tank).
 """
@@ -14,7 +14,7 @@ from tank_plant.scenario import (available_scenarios, Conditions, Event, load_sc
                                  parse_scenario, sample_times, Scenario, ScenarioError,
                                  ScenarioPlayer)
 
-#: The scenarios DESIGN.md asks for, with their final operating conditions (from the
+#: The scenarios docs/design.md §4 asks for, with their final operating conditions (from the
 #: scenario descriptions): flow maxima changed {index: value} and the TPM setpoint.
 SHIPPED = {
     'q1_plug': ({1: 2250.0}, 4500.0),
@@ -28,7 +28,7 @@ SHIPPED = {
 
 def test_the_designed_scenarios_are_shipped():
     missing = set(SHIPPED) - set(available_scenarios())
-    assert not missing, f'scenarios named in DESIGN.md are not shipped: {sorted(missing)}'
+    assert not missing, f'scenarios named in docs/design.md are not shipped: {sorted(missing)}'
 
 
 @pytest.mark.parametrize('n', [3, 5])

@@ -1,8 +1,9 @@
 """scripts/simulate.py as a user runs it: a subprocess with the interpreter running pytest.
 
-Source of truth: the command line in the script's docstring and DESIGN.md's list of metrics
-("metrics per run"), the output files of tank_sim.outputs (timeseries CSV, metrics.json, plot),
-and the CSV column layout t_min, h1..hN, q0..qN, q0_max..qN_max, tpm_setpoint, h1_sp..hN_sp.
+Source of truth: the command line in the script's docstring and docs/design.md's list of
+metrics (§4, "metrics per run"), the output files of tank_sim.outputs (timeseries CSV,
+metrics.json, plot), and the CSV column layout t_min, h1..hN, q0..qN, q0_max..qN_max,
+tpm_setpoint, h1_sp..hN_sp.
 """
 import json
 import math

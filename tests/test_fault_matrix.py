@@ -23,6 +23,8 @@ import pytest
 from tank_src_controllers.structures import TankStation
 from tank_plant.model import LineParams
 
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
+
 ROOT = Path(__file__).resolve().parent.parent
 MATRIX = runpy.run_path(str(ROOT / 'scripts' / 'fault_matrix.py'))
 DT_S = MATRIX['DT_S']

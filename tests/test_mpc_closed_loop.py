@@ -26,6 +26,9 @@ from tank_mpc import LineMpc, MpcSettings
 from mpc_runs import run_mpc
 from tank_plant.model import LineParams
 
+#: Full MPC closed-loop runs (minutes here): the full suite only.
+pytestmark = pytest.mark.slow
+
 PLUG_T_MIN = 10.0
 FULL_RUN_MIN = 120.0
 #: SHORTENED (IPOPT only): minutes simulated from the plug sample on.

@@ -29,6 +29,9 @@ from tank_plant.scenario import load_scenario, parse_scenario
 from tank_sim.closed_loop import simulate
 from tank_sim.metrics import compute_metrics
 
+#: Offset-free MPC closed-loop runs (a minute here): the full suite only.
+pytestmark = pytest.mark.slow
+
 PARAMS = LineParams()                       # A = pi 4^2 m^2, 3 tanks, 8 m high
 CAP = PARAMS.capacities_kg_per_m[0]         # rho A [kg/m]
 DT = 10.0 / 60.0
@@ -295,6 +298,8 @@ def test_bad_input_leaves_the_estimator_untouched():
     mpc = OffsetFreeMpc(LineMpc(PARAMS, MpcSettings(horizon_steps=30)))
     mpc.step([4.0] * 3, [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
     before = json.dumps(mpc.state())
+    # (A NaN reading is a lost transmitter, which the estimator handles: tests/test_core_
+    # sensors.py; an infinite one is a bad input.)
     with pytest.raises(ValueError, match='levels_m must be finite'):
-        mpc.step([4.0, math.nan, 4.0], [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
+        mpc.step([4.0, math.inf, 4.0], [4500.0] * 4, [9000.0] * 4, 4500.0, [4.0] * 3)
     assert json.dumps(mpc.state()) == before

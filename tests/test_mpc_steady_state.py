@@ -22,6 +22,9 @@ from tank_mpc import LineMpc, MpcSettings
 from mpc_runs import run_mpc
 from tank_plant.model import LineParams
 
+#: Long MPC runs to steady state (a minute here): the full suite only.
+pytestmark = pytest.mark.slow
+
 RUN_MIN = 300.0
 
 CASES = [

@@ -40,6 +40,8 @@ from ros2_lite.api.processes import stop_all
 
 from cli_helpers import cli_environment, ROS2, ros2
 
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
+
 DEADLINE_S = 30.0  # for discovery and for a recorder to show messages on disk
 TOPIC = '/lite_fault_seq'
 
@@ -524,7 +526,8 @@ def test_the_issue_run_killed_recorder_analyses_to_what_was_published(tmp_path):
     published = {}
     watcher.node.create_subscription(
         Float64MultiArray, contract.LEVELS,
-        lambda msg: published.setdefault(round(msg.data[0] / 10.0), list(msg.data[1:])),
+        lambda msg: published.setdefault(round(msg.data[0] / 10.0),
+                                         list(msg.data[1:(len(msg.data) + 1) // 2])),
         topic_qos(contract.LEVELS))
     system = ManagedProcess(
         'system', [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', 'src_bias',

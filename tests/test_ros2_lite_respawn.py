@@ -12,7 +12,8 @@ import sys
 
 import pytest
 from ros2_lite.api import graph
-from ros2_lite.api.processes import DEAD, LOST, ManagedProcess, ProcessGroup, RESTARTED
+from ros2_lite.api.processes import (DEAD, LOST, ManagedProcess, open_child,
+                                     process_start_ticks, ProcessGroup, RESTARTED)
 from ros2_lite.api.respawn import Decision, NO_RESPAWN, RespawnPolicy
 
 TIMEOUT_S = 30.0
@@ -140,6 +141,40 @@ def read_status(path):
         return json.load(status)
 
 
+def entry(proc, restarts):
+    """A child's entry in the status file: its PID, start time and restarts."""
+    return {'pid': proc.pid, 'start_ticks': proc.start_ticks, 'restarts': restarts}
+
+
+def test_a_child_of_another_run_is_signalled_by_pidfd_and_a_reused_pid_is_refused(tmp_path):
+    """open_child (for tools that signal a run's node): it holds the process the status file
+    names, says when it exits, and refuses an entry whose PID names another process now
+    (a PID reused after a wrap, simulated by a start time that is not the process's)."""
+    status_path = tmp_path / 'processes.json'
+    group = ProcessGroup(status_path, policy=NO_RESPAWN)
+    try:
+        proc = group.add(child(tmp_path, 'plant', 'sleep'), start=True)
+        assert proc.wait_for_output(r'^run \d+$', TIMEOUT_S)
+        with open_child(status_path, 'plant', TIMEOUT_S) as handle:
+            assert handle.pid == proc.pid and handle.alive()
+            assert handle.send_signal(signal.SIGKILL)
+            assert graph.wait_for(lambda: not handle.alive(), TIMEOUT_S), handle
+            assert proc.wait(TIMEOUT_S) == -signal.SIGKILL
+            assert not handle.send_signal(signal.SIGKILL)   # gone: nothing else is hit
+        other = group.add(child(tmp_path, 'supervisor', 'sleep'), start=True)
+        stale = dict(read_status(status_path))
+        stale['supervisor'] = dict(stale['supervisor'], start_ticks=other.start_ticks - 1)
+        stale_path = tmp_path / 'stale.json'
+        stale_path.write_text(json.dumps(stale))
+        with pytest.raises(ProcessLookupError, match='no longer the process'):
+            open_child(stale_path, 'supervisor', TIMEOUT_S)
+        assert other.poll() is None, 'the refused entry\'s process was hit'
+        with pytest.raises(TimeoutError):
+            open_child(status_path, 'mpc', 0.1)
+    finally:
+        group.stop_all()
+
+
 def test_managed_process_restart_appends_to_its_log(tmp_path):
     proc = child(tmp_path, 'once', '4').start()
     try:
@@ -182,9 +217,9 @@ def test_a_killed_child_is_respawned_and_the_status_file_follows(tmp_path):
     try:
         proc = group.add(child(tmp_path, 'plant', 'sleep'), start=True)
         first_pid = proc.pid
-        assert read_status(status_path) == {'plant': {'pid': first_pid, 'restarts': 0}}
+        assert read_status(status_path) == {'plant': entry(proc, 0)}
         assert proc.wait_for_output(r'^run \d+$', TIMEOUT_S)
-        os.kill(first_pid, signal.SIGKILL)
+        proc.send_signal(signal.SIGKILL)
         events = poll_until(group, lambda evs: any(e.kind == RESTARTED for e in evs))
         lost, restarted = events
         assert (lost.kind, lost.name, lost.pid, lost.exit_code, lost.restarts, lost.delay_s) == (
@@ -193,7 +228,7 @@ def test_a_killed_child_is_respawned_and_the_status_file_follows(tmp_path):
             first_pid, -signal.SIGKILL, proc.pid, 1)
         assert restarted.lost_wall_s == lost.lost_wall_s and restarted.restart_wall_s
         assert proc.pid != first_pid and group.state('plant') == 'running'
-        assert read_status(status_path) == {'plant': {'pid': proc.pid, 'restarts': 1}}
+        assert read_status(status_path) == {'plant': entry(proc, 1)}
         assert group.events == events and group.poll() == []
         assert proc.wait_for_output(f'^run {proc.pid}$', TIMEOUT_S)
         assert f'run {first_pid}' in proc.output()  # the log kept the first run
@@ -216,7 +251,7 @@ def test_backoff_then_give_up_leaves_the_child_dead_and_reports_it(tmp_path):
         assert events[-1].reason == 'gave up after 2 restarts (max_restarts=2)'
         assert events[-1].pid == proc.pid and events[-1].exit_code == 1
         assert group.dead() == ['mpc'] and group.restarts('mpc') == 2
-        assert read_status(status_path) == {'mpc': {'pid': proc.pid, 'restarts': 2}}
+        assert read_status(status_path) == {'mpc': entry(proc, 2)}
         assert proc.output().count('run ') == 3
         assert group.poll() == [] and proc.pid == events[-1].pid  # dead stays dead
     finally:
@@ -247,12 +282,12 @@ def test_no_respawn_reports_the_loss_and_restarts_nothing(tmp_path):
         proc = group.add(child(tmp_path, 'supervisor', 'sleep'), start=True)
         pid = proc.pid
         assert proc.wait_for_output(r'^run \d+$', TIMEOUT_S)
-        os.kill(pid, signal.SIGKILL)
+        proc.send_signal(signal.SIGKILL)
         (event,) = poll_until(group, lambda evs: evs)
         assert (event.kind, event.pid, event.exit_code, event.reason) == (
             DEAD, pid, -signal.SIGKILL, 'respawn off')
         assert group.dead() == ['supervisor'] and proc.pid == pid
-        assert read_status(status_path) == {'supervisor': {'pid': pid, 'restarts': 0}}
+        assert read_status(status_path) == {'supervisor': entry(proc, 0)}
     finally:
         group.stop_all()
 
@@ -300,13 +335,13 @@ def test_status_file_lists_children_once_started_in_the_order_added(tmp_path):
         group.add(child(tmp_path, 'bag_record', 'sleep'))
         assert group.status() == {} and not status_path.exists()
         group.start('plant')
-        assert read_status(status_path) == {'plant': {'pid': group['plant'].pid,
-                                                      'restarts': 0}}
+        assert read_status(status_path) == {'plant': entry(group['plant'], 0)}
         group.start('bag_record')
         status = read_status(status_path)
         assert list(status) == ['plant', 'bag_record'] and status == group.status()
-        assert all(set(entry) == {'pid', 'restarts'} and isinstance(entry['pid'], int)
-                   for entry in status.values())
+        assert all(set(e) == {'pid', 'start_ticks', 'restarts'} and isinstance(e['pid'], int)
+                   and e['start_ticks'] == process_start_ticks(e['pid'])
+                   for e in status.values())
         with pytest.raises(RuntimeError, match='already started'):
             group.start('plant')
     finally:

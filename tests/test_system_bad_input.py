@@ -42,6 +42,8 @@ from tank_msgs_py import codec, contract
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
 
+pytestmark = pytest.mark.slow
+
 NAN, INF = math.nan, math.inf
 DT_S = 10.0
 #: Simulated minutes: the q3 plug at 10 min happens in the run, and every refusal normally
@@ -65,6 +67,7 @@ CHECKS = {
     contract.CMD_STRUCTURE: lambda data, limits: codec.parse_structure(data),
     contract.CMD_FLOW_MAX: codec.parse_cmd_flow_max,
     contract.CMD_LEAK: codec.parse_cmd_leak,
+    contract.CMD_SENSOR: codec.parse_cmd_sensor,
     contract.CMD_TPM_SETPOINT: codec.parse_cmd_tpm_setpoint,
     contract.CMD_LEVEL_SETPOINT: codec.parse_cmd_level_setpoint,
 }
@@ -90,13 +93,21 @@ CASES = [
      [0.0, 9.0, 4500.0, 9000.0, 9000.0, 9000.0, 9000.0, 4.0, 4.0, 4.0], 'src_tank_2',
      'structure code 9 outside'),
     ('disturbances_length', contract.DISTURBANCES, Float64MultiArray, [0.0, 4500.0, 3500.0],
-     'plant', 'expected 8 values, got 3'),
+     'plant', 'expected 14 values, got 3'),
     ('disturbances_negative_leak', contract.DISTURBANCES, Float64MultiArray,
-     [0.0, 4500.0, 9000.0, 9000.0, 9000.0, 0.0, -3.0, 0.0], 'plant', 'negative flow'),
-    ('levels_inf', contract.LEVELS, Float64MultiArray, [0.0, 4.0, INF, 4.0], 'src_tank_2',
-     'not a finite number'),
+     [0.0, 4500.0, 9000.0, 9000.0, 9000.0, 0.0, -3.0, 0.0] + [0.0] * 6, 'plant',
+     'negative flow'),
+    ('disturbances_sensor_mode', contract.DISTURBANCES, Float64MultiArray,
+     [0.0, 4500.0, 9000.0, 9000.0, 9000.0, 0.0, 0.0, 0.0, 0.0, 7.0, 0.0, 0.0, 0.0, 0.0],
+     'plant', 'sensor mode code 7 outside'),
+    # A bad reading (INF, outside 0..H) is one tank's reading lost, which the station
+    # handles (tests/test_core_sensors.py); a bad quality code is a bad message.
+    ('levels_quality', contract.LEVELS, Float64MultiArray, [0.0, 4.0, 4.0, 4.0, 0, 5, 0],
+     'src_tank_2', 'reading quality 5 outside'),
+    ('levels_quality_nan', contract.LEVELS, Float64MultiArray,
+     [0.0, 4.0, 4.0, 4.0, 0, NAN, 0], 'src_tank_1', 'reading quality nan'),
     ('levels_length', contract.LEVELS, Float64MultiArray, [0.0, 4.0, 4.0], 'supervisor',
-     'expected 4 values, got 3'),
+     'expected 7 values'),
     ('applied_negative', contract.APPLIED_FLOWS, Float64MultiArray,
      [0.0, 4500.0, -1.0, 4500.0, 4500.0], 'src_tank_1', 'negative flow'),
     ('demand_above_max', contract.tank_topic(2), Float64MultiArray,
@@ -117,6 +128,10 @@ CASES = [
      'negative flow'),
     ('cmd_leak_tank', contract.CMD_LEAK, Float64MultiArray, [9.0, 10.0], 'supervisor',
      'tank 9 outside 1..3'),
+    ('cmd_sensor_mode', contract.CMD_SENSOR, String, '2 melted', 'supervisor',
+     "unknown mode 'melted'"),
+    ('cmd_sensor_stuck_range', contract.CMD_SENSOR, String, '2 stuck 9', 'supervisor',
+     'stuck reading 9.0 m of tank 2 outside'),
     ('cmd_tpm_inf', contract.CMD_TPM_SETPOINT, Float64, INF, 'supervisor',
      'not a finite number'),
     ('cmd_tpm_above_max', contract.CMD_TPM_SETPOINT, Float64, 20000.0, 'supervisor',

@@ -15,6 +15,8 @@ from rosbags.highlevel import AnyReader
 from system_helpers import env, LevelsWatcher, read_record, run_script, SCRIPTS
 from tank_msgs_py import contract
 
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
+
 #: The q1 plug at 10 min moves src_bias's TPM 5 min later: every metric has something to say.
 DURATION_MIN = 20
 STEPS = DURATION_MIN * 6

@@ -7,7 +7,6 @@ fresh setpoint per flow), the time series (every sample, the plug after the faul
 and, for the MPC, the structure in the conditions stream.
 """
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -23,25 +22,31 @@ from tank_msgs_py.contract import Structure
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
 
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
+
 DT_S = 10.0
 SPEED = 60.0
 LIMITS = codec.LineLimits.of(LineParams())
 
 
-def start_system(tmp_path, structure, duration_min, *extra):
+def start_system(tmp_path, structure, duration_min, *extra, speed=SPEED):
     out = tmp_path / 'run'
     console = open(tmp_path / 'console.txt', 'w')
     proc = subprocess.Popen(
         [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', structure,
          '--scenario', 'q3_plug', '--duration', str(duration_min), '--realtime', '--speed',
-         str(SPEED), '--out', str(out), '--no-plot', '--domain-id', str(unique_domain_id()),
+         str(speed), '--out', str(out), '--no-plot', '--domain-id', str(unique_domain_id()),
          *extra], env=env(), stdout=console, stderr=subprocess.STDOUT)
     return proc, out, console
 
 
-def pid_of(out, name, timeout_s=60.0):
-    from ros2_lite.api.processes import wait_for_pid
-    return wait_for_pid(out / 'processes.json', name, timeout_s)
+def signal_node(out, name, sig, timeout_s=60.0):
+    """Send ``sig`` to node ``name`` of the run in ``out`` (by a pidfd checked against its
+    start time, never a remembered PID); return the PID it had."""
+    from ros2_lite.api.processes import open_child
+    with open_child(out / 'processes.json', name, timeout_s) as node:
+        assert node.send_signal(sig), f'{name} had exited before {signal.Signals(sig).name}'
+        return node.pid
 
 
 def finish(proc, console, tmp_path, timeout_s):
@@ -59,10 +64,9 @@ def test_killed_station_is_respawned_and_its_neighbours_never_stall(tmp_path):
     watcher = LevelsWatcher()
     proc, out, console = start_system(tmp_path, 'src_tracking', 12)
     try:
-        pid = pid_of(out, 'src_tank_2')
         assert watcher.wait_until(120.0, timeout_s=90, proc=proc), 'no levels from the system'
         kill_t_s = max(watcher.stamps)
-        os.kill(pid, signal.SIGKILL)
+        pid = signal_node(out, 'src_tank_2', signal.SIGKILL)
         code, console_text = finish(proc, console, tmp_path, timeout_s=180)
     finally:
         watcher.close()
@@ -107,10 +111,9 @@ def test_killed_mpc_falls_back_within_two_samples_and_stays(tmp_path):
                                      topic_qos(contract.CONDITIONS))
     proc, out, console = start_system(tmp_path, 'mpc', 6)
     try:
-        pid = pid_of(out, 'mpc')
         assert watcher.wait_until(60.0, timeout_s=120, proc=proc), 'no levels from the system'
         kill_t_s = max(watcher.stamps)
-        os.kill(pid, signal.SIGKILL)
+        signal_node(out, 'mpc', signal.SIGKILL)
         assert watcher.wait_until(300.0, timeout_s=120, proc=proc)
         code, console_text = finish(proc, console, tmp_path, timeout_s=180)
     finally:
@@ -146,9 +149,8 @@ def test_lockstep_node_killed_is_respawned_and_the_run_equals_the_fault_free_one
          '--lockstep-timeout', '30', '--domain-id', str(unique_domain_id())],
         env=env(), stdout=console, stderr=subprocess.STDOUT)
     try:
-        pid = pid_of(out, node)
         assert watcher.wait_until(20 * 60.0, timeout_s=120, proc=proc), 'no levels'
-        os.kill(pid, signal.SIGKILL)
+        signal_node(out, node, signal.SIGKILL)
         code, console_text = finish(proc, console, tmp_path, timeout_s=300)
     finally:
         watcher.close()

@@ -12,7 +12,6 @@ again. Beside a lockstep run it changes nothing: the record equals simulate.py's
 server time is /clock, and /clock going back starts a new session.
 """
 import json
-import os
 import re
 import signal
 import struct
@@ -35,6 +34,8 @@ from system_helpers import assert_records_equal, env, LevelsWatcher, node_proces
 from tank_msgs_py import codec, contract
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
+
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 SUBPROTOCOL = 'foxglove.sdk.v1'
 DT_S = 10.0
@@ -108,32 +109,34 @@ def bridge_status(out):
         return None
 
 
-def stop_leftovers(out, domain_id):
+def stop_leftovers(out):
     """SIGTERM the nodes run_system left running (none, unless it failed to stop them).
 
-    By PID from processes.json, and only a process that is still one of this run's nodes:
-    this venv's Python in the run's ROS domain (a PID may have been reused since).
+    Each by a pidfd on the process processes.json names (its PID and start time): a PID
+    reused since by another process is never hit.
     """
+    from ros2_lite.api.processes import open_child
     left = []
     try:
         status = json.loads((out / 'processes.json').read_text())
     except (OSError, ValueError):
         return left
-    for name, entry in status.items():
+    for name in status:
         try:
-            cmdline = open(f"/proc/{entry['pid']}/cmdline", 'rb').read()
-            environ = open(f"/proc/{entry['pid']}/environ", 'rb').read().split(b'\0')
-        except OSError:
+            node = open_child(out / 'processes.json', name, 0.0)
+        except ProcessLookupError:
             continue
-        if sys.prefix.encode() in cmdline and f'ROS_DOMAIN_ID={domain_id}'.encode() in environ:
-            os.kill(entry['pid'], signal.SIGTERM)
-            left.append(name)
+        with node:
+            if node.alive() and node.send_signal(signal.SIGTERM):
+                left.append(name)
     return left
 
 
 def kill_and_follow_the_respawn(out, proc, after_s):
     """SIGKILL the bridge: run_system starts it again, and it serves newer samples."""
-    os.kill(bridge_status(out)['pid'], signal.SIGKILL)
+    from ros2_lite.api.processes import open_child
+    with open_child(out / 'processes.json', 'foxglove_bridge', 10.0) as bridge:
+        assert bridge.send_signal(signal.SIGKILL), 'the bridge had exited before its kill'
     deadline = time.monotonic() + 30
     while (bridge_status(out) or {}).get('restarts', 0) < 1:
         assert time.monotonic() < deadline and proc.poll() is None, 'bridge not respawned'
@@ -247,7 +250,7 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
                 proc.kill()
                 proc.wait()
         console.close()
-        leftovers = stop_leftovers(out, domain_id)
+        leftovers = stop_leftovers(out)
     assert not leftovers, f'run_system left {leftovers} running'
 
     stamps = levels_stamps(client)

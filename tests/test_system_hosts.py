@@ -24,8 +24,9 @@ from ros2_lite.api.domain import unique_domain_id
 from system_helpers import assert_records_equal, env, read_record, ROOT, run_script
 
 WHY_NOT = unavailable()
-pytestmark = pytest.mark.skipif(WHY_NOT is not None,
-                                reason=f'network namespaces unavailable: {WHY_NOT}')
+pytestmark = [pytest.mark.slow, pytest.mark.netns,
+              pytest.mark.skipif(WHY_NOT is not None,
+                                 reason=f'network namespaces unavailable: {WHY_NOT}')]
 #: Wall seconds for a whole lockstep run across hosts (60 simulated minutes normally take
 #: well under 30 s; a loaded 2-core machine is slower).
 RUN_LIMIT_S = 240.0

@@ -25,6 +25,9 @@ from system_helpers import assert_records_equal, read_record, run_script
 from tank_msgs_py import contract
 from tank_msgs_py.ros_qos import topic_qos
 from test_system_bad_input import ARGS, CASES, group_of, injected_run, make_message
+import pytest
+
+pytestmark = pytest.mark.slow
 
 #: Valid commands that change the run of ARGS (src_tracking, q3 plug) at once.
 INTRUSIONS = [(contract.CMD_FLOW_MAX, Float64MultiArray, [1.0, 2000.0]),

@@ -24,6 +24,8 @@ from tank_msgs_py.contract import Structure
 from tank_msgs_py.param_table import check_value, find, LINE_PARAMETER_NAMES
 from tank_plant.model import LineParams
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 AREAS = [40.0, 55.2655, 70.0]
 RHO = 1000.0

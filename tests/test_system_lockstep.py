@@ -18,6 +18,8 @@ import pytest
 
 from system_helpers import assert_records_equal, read_record, run_script
 
+pytestmark = pytest.mark.slow
+
 STRUCTURES = ('src', 'src_bias', 'src_tracking')
 DURATION_MIN = {'q1_plug': 30, 'q3_plug': 60}
 

@@ -17,6 +17,9 @@ from tank_msgs_py import contract
 from tank_msgs_py.contract import Structure
 from tank_src_controllers.pi import level_pi_tuning
 from tank_plant.model import LineParams
+import pytest
+
+pytestmark = pytest.mark.slow
 
 DT_MIN = 10.0 / 60.0
 

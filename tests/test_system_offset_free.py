@@ -17,6 +17,9 @@ from tank_msgs_py import contract
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario
 from tank_sim.closed_loop import simulate
+import pytest
+
+pytestmark = pytest.mark.slow
 
 DURATION_MIN = 8.0
 PLUG_T_MIN = 5.0

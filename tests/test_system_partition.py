@@ -38,8 +38,9 @@ from tank_msgs_py import codec, contract, redundancy
 from tank_plant.model import LineParams
 
 WHY_NOT = unavailable()
-pytestmark = pytest.mark.skipif(WHY_NOT is not None,
-                                reason=f'network namespaces unavailable: {WHY_NOT}')
+pytestmark = [pytest.mark.slow, pytest.mark.realtime, pytest.mark.netns,
+              pytest.mark.skipif(WHY_NOT is not None,
+                                 reason=f'network namespaces unavailable: {WHY_NOT}')]
 DT_S = 10.0
 SPEED = 60.0
 PERIOD_S = DT_S / SPEED

@@ -18,6 +18,9 @@ from ros2_lite.api.domain import unique_domain_id
 from system_helpers import env, LevelsWatcher, read_record, SCRIPTS
 from tank_msgs_py import contract
 from tank_msgs_py.ros_qos import topic_qos
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 DT_S = 10.0
 

@@ -18,6 +18,9 @@ from tank_msgs_py.param_table import LINE_PARAMETERS
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario
 from tank_sim.closed_loop import simulate
+import pytest
+
+pytestmark = pytest.mark.slow
 
 DT_S = 10.0
 HOLD_K = 75            # hold after sample 75 (12.5 min: the q3 plug at 10 min is acting)

@@ -15,6 +15,9 @@ from ros2_lite.api.processes import ManagedProcess
 
 from system_helpers import assert_records_equal, env, read_record, run_script
 from tank_msgs_py.param_table import MAX_TANKS
+import pytest
+
+pytestmark = pytest.mark.slow
 
 
 def test_max_tanks_line_in_lockstep_equals_in_process(tmp_path):

@@ -1,4 +1,4 @@
-"""Hot standby in real time (x60): a primary killed, its standby takes over, no split brain.
+"""Hot standby in real time (x30): a primary killed, its standby takes over, no split brain.
 
 Each case runs scripts/run_system.py --standby (every station, or the MPC, with a
 ``<name>_standby`` member, role:=standby), kills the primary with SIGKILL while the line is at
@@ -11,21 +11,32 @@ integral increment for a 5 cm error (the line is at rest there: the fault-free f
 move at all).
 """
 import json
-import os
 import signal
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray, String
 
 from system_helpers import drivers_in_time, LevelsWatcher, read_record
 from test_fault_matrix import PI_INCREMENT
-from test_system_faults import DT_S, finish, LIMITS, pid_of, start_system
+from test_system_faults import DT_S, finish, LIMITS, signal_node, start_system
 from tank_msgs_py import codec, contract, redundancy
 from tank_msgs_py.contract import Structure
 from tank_msgs_py.ros_messages import publisher_of_msg
 from tank_msgs_py.ros_qos import topic_qos
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 KILL_T_S = 120.0
+#: The pairs run at x30 (a sample every 333 ms). A driver must answer within its fence, half
+#: the takeover time (0.3 of a sample: 50 ms at x60), and on this 2-core machine the MPC
+#: answers 52-63 ms after its inputs at x60 (solve 17 ms median, the rest transport and
+#: scheduling with 10 processes): at x60 its members hand the valves back and forth at every
+#: slow sample. And a respawned station took 4-6.5 s of wall time here under load: at x60
+#: that is up to 39 samples, and the hand-back (once it is up and discovered) ran into the
+#: end of the 12 min run.
+PAIR_SPEED = 30.0
 
 
 class SetpointWatcher(LevelsWatcher):
@@ -59,6 +70,25 @@ class SetpointWatcher(LevelsWatcher):
                                 (contract.CONDITIONS, on_conditions),
                                 (contract.LEVELS, on_levels)):
             self.node.create_subscription(Float64MultiArray, topic, callback, topic_qos(topic))
+        #: [(wall monotonic receipt time, node name, its 'driving' value)] of every beat.
+        self.beats = []
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                values = {kv.key: kv.value for kv in status.values}
+                self.beats.append((time.monotonic(), status.name, values.get('driving')))
+        self.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, on_diagnostics,
+                                      topic_qos(contract.DIAGNOSTICS))
+
+    def standing_by_since(self, name, since):
+        """Whether ``name`` beat after wall time ``since`` saying it does not drive."""
+        return any(at > since and who == name and driving == 'False'
+                   for at, who, driving in self.beats)
+
+    def drove_after(self, name, t_s):
+        """Whether ``name`` published setpoints for a sample after ``t_s``."""
+        return any(t > t_s and p == name for t, entries in self.setpoints.items()
+                   for p, _f, _at in entries)
 
     def publishers(self, first):
         """{t_s: [publishers of the setpoints starting at flow ``first``]}."""
@@ -80,23 +110,32 @@ class SetpointWatcher(LevelsWatcher):
         return None, None
 
 
-def kill_and_watch(tmp_path, structure, primary, duration_min, hand_back_t_s=None):
+def kill_and_watch(tmp_path, structure, primary, duration_min, hand_back_t_s=None,
+                   speed=PAIR_SPEED):
     """Run the line with standbys, kill ``primary`` at KILL_T_S; optionally hand it back."""
     watcher = SetpointWatcher()
-    proc, out, console = start_system(tmp_path, structure, duration_min, '--standby')
+    proc, out, console = start_system(tmp_path, structure, duration_min, '--standby',
+                                      speed=speed)
     try:
-        pid = pid_of(out, primary)
         assert watcher.wait_until(KILL_T_S, timeout_s=120, proc=proc), 'no levels'
         kill_t_s = max(watcher.stamps)
         killed_at = time.monotonic()
-        os.kill(pid, signal.SIGKILL)
+        pid = signal_node(out, primary, signal.SIGKILL)
         if hand_back_t_s is not None:
             assert watcher.wait_until(hand_back_t_s, timeout_s=60, proc=proc)
-            # A few times (a command is idempotent): the respawned primary's subscription
-            # may not have matched this publisher yet.
-            for j in range(5):
+            # A drive command is not latched: hand back once the respawned primary beats,
+            # standing by (a respawn took 4 s of wall time here under load, 25 samples).
+            assert watcher.spin_until(lambda: watcher.standing_by_since(primary, killed_at),
+                                      60.0), f'{primary} did not come back standing by'
+            handed_at = max(watcher.stamps)
+
+            def handed_back():
+                # Again until it drives (a command is idempotent): the respawned primary's
+                # subscription may not have matched this publisher yet.
                 watcher.drive.publish(String(data=primary))
-                watcher.wait_until(hand_back_t_s + (j + 1) * DT_S, timeout_s=10, proc=proc)
+                watcher.wait_until(max(watcher.stamps) + DT_S, timeout_s=10, proc=proc)
+                return watcher.drove_after(primary, handed_at)
+            assert watcher.spin_until(handed_back, 60.0), f'{primary} never drove again'
         # Follow the run to its end (the watcher records only while it spins).
         watcher.wait_until(duration_min * 60.0 - DT_S, timeout_s=120, proc=proc)
         code, console_text = finish(proc, console, tmp_path, timeout_s=180)

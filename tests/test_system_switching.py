@@ -14,6 +14,8 @@ from tank_plant.scenario import parse_scenario
 from tank_sim.closed_loop import simulate
 from tank_src_controllers.pi import level_pi_tuning
 
+pytestmark = pytest.mark.slow
+
 PLUGS = {'q1_plug': (1, 2250.0), 'q3_plug': (3, 3500.0)}
 SWITCH_AT = (20.0, 40.0)
 

@@ -24,6 +24,8 @@ from ros2_lite.api.domain import unique_domain_id
 from tank_msgs_py import codec, contract
 from tank_plant.model import LineParams
 
+pytestmark = pytest.mark.slow
+
 DURATION_MIN = 30
 PLUG_T_S, PLUG_KG_MIN = 600.0, 3500.0   # q3_plug.yaml: q3 maximum 4500 -> 3500 at 10 min
 LIMITS = codec.LineLimits.of(LineParams())

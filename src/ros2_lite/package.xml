@@ -17,6 +17,9 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rosidl_parser</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosidl_adapter</exec_depend>
   <!-- and rosbags (PyPI only, no rosdep key): pip installs it from requirements.txt -->
 
   <test_depend>python3-pytest</test_depend>

@@ -26,6 +26,7 @@ from typing import Any, Callable, Dict, Tuple, Union
 
 from ros2_lite.api.interfaces import full_type_name
 from tank_msgs_py import codec, contract
+from tank_plant.commands import command_event, describe, SUPERVISOR_COMMANDS
 
 #: Message encodings a client may publish in (serverInfo's supportedEncodings).
 ENCODINGS = ('json', 'cdr')
@@ -33,29 +34,6 @@ ENCODINGS = ('json', 'cdr')
 
 class Refused(ValueError):
     """A client channel the bridge does not accept (the reason is the message)."""
-
-
-def _structure(data: Any, limits: codec.LineLimits) -> str:
-    return f'structure {codec.parse_structure(data)}'
-
-
-def _flow_max(data: Any, limits: codec.LineLimits) -> str:
-    index, value, measured = codec.parse_cmd_flow_max(list(data), limits)
-    return f'q{index} maximum {value:g} kg/min ({"" if measured else "un"}measured)'
-
-
-def _leak(data: Any, limits: codec.LineLimits) -> str:
-    tank, value = codec.parse_cmd_leak(list(data), limits)
-    return f'tank {tank} leak {value:g} kg/min'
-
-
-def _tpm_setpoint(data: Any, limits: codec.LineLimits) -> str:
-    return f'TPM setpoint {codec.parse_cmd_tpm_setpoint(data, limits):g} kg/min'
-
-
-def _level_setpoint(data: Any, limits: codec.LineLimits) -> str:
-    tank, value = codec.parse_cmd_level_setpoint(list(data), limits)
-    return f'tank {tank} level setpoint {value:g} m'
 
 
 def _drive(data: Any, limits: codec.LineLimits) -> str:
@@ -66,14 +44,15 @@ def _start(data: Any, limits: codec.LineLimits) -> str:
     return 'start of the line'   # std_msgs/Empty: nothing to check, as the plant checks nothing
 
 
+def _supervisor_command(topic: str) -> Callable[[Any, codec.LineLimits], str]:
+    return lambda data, limits: describe(command_event(topic, data, limits))
+
+
 #: The operator commands and their check of the message's ``data`` field (None for the
 #: start's Empty): the description of the command, or codec.InvalidMessage with the reason.
+#: The supervisor's are its own table's (tank_plant.commands).
 COMMANDS: Dict[str, Callable[[Any, codec.LineLimits], str]] = {
-    contract.CMD_STRUCTURE: _structure,
-    contract.CMD_FLOW_MAX: _flow_max,
-    contract.CMD_LEAK: _leak,
-    contract.CMD_TPM_SETPOINT: _tpm_setpoint,
-    contract.CMD_LEVEL_SETPOINT: _level_setpoint,
+    **{topic: _supervisor_command(topic) for topic in SUPERVISOR_COMMANDS},
     contract.CMD_START: _start,
     contract.CMD_DRIVE: _drive,
 }

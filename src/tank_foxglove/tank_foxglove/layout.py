@@ -96,6 +96,8 @@ def layout(n_tanks: int) -> Dict[str, object]:
         'Publish!structure': publish('structure', contract.CMD_STRUCTURE,
                                      {'data': contract.Structure.SRC_TRACKING.value}),
         'Publish!leak': publish('leak (unmeasured)', contract.CMD_LEAK, {'data': [1, 300.0]}),
+        'Publish!sensor': publish('transmitter fault (unmeasured: TANK MODE [VALUE])',
+                                  contract.CMD_SENSOR, {'data': '2 stuck 0.0'}),
         'Publish!tpm': publish('TPM setpoint', contract.CMD_TPM_SETPOINT, {'data': 6000.0}),
         'Publish!level': publish('level setpoint', contract.CMD_LEVEL_SETPOINT,
                                  {'data': [1, 4.0]}),
@@ -112,7 +114,8 @@ def layout(n_tanks: int) -> Dict[str, object]:
     commands = split(split('Publish!flow_max', split('Publish!leak', 'Publish!structure', 'row'),
                            'row', 33.0),
                      split(split('Publish!tpm', 'Publish!drive', 'row'),
-                           split('Publish!level', 'Publish!start', 'row'), 'row'), 'column')
+                           split('Publish!level', split('Publish!sensor', 'Publish!start', 'row'),
+                                 'row'), 'row'), 'column')
     config['Tab!main'] = {'activeTabIdx': 0, 'tabs': [{'title': 'Line', 'layout': line},
                                                       {'title': 'Commands',
                                                        'layout': commands}]}

@@ -39,6 +39,10 @@ prediction is computed as the plant integrates, ``h + (u_{i-1} - u_i - d_i) dt /
 plant's areas) the innovation is exactly zero, ``d`` stays exactly 0 and the MPC is the
 report's, bit for bit: the estimator can always be on.
 
+A reading that is lost (NaN), physically impossible or frozen (the verdict of
+tank_plant.level_observer.ReadingMonitor, one per tank) corrects nothing: that tank is
+predicted from the flows alone until its reading is taken again (docs/structures.md §8).
+
 *Why a Kalman filter and not moving-horizon estimation:* the model is linear, the noises are
 taken as Gaussian and the disturbance has no bound worth imposing (model error acts with
 either sign), so the Kalman filter is the minimum-variance estimator, and an unconstrained
@@ -96,6 +100,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from tank_plant.level_observer import ReadingMonitor
 from tank_plant.model import LineParams
 
 from .problem import discrete_model
@@ -118,6 +123,8 @@ class Estimate:
     """e_k = y_k - h^-: measured minus predicted level [m] (0 at the first sample)."""
     capacities_kg_min: np.ndarray
     """Estimated maximum of each flow [kg/min]; inf where nothing is known."""
+    reading_modes: tuple = ()
+    """The verdict on each tank's reading (contract.SENSOR_MODES, tank_plant.level_observer)."""
 
 
 class DisturbanceKalmanFilter:
@@ -139,6 +146,11 @@ class DisturbanceKalmanFilter:
         self.measurement_cov = level_noise_m ** 2 * np.eye(n)
         self.initial_cov = np.diag([level_noise_m ** 2] * n
                                    + [initial_disturbance_std_kg_min ** 2] * n)
+        # The verdict on each reading (tank_plant.level_observer): a reading a level cannot
+        # reach in one sample (q_max dt / (rho A)), or frozen, does not correct the estimate.
+        self.heights_m = np.asarray(params.heights_m, dtype=float)
+        self.monitors = [ReadingMonitor(top, params.q_max_kg_min * self.dt_min / cap)
+                         for top, cap in zip(params.heights_m, self._caps)]
         self.reset()
 
     def reset(self) -> None:
@@ -147,39 +159,67 @@ class DisturbanceKalmanFilter:
         self.p: Optional[np.ndarray] = None
         self.innovation = np.zeros(self.n)
 
+    @property
+    def reading_modes(self) -> tuple:
+        """The verdict on each tank's last reading (contract.SENSOR_MODES)."""
+        return tuple(m.mode for m in self.monitors)
+
     def predict_levels(self, levels_m: np.ndarray, disturbances_kg_min: np.ndarray,
                        flows_kg_min: np.ndarray) -> np.ndarray:
         """h + (u_{i-1} - u_i - d_i) dt / (rho A_i): one sample of the model, as the plant."""
         u = flows_kg_min
         return levels_m + (u[:-1] - u[1:] - disturbances_kg_min) * self.dt_min / self._caps
 
-    def update(self, measured_levels_m: np.ndarray, applied_flows_kg_min: np.ndarray) -> None:
-        """Sample k: predict with the flows delivered over the last sample, correct with y_k."""
+    def update(self, measured_levels_m: np.ndarray, applied_flows_kg_min: np.ndarray,
+               prior_levels_m: Optional[np.ndarray] = None) -> None:
+        """Sample k: predict with the flows delivered over the last sample, correct with y_k.
+
+        A reading that is NaN (lost) or that its monitor rejects corrects nothing: its tank
+        is predicted from the flows alone. A filter that starts without a reading starts
+        that tank at ``prior_levels_m`` (the setpoint) with the whole range as its spread.
+        """
         n = self.n
         y = np.asarray(measured_levels_m, dtype=float)
         if self.z is None:
-            self.z = np.concatenate([y, np.zeros(n)])
+            lost = np.isnan(y)
+            prior = y if prior_levels_m is None else np.asarray(prior_levels_m, dtype=float)
+            self.z = np.concatenate([np.where(lost, prior, y), np.zeros(n)])
             self.p = self.initial_cov.copy()
+            self.p[:n, :n][lost, lost] = (self.heights_m[lost] / 2.0) ** 2
+            for i, monitor in enumerate(self.monitors):
+                monitor.judge(y[i], self.z[i], 0.0, float(np.sqrt(self.p[i, i])))
             self.innovation = np.zeros(n)
             return
         h, d = self.z[:n], self.z[n:]
         u = np.asarray(applied_flows_kg_min, dtype=float)
-        z_pred = np.concatenate([self.predict_levels(h, d, u), d])
+        z_pred = np.concatenate([np.clip(self.predict_levels(h, d, u), 0.0, self.heights_m), d])
         p_pred = self.f @ self.p @ self.f.T + self.process_cov
         e = y - z_pred[:n]
         s = p_pred[:n, :n] + self.measurement_cov
-        gain = np.linalg.solve(s, p_pred[:n, :]).T       # P^- C^T S^-1 (S, P symmetric)
+        trusted = np.array([monitor.judge(y[i], z_pred[i], z_pred[i] - h[i],
+                                          float(np.sqrt(s[i, i]))).trusted
+                            for i, monitor in enumerate(self.monitors)])
+        self.innovation = e
+        if trusted.all():
+            gain = np.linalg.solve(s, p_pred[:n, :]).T   # P^- C^T S^-1 (S, P symmetric)
+        else:
+            # Correct with the trusted readings only (C's rows of the others left out).
+            rows = np.flatnonzero(trusted)
+            gain = np.zeros((2 * n, n))
+            if rows.size:
+                gain[:, rows] = np.linalg.solve(s[np.ix_(rows, rows)], p_pred[rows, :]).T
+            e = np.where(trusted, e, 0.0)
         self.z = z_pred + gain @ e
         i_kc = np.eye(2 * n)
         i_kc[:, :n] -= gain
         self.p = i_kc @ p_pred @ i_kc.T + gain @ self.measurement_cov @ gain.T
-        self.innovation = e
 
     def state(self) -> dict:
         """A checkpoint (plain lists; None before the first update)."""
         return {'z': None if self.z is None else self.z.tolist(),
                 'p': None if self.p is None else self.p.tolist(),
-                'innovation': self.innovation.tolist()}
+                'innovation': [None if np.isnan(x) else float(x) for x in self.innovation],
+                'monitors': [m.state() for m in self.monitors]}
 
     def restore(self, state: dict) -> None:
         z, p = state['z'], state['p']
@@ -187,7 +227,10 @@ class DisturbanceKalmanFilter:
             raise ValueError(f'a saved estimator of another line (not {self.n} tanks)')
         self.z = None if z is None else np.array(z, dtype=float)
         self.p = None if p is None else np.array(p, dtype=float)
-        self.innovation = np.array(state['innovation'], dtype=float)
+        self.innovation = np.array([np.nan if x is None else x for x in state['innovation']],
+                                   dtype=float)
+        for monitor, saved in zip(self.monitors, state.get('monitors') or []):
+            monitor.restore(saved)
 
 
 class CapacityEstimate:
@@ -269,12 +312,14 @@ class OffsetFreeEstimator:
         self.capacity.reset()
 
     def update(self, measured_levels_m: Sequence[float], applied_flows_kg_min: Sequence[float],
-               asked_kg_min: Optional[Sequence[float]]) -> Estimate:
-        """Sample k: ``measured_levels_m`` y_k, ``applied_flows_kg_min`` delivered over the
-        last sample, ``asked_kg_min`` the setpoints sent for it (None: none of ours)."""
+               asked_kg_min: Optional[Sequence[float]],
+               prior_levels_m: Optional[Sequence[float]] = None) -> Estimate:
+        """Sample k: ``measured_levels_m`` y_k (NaN: lost), ``applied_flows_kg_min``
+        delivered over the last sample, ``asked_kg_min`` the setpoints sent for it (None:
+        none of ours), ``prior_levels_m`` where a tank without a reading starts."""
         kf = self.filter
         applied = np.asarray(applied_flows_kg_min, dtype=float)
-        kf.update(measured_levels_m, applied)
+        kf.update(measured_levels_m, applied, prior_levels_m)
         n = kf.n
         levels = kf.z[:n].copy()
         caps = self.capacity.update(None if asked_kg_min is None else np.asarray(asked_kg_min),
@@ -283,7 +328,8 @@ class OffsetFreeEstimator:
         return Estimate(levels_m=levels, disturbances_kg_min=kf.z[n:].copy(),
                         level_variance_m2=variance[:n].copy(),
                         disturbance_variance_kg2_min2=variance[n:].copy(),
-                        innovation_m=kf.innovation.copy(), capacities_kg_min=caps.copy())
+                        innovation_m=kf.innovation.copy(), capacities_kg_min=caps.copy(),
+                        reading_modes=kf.reading_modes)
 
     def state(self) -> dict:
         return {'filter': self.filter.state(), 'capacity': self.capacity.state()}

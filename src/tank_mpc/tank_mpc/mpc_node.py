@@ -22,20 +22,22 @@ import os
 import sys
 import time
 
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py import checkpoint, redundancy
+from tank_msgs_py.pace import FROM_PACE
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param, REDUNDANCY_PARAMETERS, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters
 from tank_msgs_py.ros_qos import topic_qos
+from tank_msgs_py.ros_pace import PacedDeadline
 from tank_msgs_py.ros_redundancy import PairShell
 from tank_msgs_py.sync import Idle
+from tank_plant.level_observer import fault_report
 from tank_plant.model import LineParams
 
 from tank_mpc.controller import LineMpc
@@ -74,9 +76,10 @@ PARAMETERS = LINE_PARAMETERS + (
     Param('level_noise_m', DEFAULTS.level_noise_m, 'Estimator: level measurement noise '
           'standard deviation [m]', (1e-6, 10.0), read_only=True,
           why_fixed='the Kalman filter is built with it at start'),
-    Param('conditions_timeout_s', 0.0, 'Real time: wall seconds to wait for a sample\'s '
-          'conditions before using those in force (0: wait, as lockstep must)', (0.0, 3600.0),
-          read_only=True, why_fixed='the deadline timer is set up with it'),
+    Param('conditions_timeout_s', FROM_PACE, 'Real time: wall seconds to wait for a '
+          'sample\'s conditions before using those in force (0: wait, as lockstep must; -1: '
+          'half a sample from the line\'s pace, 0 in lockstep)', (FROM_PACE, 3600.0),
+          read_only=True, why_fixed='a given deadline is fixed; -1 follows the pace'),
     STATE_FILE,
 ) + REDUNDANCY_PARAMETERS
 
@@ -106,25 +109,25 @@ class MpcNode(Node):
             time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'],
             offset_free=p['offset_free'], level_noise_m=p['level_noise_m'])
         self.mpc = LineMpc(self.params, settings)
-        if p['takeover_s'] > 0.0:
-            # A redundant pair measures each answer's lateness: a cold first solve (plugin
-            # loading, allocation) would hand the valves over at once. Solve once at the
-            # nominal point now; the first sample resets the controller anyway.
+        if p['takeover_s'] != 0.0:
+            # A redundant pair measures each answer's lateness in real time (takeover_s given,
+            # or from the pace): a cold first solve (plugin loading, allocation) would hand
+            # the valves over at once. Solve once at the nominal point now; the first sample
+            # resets the controller anyway.
             nominal = self.params.nominal_flows()
             self.mpc.step([self.params.h_nominal_m] * self.params.n_tanks, nominal,
                           [self.params.q_max_kg_min] * len(nominal), nominal[0],
                           [self.params.h_nominal_m] * self.params.n_tanks)
             self.mpc.reset()
-        self.protocol = MpcProtocol(self.mpc, p['dt_s'], p['conditions_timeout_s'])
+        self.protocol = MpcProtocol(self.mpc, p['dt_s'])
         self.state_file = p['state_file']
         saved = checkpoint.load(self.state_file)
         resend = self.protocol.restore(saved) if saved is not None else None
         self.pair = PairShell(self, p, self.limits, saved)
         self.arbiter = self.pair.arbiter
-        if p['conditions_timeout_s'] > 0.0:
-            # Nothing arrives from a lost supervisor: look at the deadline on the wall clock.
-            self.create_timer(p['conditions_timeout_s'] / 4.0, self.answer,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # Nothing arrives from a lost supervisor: the deadline is looked at on the wall clock.
+        self.deadline = PacedDeadline(self, 'conditions_timeout_s', p['conditions_timeout_s'],
+                                      self.protocol.set_timeout, self.answer)
         self.samples = 0
         self.status = None
         self.rss_start_mb = rss_mb()
@@ -189,7 +192,12 @@ class MpcNode(Node):
                       consecutive_failures=r.consecutive_failures)
         if r.failed:
             return contract.ERROR, self.status, values
-        return (contract.WARN if not r.success else contract.OK), r.status, values
+        if not r.success:
+            return contract.WARN, r.status, values
+        modes = r.estimate.reading_modes if r.estimate is not None else ()
+        values['reading_modes'] = list(modes)
+        faults = fault_report(modes, range(1, len(modes) + 1))
+        return (contract.WARN, faults, values) if faults else (contract.OK, r.status, values)
 
     def answer(self) -> None:
         """Solve and publish the newest sample, if it is the MPC's and complete."""
@@ -200,19 +208,9 @@ class MpcNode(Node):
             return
         self.last_result = reply.result
 
-        def save() -> None:
-            if self.state_file:
-                checkpoint.save(self.state_file, dict(self.protocol.state(reply),
-                                                      pair=self.arbiter.state()))
-
-        def save_then_publish() -> None:
-            # Write-ahead, as the stations do: a kill between the two resends this reply.
-            save()
-            self.publish_reply(reply)
-
         # The standby solved the same sample; only the member that drives publishes.
-        if not self.pair.offer(reply.t_s, save_then_publish):
-            save()
+        self.pair.answer(reply.t_s, self.state_file, lambda: self.protocol.state(reply),
+                         lambda: self.publish_reply(reply))
         self.samples += 1
         if self.samples % 1000 == 0:
             self.get_logger().info(f'{self.samples} samples, RSS {rss_mb():.0f} MB '
@@ -244,7 +242,7 @@ class MpcNode(Node):
 
 
 def main(args=None):
-    from tank_mpc.qp import keep_freed_solver_memory
+    from tank_mpc.process_memory import keep_freed_solver_memory
 
     name = redundancy.member_name('mpc', redundancy.role_in_args(
         sys.argv if args is None else args))

@@ -86,10 +86,13 @@ class OffsetFreeMpc:
 
         Raises ValueError on bad inputs before anything is updated.
         """
-        measured = self.mpc.problem_data(levels_m, prev_flows_kg_min, flow_maxima_kg_min,
-                                         tpm_setpoint_kg_min, level_setpoints_m)
-        estimate = self.estimator.update(measured.levels_m, measured.prev_flows_kg_min,
-                                         self._asked)
+        readings = np.asarray(levels_m, dtype=float)
+        # A lost reading (NaN) is the estimator's to handle; the rest is checked as before.
+        measured = self.mpc.problem_data(
+            np.where(np.isnan(readings), np.asarray(level_setpoints_m, dtype=float), readings),
+            prev_flows_kg_min, flow_maxima_kg_min, tpm_setpoint_kg_min, level_setpoints_m)
+        estimate = self.estimator.update(readings, measured.prev_flows_kg_min, self._asked,
+                                         measured.level_setpoints_m)
         bounds = np.minimum(measured.flow_upper_kg_min, estimate.capacities_kg_min)
         result = self.mpc.step(estimate.levels_m, measured.prev_flows_kg_min, bounds,
                                tpm_setpoint_kg_min, measured.level_setpoints_m,

@@ -28,21 +28,21 @@ Stage 0 has no state (``h_0`` and ``u_prev`` are data, folded into the constrain
 and the gradient), the last stage only ``h_N`` (``p_N`` carries no cost). So
 ``nx = (0, n+m, ..., n+m, n)``, ``nu = (m+ns, ..., m+ns, 0)``, ``ng = (2 ns, ..., 2 ns, 0)``,
 variables ordered ``[v_0 x_1 v_1 ... x_N]`` and constraints ``[gap_0 con_0 gap_1 ...]``
-(:func:`ocp_layout`, also the layout of CasADi's hpipm interface). H and A are constant
+(tank_mpc.ocp_layout, also the layout of CasADi's hpipm interface). H and A are constant
 (:func:`hessian`, :func:`constraint_matrix`); a sample changes only the gradient and the
 bounds, computed from the sample's data by :func:`qp_data_function`.
 
 Who solves it
 -------------
-The default solver ``hpipm`` is HPIPM called directly (tank_mpc.hpipm): :class:`StagedQp`
-splits H and A into the stage matrices once, with numpy, and a sample is one call into HPIPM
-on buffers allocated once. The same QP through CasADi's conic interface (``hpipm_conic``,
+The default solver ``hpipm`` is HPIPM called directly (tank_mpc.hpipm): tank_mpc.qp_staging's
+StagedQp splits H and A into the stage matrices once, with numpy, and a sample is one call into
+HPIPM on buffers allocated once. The same QP through CasADi's conic interface (``hpipm_conic``,
 ``piqp``, ``osqp``) goes through one CasADi Function (:func:`plan_function`). Both take the
 same options (``settings.solver_options['hpipm']``, CasADi's names) and return the same plans
 (src/tank_mpc/test/test_tank_mpc_hpipm.py); what each costs to build and per sample is in
-docs/mpc_benchmark.md. CasADi's interface, built once, took 21-27 s at 20 tanks: it assigns each
-stage's block pattern into one growing sparse matrix (N^2), and per call it allocates HPIPM's
-workspace and projects all of H and A onto the stage blocks again.
+docs/mpc_benchmark.md. CasADi's interface, built once, took 21-27 s at 20 tanks: it assigns
+each stage's block pattern into one growing sparse matrix (N^2), and per call it allocates
+HPIPM's workspace and projects all of H and A onto the stage blocks again.
 
 What the solver sees, and why
 -----------------------------
@@ -72,8 +72,9 @@ samples; timings: docs/mpc_benchmark.md).
 Per solve, CasADi's conic interfaces allocate the solver's workspace and free it on return
 (the direct path keeps its own). That the allocator keeps those pages for the next solve,
 rather than returning them to the kernel, is up to the process:
-:func:`keep_freed_solver_memory` sets it, process-wide, and the MPC node calls it in its
-``main`` (a library must not retune the allocator of the process that imports it).
+tank_mpc.process_memory.keep_freed_solver_memory sets it, process-wide, and the MPC node
+calls it in its ``main`` (a library must not retune the allocator of the process that
+imports it).
 
 Soft level bounds, exactly and cheaply
 --------------------------------------
@@ -100,9 +101,7 @@ at ~4000 variables, so QP_SOLVERS leaves them out.
 """
 from __future__ import annotations
 
-import ctypes
 from dataclasses import dataclass
-import sys
 import time
 from typing import Dict, List, Optional, Tuple
 
@@ -111,9 +110,11 @@ import numpy as np
 
 from tank_plant.model import LineParams
 
-from .hpipm import OcpDims, OcpQpSolver, STATUS as HPIPM_STATUS
+from .hpipm import STATUS as HPIPM_STATUS
 from .problem import (Plan, ProblemData, WarmStartMemory, discrete_model,
                       disturbance_offset_matrix, plan_cost, shift)
+from .ocp_layout import _data_slices, ocp_layout, OcpLayout
+from .qp_staging import StagedQp
 from .settings import MpcSettings
 
 #: Cost scaling inside the QP (multiplies eq. 32); the reported cost is unscaled.
@@ -127,119 +128,9 @@ EXACTNESS_MARGIN = 0.9
 #: mu0 = 1e-2: 3.9; 3e-3: 4.2; 3e-2: 4.7; modes speed 7.8, balance 5.9 (both check residuals).
 HPIPM_OPTIONS = {'mode': 'speed_abs', 'mu0': 1e-2, 'warm_start': 0}
 
-_M_TRIM_THRESHOLD = -1
-_M_MMAP_THRESHOLD = -3
-_malloc_tuned = False
-
-
-def keep_freed_solver_memory() -> bool:
-    """Keep memory that the solver frees in the process instead of returning it to the OS.
-
-    CasADi's hpipm interface allocates the solver's workspace (megabytes for N = 360) on
-    every call and frees it on return. Were glibc to hand such blocks back to the kernel
-    (blocks above its mmap threshold, a heap top above its trim threshold), every call would
-    page-fault them in again. glibc adapts both thresholds to the blocks it sees freed, and in
-    the processes measured here that already kept the workspace (about one minor page fault
-    per solve with or without this call, in a plain process and in an rclpy node's); setting
-    them (``mallopt``: mmap 32 MB, glibc's maximum on 64 bit; trim 512 MB) makes it so
-    whatever else the process allocates. Process-wide and idempotent, hence for a process's
-    ``main`` to call (the MPC node does), never for a library; a no-op (returns False)
-    without glibc.
-    """
-    global _malloc_tuned
-    if _malloc_tuned:
-        return True
-    if not sys.platform.startswith('linux'):
-        return False
-    try:
-        libc = ctypes.CDLL(None)
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
-    mallopt.restype = ctypes.c_int
-    ok = mallopt(_M_MMAP_THRESHOLD, 32 * 1024 * 1024) == 1    # glibc's maximum on 64 bit
-    ok = mallopt(_M_TRIM_THRESHOLD, 512 * 1024 * 1024) == 1 and ok
-    _malloc_tuned = ok
-    return ok
-
-
-# --- where things sit ------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class OcpLayout:
-    """Positions of the line's quantities in one QP in CasADi's hpipm OCP layout.
-
-    Index arrays have one row per interval ``k`` (``k = 0..N-1``) and hold positions in the
-    variable vector (``h``, ``p``, ``u``, ``s``) or in the constraint vector (``*_rows``).
-    """
-
-    nx: Tuple[int, ...]
-    """States per stage 0..N."""
-    nu: Tuple[int, ...]
-    """Controls per stage 0..N."""
-    ng: Tuple[int, ...]
-    """General constraints per stage 0..N."""
-    h: np.ndarray
-    """N x n: ``h_{k+1}``, the levels at the end of interval k."""
-    p: np.ndarray
-    """(N-1) x m: ``p_{k+1} = u_k`` (k = 0..N-2), the state copy of the flows."""
-    u: np.ndarray
-    """N x m: ``u_k``, the flows over interval k."""
-    s: np.ndarray
-    """N x ns: ``s_{k+1}``, the slacks of the levels at the end of interval k (ns = 0 or n)."""
-    level_rows: np.ndarray
-    """N x n: rows of ``h_{k+1} = h_k + dt B u_k``."""
-    move_rows: np.ndarray
-    """(N-1) x m: rows of ``p_{k+1} = u_k``."""
-    soft_rows: np.ndarray
-    """N x ns: rows of ``h_{k+1} + s_{k+1} >= 0``; the rows ``+ ns`` hold
-    ``h_{k+1} - s_{k+1} <= h_max``."""
-
-    @property
-    def n_variables(self) -> int:
-        return sum(self.nx) + sum(self.nu)
-
-    @property
-    def n_constraints(self) -> int:
-        return sum(self.nx[1:]) + sum(self.ng)
-
-
-def ocp_layout(n_tanks: int, n_flows: int, horizon_steps: int, n_slacks: int) -> OcpLayout:
-    """The stage dimensions and index maps of the module docstring's OCP layout."""
-    n, m, big_n, ns = n_tanks, n_flows, horizon_steps, n_slacks
-    nx = [0] + [n + m] * (big_n - 1) + [n]
-    nu = [m + ns] * big_n + [0]
-    ng = [2 * ns] * big_n + [0]
-    stage_start = np.concatenate([[0], np.cumsum(np.add(nx, nu))])   # [x_k v_k] of stage k
-    control_start = stage_start[:-1] + nx                            # v_k
-    row_start = np.concatenate([[0], np.cumsum(np.add(nx[1:], ng[:-1]))])  # [gap_k con_k]
-    k = np.arange(big_n)
-    return OcpLayout(
-        nx=tuple(nx), nu=tuple(nu), ng=tuple(ng),
-        h=stage_start[k + 1, None] + np.arange(n),
-        p=stage_start[k[1:], None] + n + np.arange(m),
-        u=control_start[k, None] + np.arange(m),
-        s=control_start[k, None] + m + np.arange(ns),
-        level_rows=row_start[k, None] + np.arange(n),
-        move_rows=row_start[k[:-1], None] + n + np.arange(m),
-        soft_rows=row_start[k, None] + np.asarray(nx[1:])[:, None] + np.arange(ns))
-
-
-def _data_slices(n: int, m: int, disturbance: bool = False) -> Dict[str, slice]:
-    """Where each field of ProblemData sits in the data vector of the QP's functions.
-
-    With ``disturbance`` the vector ends with ``d`` (n values), else ``d = 0`` is built in.
-    """
-    sizes = (('levels_m', n), ('prev_flows_kg_min', m), ('flow_upper_kg_min', m),
-             ('flow_setpoint_kg_min', 1), ('level_setpoints_m', n))
-    if disturbance:
-        sizes += (('disturbance_kg_min', n),)
-    ends = np.cumsum([size for _, size in sizes])
-    return {name: slice(int(end - size), int(end)) for (name, size), end in zip(sizes, ends)}
-
 
 # --- assembly --------------------------------------------------------------------------------
+
 
 class _Triplets:
     """Nonzeros (row, column, value) of a sparse matrix, added as broadcastable arrays."""
@@ -449,130 +340,6 @@ def plan_function(name: str, solver: ca.Function, data_fn: ca.Function, hess: ca
                        ['data', 'x0'], ['x', 'lam_x', 'lam_a'])
 
 
-# --- HPIPM called directly ------------------------------------------------------------------
-
-#: What HPIPM is given for the infinite side of a bound whose other side is finite (as CasADi's
-#: interface gives it): a bound the scaled variables (of order 1) never come near.
-INFINITE_BOUND = 1e8
-#: HPIPM minimises ``0.5 w^T H' w + g'^T w``; it is given ``H' = 0.5 H``, ``g' = 0.5 g`` of the
-#: objective above, as CasADi's interface gives them, so that its tolerances (on the mean
-#: complementarity, in the objective's scale) mean what they meant there; its multipliers are
-#: divided by the factor on the way back.
-HPIPM_OBJECTIVE_FACTOR = 0.5
-
-
-class StagedQp:
-    """A QP in the OCP layout (``w = [x_0 v_0 x_1 v_1 ... x_N]``, rows ``[gap_0 con_0 ...]``)
-    split into HPIPM's stages once, and solved by HPIPM directly (tank_mpc.hpipm).
-
-    ``H`` (block diagonal over the stages) gives each stage's ``Q, S, R``; ``A`` each gap
-    row block's ``A_k, B_k`` next to ``-I`` on ``x_{k+1}``, and each constraint row block's
-    ``C_k, D_k``. Per sample, the constraint constants become ``b_k = -lba`` of the gap rows
-    (there ``lba = uba``), ``g`` the stage gradients, and ``lbx, ubx, lba, uba`` the bounds.
-    Every variable is bounded, an infinite bound becoming :data:`INFINITE_BOUND`, as CasADi's
-    interface poses it (module docstring), so that both paths solve the same problem.
-
-    :raises ValueError: when H or A do not have the OCP structure of ``layout``.
-    """
-
-    def __init__(self, layout: OcpLayout, hess: ca.DM, amat: ca.DM, options: Dict):
-        nx, nu, ng = (np.asarray(a) for a in (layout.nx, layout.nu, layout.ng))
-        big_n = len(nx) - 1
-        stages = np.arange(big_n + 1)
-        # Each variable's stage, position within it, and whether it is a state of it.
-        stage_start = np.concatenate([[0], np.cumsum(nx + nu)])
-        var_stage = np.repeat(stages, nx + nu)
-        var_local = np.arange(layout.n_variables) - stage_start[var_stage]
-        var_state = var_local < nx[var_stage]
-        var_local = np.where(var_state, var_local, var_local - nx[var_stage])
-        # Each row's stage, position within its block, and whether it is a gap row.
-        nx_next = np.append(nx[1:], 0)
-        row_start = np.concatenate([[0], np.cumsum(nx_next + ng)])
-        row_stage = np.repeat(stages, nx_next + ng)
-        row_local = np.arange(layout.n_constraints) - row_start[row_stage]
-        row_gap = row_local < nx_next[row_stage]
-        row_local = np.where(row_gap, row_local, row_local - nx_next[row_stage])
-
-        idxbx = tuple(tuple(range(n)) for n in nx)      # every variable bounded (see above)
-        idxbu = tuple(tuple(range(n)) for n in nu)
-        self.solver = OcpQpSolver(OcpDims(tuple(int(v) for v in nx), tuple(int(v) for v in nu),
-                                          tuple(int(v) for v in ng), idxbx, idxbu), options)
-        factor = HPIPM_OBJECTIVE_FACTOR
-
-        rows, cols = (np.asarray(a, dtype=int) for a in hess.sparsity().get_triplet())
-        values = factor * np.asarray(hess.nonzeros())
-        k = var_stage[rows]
-        if np.any(k != var_stage[cols]):
-            raise ValueError('H couples variables of different stages')
-        state_r, state_c = var_state[rows], var_state[cols]
-        # S is the (control, state) block; the (state, control) entries are its transpose.
-        for name, part in (('Q', state_r & state_c), ('R', ~state_r & ~state_c),
-                           ('S', ~state_r & state_c)):
-            self.solver.set_entries(name, k[part], var_local[rows[part]],
-                                    var_local[cols[part]], values[part])
-
-        rows, cols = (np.asarray(a, dtype=int) for a in amat.sparsity().get_triplet())
-        values = np.asarray(amat.nonzeros())
-        k, kc = row_stage[rows], var_stage[cols]
-        identity = row_gap[rows] & (kc == k + 1)
-        if not np.all(var_state[cols[identity]] & (var_local[cols[identity]]
-                                                   == row_local[rows[identity]])
-                      & (values[identity] == -1.0)):
-            raise ValueError('a gap row is not x_(k+1) = A_k x_k + B_k u_k + b_k')
-        if np.any(kc[~identity] != k[~identity]):
-            raise ValueError('a constraint row reaches into another stage')
-        gap, state = row_gap[rows], var_state[cols]
-        for name, part in (('A', gap & state), ('B', gap & ~state), ('C', ~gap & state),
-                           ('D', ~gap & ~state)):
-            part &= ~identity
-            self.solver.set_entries(name, k[part], row_local[rows[part]],
-                                    var_local[cols[part]], values[part])
-
-        # Where the per-sample vectors come from, in the order of HPIPM's stage fields.
-        self._x_at = np.flatnonzero(var_state)
-        self._u_at = np.flatnonzero(~var_state)
-        self._gap_rows = np.flatnonzero(row_gap)
-        self._con_rows = np.flatnonzero(~row_gap)
-        # HPIPM's bound multipliers come per stage as [u bounds, x bounds].
-        nbx = np.array([len(b) for b in idxbx], dtype=int)
-        nbu = np.array([len(b) for b in idxbu], dtype=int)
-        lam_start = np.concatenate([[0], np.cumsum(nbx + nbu)])
-        self._lam_bu = np.concatenate([lam_start[k] + np.arange(nbu[k]) for k in stages])
-        self._lam_bx = np.concatenate([lam_start[k] + nbu[k] + np.arange(nbx[k])
-                                       for k in stages])
-        self._factor = factor
-        self.n_variables = layout.n_variables
-        s = self.solver
-        self._views = {name: s.vector(name) for name in (
-            'q', 'r', 'b', 'lbx', 'ubx', 'lbu', 'ubu', 'lg', 'ug', 'x', 'u', 'lam_lb', 'lam_ub')}
-
-    def solve(self, g, lbx, ubx, lba, uba, x0: Optional[np.ndarray] = None):
-        """``(status, iterations, w, lam_w)`` of the QP with this sample's vectors; ``x0`` an
-        initial guess (read by HPIPM only with its ``warm_start`` option)."""
-        v, factor, big = self._views, self._factor, INFINITE_BOUND
-        np.multiply(g[self._x_at], factor, out=v['q'])
-        np.multiply(g[self._u_at], factor, out=v['r'])
-        np.negative(lba[self._gap_rows], out=v['b'])
-        np.maximum(lbx[self._x_at], -big, out=v['lbx'])
-        np.minimum(ubx[self._x_at], big, out=v['ubx'])
-        np.maximum(lbx[self._u_at], -big, out=v['lbu'])
-        np.minimum(ubx[self._u_at], big, out=v['ubu'])
-        np.maximum(lba[self._con_rows], -big, out=v['lg'])
-        np.minimum(uba[self._con_rows], big, out=v['ug'])
-        if x0 is not None:
-            v['x'][:] = x0[self._x_at]
-            v['u'][:] = x0[self._u_at]
-        status, iterations = self.solver.solve(guess=x0 is not None)
-        w = np.empty(self.n_variables)
-        w[self._x_at] = v['x']
-        w[self._u_at] = v['u']
-        lam = (v['lam_ub'] - v['lam_lb']) / factor
-        lam_w = np.zeros(self.n_variables)
-        lam_w[self._x_at] = lam[self._lam_bx]
-        lam_w[self._u_at] = lam[self._lam_bu]
-        return status, iterations, w, lam_w
-
-
 # --- solving ---------------------------------------------------------------------------------
 
 @dataclass
@@ -598,8 +365,9 @@ class QpSolution:
 class LineQp:
     """One QP of the line in OCP layout, with or without level slacks; built once.
 
-    Solved by HPIPM directly (:class:`StagedQp`, solver ``hpipm``) or through a CasADi conic
-    plugin (``hpipm_conic``, ``piqp``, ``osqp``): the same H, A and per-sample vectors.
+    Solved by HPIPM directly (tank_mpc.qp_staging.StagedQp, solver ``hpipm``) or through a
+    CasADi conic plugin (``hpipm_conic``, ``piqp``, ``osqp``): the same H, A and per-sample
+    vectors.
     """
 
     def __init__(self, params: LineParams, settings: MpcSettings, with_slacks: bool):

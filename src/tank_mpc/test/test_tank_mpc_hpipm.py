@@ -11,7 +11,8 @@ import pytest
 from tank_mpc.controller import LineMpc
 from tank_mpc.hpipm import OcpDims, OcpQpSolver, translate_options
 from tank_mpc.problem import ProblemData
-from tank_mpc.qp import LineQp, StagedQp
+from tank_mpc.qp import LineQp
+from tank_mpc.qp_staging import StagedQp
 from tank_mpc.settings import MpcSettings
 from tank_plant.model import LineParams
 

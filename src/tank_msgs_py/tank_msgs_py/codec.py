@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import json
 import math
 import re
-from typing import List, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 from tank_msgs_py import contract
 
@@ -118,12 +118,58 @@ def parse_structure(name: str) -> contract.Structure:
 # --- plant streams -------------------------------------------------------------------
 
 def pack_levels(t_s: float, levels: Sequence[float]) -> List[float]:
+    """The true levels topic's values: stamp and h_1..h_N [m]."""
     return [float(t_s)] + [float(h) for h in levels]
 
 
-def unpack_levels(data: Sequence[float], limits: LineLimits,
-                  what: str = contract.LEVELS) -> Tuple[float, List[float]]:
-    """Levels (or, ``what`` = TRUE_LEVELS, the true levels): stamp and h_1..h_N [m]."""
+def pack_readings(t_s: float, readings: Sequence[float],
+                  qualities: Optional[Sequence[int]] = None) -> List[float]:
+    """The levels topic's values: stamp, readings [m] and their qualities (contract.READING_*).
+
+    A NaN reading is bad whatever ``qualities`` says (None: good unless NaN).
+    """
+    values = [float(h) for h in readings]
+    if qualities is None:
+        qualities = [contract.READING_GOOD] * len(values)
+    marks = [float(contract.READING_BAD if math.isnan(h) else q)
+             for h, q in zip(values, qualities)]
+    return [float(t_s)] + values + marks
+
+
+def unpack_levels(data: Sequence[float], limits: LineLimits) -> Tuple[float, List[float]]:
+    """The levels topic: (stamp, readings h_1..h_N [m]) with NaN for every bad reading.
+
+    A bad *reading* (quality bad, NaN, or outside the sensor's range 0..H) is that tank's
+    reading lost, not a bad message: the other tanks' readings stand (the controllers
+    handle a lost reading, tank_plant.level_observer). A bad *message* (a wrong length, a
+    NaN or negative stamp, an unknown quality code) raises InvalidMessage. Both layouts are
+    taken: ``[t_s, h1..hN, quality1..qualityN]`` and, by hand, ``[t_s, h1..hN]``.
+    """
+    what = contract.LEVELS
+    n = limits.n_tanks
+    if len(data) not in (n + 1, 2 * n + 1):
+        raise InvalidMessage(f'{what}: expected {2 * n + 1} values (t_s, {n} readings, {n} '
+                             f'qualities) or {n + 1}, got {len(data)}')
+    t_s = _finite(data[:1], what)[0]
+    readings = [float(h) for h in data[1:n + 1]]
+    qualities = [contract.READING_GOOD] * n
+    if len(data) == 2 * n + 1:
+        qualities = []
+        for q in data[n + 1:]:
+            if not math.isfinite(q):
+                raise InvalidMessage(f'{what}: reading quality {q} is not a number 0..2')
+            qualities.append(_index(q, 0, contract.READING_BAD, what, 'reading quality'))
+    out = []
+    for h, q, top in zip(readings, qualities, limits.heights_m):
+        usable = q != contract.READING_BAD and math.isfinite(h) and 0.0 <= h <= top
+        out.append(h if usable else math.nan)
+    return _stamp(t_s, what), out
+
+
+def unpack_true_levels(data: Sequence[float], limits: LineLimits
+                       ) -> Tuple[float, List[float]]:
+    """The true levels (plant only): stamp and h_1..h_N [m], every one in 0..H."""
+    what = contract.TRUE_LEVELS
     _length(data, limits.n_tanks + 1, what)
     values = _finite(data, what)
     for i, (h, top) in enumerate(zip(values[1:], limits.heights_m), start=1):
@@ -199,22 +245,46 @@ class DisturbancesMsg:
     t_s: float
     flow_maxima: Tuple[float, ...]
     leaks_kg_min: Tuple[float, ...]
+    #: Per tank: (mode name in contract.SENSOR_MODES, value [m]); () keeps the faults in force.
+    sensor_faults: Tuple[Tuple[str, float], ...] = ()
 
 
-def pack_disturbances(t_s: float, flow_maxima: Sequence[float],
-                      leaks_kg_min: Sequence[float]) -> List[float]:
-    return [float(t_s)] + [float(q) for q in flow_maxima] + [float(x) for x in leaks_kg_min]
+def pack_disturbances(t_s: float, flow_maxima: Sequence[float], leaks_kg_min: Sequence[float],
+                      sensor_faults: Sequence[Tuple[str, float]]) -> List[float]:
+    """The plant-only disturbances' values (contract.disturbances_fields)."""
+    return ([float(t_s)] + [float(q) for q in flow_maxima] + [float(x) for x in leaks_kg_min]
+            + [float(contract.SENSOR_MODES.index(m)) for m, _v in sensor_faults]
+            + [float(v) for _m, v in sensor_faults])
 
 
 def unpack_disturbances(data: Sequence[float], limits: LineLimits) -> DisturbancesMsg:
-    """The plant-only disturbances: true flow maxima q_0..q_N and leaks l_1..l_N [kg/min]."""
+    """The plant-only disturbances: true flow maxima q_0..q_N and leaks l_1..l_N [kg/min],
+    and each level transmitter's fault (mode, value [m])."""
     what = contract.DISTURBANCES
     n = limits.n_tanks
-    _length(data, 2 * n + 2, what)
+    _length(data, 4 * n + 2, what)
     values = _finite(data, what)
     maxima = tuple(_flow(q, limits, what) for q in values[1:n + 2])
-    leaks = tuple(_flow(x, limits, what) for x in values[n + 2:])
-    return DisturbancesMsg(_stamp(values[0], what), maxima, leaks)
+    leaks = tuple(_flow(x, limits, what) for x in values[n + 2:2 * n + 2])
+    modes = [_index(c, 0, len(contract.SENSOR_MODES) - 1, what, 'sensor mode code')
+             for c in values[2 * n + 2:3 * n + 2]]
+    faults = tuple(check_sensor_fault(contract.SENSOR_MODES[m], v, i, limits, what)
+                   for i, (m, v) in enumerate(zip(modes, values[3 * n + 2:]), start=1))
+    return DisturbancesMsg(_stamp(values[0], what), maxima, leaks, faults)
+
+
+def check_sensor_fault(mode: str, value: float, tank: int, limits: LineLimits, what: str
+                       ) -> Tuple[str, float]:
+    """(mode, value) of a transmitter fault of ``tank``: a stuck reading in the sensor's
+    range 0..H, a spike within +-H; the value of the other modes is 0."""
+    top = limits.heights_m[tank - 1]
+    if mode == contract.SENSOR_STUCK and not 0.0 <= value <= top:
+        raise InvalidMessage(f'{what}: stuck reading {value} m of tank {tank} outside '
+                             f'0..{top} m')
+    if mode == contract.SENSOR_SPIKE and not -top <= value <= top:
+        raise InvalidMessage(f'{what}: spike {value} m of tank {tank} outside '
+                             f'-{top}..{top} m')
+    return mode, (value if mode in contract.SENSOR_VALUED_MODES else 0.0)
 
 
 # --- stations and mpc ----------------------------------------------------------------
@@ -282,6 +352,25 @@ def unpack_receipt(data: Sequence[float], limits: LineLimits) -> Tuple[float, in
     return _stamp(values[0], what), first, count
 
 
+def pack_pace(dt_s: float, speed: float) -> List[float]:
+    """The plant's pace (contract.PACE_FIELDS); ``speed`` contract.LOCKSTEP_SPEED: lockstep."""
+    return [float(dt_s), float(speed)]
+
+
+def unpack_pace(data: Sequence[float]) -> Tuple[float, float]:
+    """(dt_s, speed) of the plant's pace; speed 0 is lockstep."""
+    what = contract.PACE
+    if len(data) != len(contract.PACE_FIELDS):
+        raise InvalidMessage(f"{what}: expected [{', '.join(contract.PACE_FIELDS)}], got "
+                             f'{len(data)} values')
+    dt_s, speed = _finite(data, what)
+    if dt_s <= 0:
+        raise InvalidMessage(f'{what}: sample period {dt_s:g} s is not positive')
+    if speed < 0:
+        raise InvalidMessage(f'{what}: negative speed {speed:g}')
+    return dt_s, speed
+
+
 def received_from_label(name: str) -> str:
     """The layout label of a receipt naming the setpoints' publisher."""
     return contract.RECEIVED_FROM_LABEL_PREFIX + name
@@ -345,6 +434,35 @@ def parse_cmd_leak(data: Sequence[float], limits: LineLimits) -> Tuple[int, floa
     values = _finite(data, what)
     tank = _index(values[0], 1, limits.n_tanks, what, 'tank')
     return tank, _flow(values[1], limits, what)
+
+
+def parse_cmd_sensor(text: str, limits: LineLimits) -> Tuple[int, str, float]:
+    """(tank, mode, value [m]) of ``"TANK MODE [VALUE]"`` (contract.SENSOR_MODES).
+
+    ``stuck`` and ``spike`` need VALUE (the stuck reading, in 0..H; the spike's offset);
+    the other modes take none.
+    """
+    what = contract.CMD_SENSOR
+    words = text.split() if isinstance(text, str) else []
+    if len(words) not in (2, 3):
+        raise InvalidMessage(f'{what}: expected "TANK MODE [VALUE]", got {text!r}')
+    try:
+        tank_number = float(words[0])
+        value = float(words[2]) if len(words) == 3 else None
+    except ValueError:
+        raise InvalidMessage(f'{what}: expected "TANK MODE [VALUE]" with numbers for TANK and '
+                             f'VALUE, got {text!r}') from None
+    tank = _index(_finite([tank_number], what)[0], 1, limits.n_tanks, what, 'tank')
+    mode = words[1]
+    if mode not in contract.SENSOR_MODES:
+        raise InvalidMessage(f"{what}: unknown mode '{mode}', expected one of "
+                             f"{', '.join(contract.SENSOR_MODES)}")
+    valued = mode in contract.SENSOR_VALUED_MODES
+    if valued != (value is not None):
+        raise InvalidMessage(f'{what}: mode {mode} takes '
+                             + ('a value [m]' if valued else 'no value'))
+    value = _finite([value], what)[0] if valued else 0.0
+    return (tank,) + check_sensor_fault(mode, value, tank, limits, what)
 
 
 def parse_cmd_tpm_setpoint(value: float, limits: LineLimits) -> float:

@@ -94,6 +94,19 @@ class Structure(StrEnum):
 OVERFLOW, DRY = 'overflow', 'dry'
 PLANT_EVENT_KINDS = (OVERFLOW, DRY)
 
+#: Level transmitter faults (tank_plant.sensors), in code order on the disturbances topic
+#: and by name on the sensor command: append new modes, never reorder.
+SENSOR_OK, SENSOR_LOST, SENSOR_FROZEN, SENSOR_STUCK, SENSOR_SPIKE = (
+    'ok', 'lost', 'frozen', 'stuck', 'spike')
+SENSOR_MODES = (SENSOR_OK, SENSOR_LOST, SENSOR_FROZEN, SENSOR_STUCK, SENSOR_SPIKE)
+#: The modes whose value matters: the stuck reading, the spike's offset [m].
+SENSOR_VALUED_MODES = (SENSOR_STUCK, SENSOR_SPIKE)
+#: A reading's quality on the levels topic, after OPC UA's status severities and
+#: DiagnosticStatus: good, uncertain (usable with care), bad (no reading: the level is NaN,
+#: REP 117).
+READING_GOOD, READING_UNCERTAIN, READING_BAD = 0, 1, 2
+READING_QUALITIES = ('good', 'uncertain', 'bad')
+
 #: Every structure's name, in code order, and those run by the stations.
 STRUCTURES: Tuple[str, ...] = tuple(s.value for s in Structure)
 SRC_STRUCTURES: Tuple[str, ...] = tuple(s.value for s in Structure if s.is_src)
@@ -124,6 +137,15 @@ class Topic:
     knows: str = TOOLS
 
 
+#: The line's node names (a standby's adds tank_msgs_py.redundancy's suffix).
+PLANT_NODE, SUPERVISOR_NODE, MPC_NODE = 'plant', 'supervisor', 'mpc'
+
+
+def station_name(tank: int) -> str:
+    """Node name of tank ``tank``'s station (1-based)."""
+    return f'src_tank_{tank}'
+
+
 def tank_topic(tank: int) -> str:
     """Demand topic of tank ``tank``'s station (1-based)."""
     return f'/tank_line/tank_{tank}/demand'
@@ -151,24 +173,41 @@ MPC_ESTIMATE = '/tank_line/mpc/estimate'
 CMD_STRUCTURE = '/tank_line/cmd/structure'
 CMD_FLOW_MAX = '/tank_line/cmd/flow_max'
 CMD_LEAK = '/tank_line/cmd/leak'
+CMD_SENSOR = '/tank_line/cmd/sensor'
 CMD_TPM_SETPOINT = '/tank_line/cmd/tpm_setpoint'
 CMD_LEVEL_SETPOINT = '/tank_line/cmd/level_setpoint'
 CMD_START = '/tank_line/cmd/start'
 CMD_DRIVE = '/tank_line/cmd/drive'
 DIAGNOSTICS = '/diagnostics'
 HEALTH = '/tank_line/health'
+PACE = '/tank_line/pace'
 
 #: Health levels (diagnostic_msgs/DiagnosticStatus: OK, WARN, ERROR, STALE).
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 LEVEL_NAMES = ('OK', 'WARN', 'ERROR', 'STALE')
-#: Every node's heartbeat on /diagnostics [s of wall time]; a node not heard for
-#: HEARTBEAT_MISSES periods is STALE (4 x 0.05 s: a dead or stopped node is seen within 0.2 s at
-#: any simulation speed, inside the 500 ms a redundant DCS pair is specified for, and within 2
-#: samples at x60, where a sample is 167 ms: the loss is seen 0.15-0.2 s after it, plus the
-#: watcher's check; Honeywell's C300 beats every 20 ms for 50-100 ms regulatory failover). A
-#: node alive but stuck in a callback stops beating after ros_diagnostics.EXECUTOR_STALL_S.
-HEARTBEAT_PERIOD_S = 0.05
+#: Every node's heartbeat on /diagnostics, on the wall clock, at a period that follows the
+#: line's pace (the plant's PACE topic, tank_msgs_py.pace): a node not heard for
+#: HEARTBEAT_MISSES of the periods its own beats announce (HEARTBEAT_PERIOD_KEY) is STALE.
+#: Fastest at x60 (a 167 ms sample): 0.05 s, so a dead or stopped node is seen within 0.2 s,
+#: inside the 500 ms a redundant DCS pair is specified for and within 2 samples (Honeywell's
+#: C300 beats every 20 ms for 50-100 ms regulatory failover). Slower lines beat slower, up to
+#: 1 s at x1 (a 10 s sample: seen within 4 s, under half a sample); in lockstep, or before
+#: the plant's pace is heard, every 0.5 s. Beating at 20 Hz whatever the pace, the 53
+#: processes of a 50-tank line spent the 2 cores here on their heartbeats and came up in
+#: none of 156 s; at 0.5 s they were up in 50 s. A node alive but stuck in a callback stops
+#: beating after ros_diagnostics.EXECUTOR_STALL_S.
+HEARTBEAT_FASTEST_S = 0.05
+HEARTBEAT_SLOWEST_S = 1.0
+HEARTBEAT_UNPACED_S = 0.5
+#: In real time a node beats this many times per sample's wall time (within the two bounds).
+HEARTBEAT_BEATS_PER_SAMPLE = 10.0 / 3.0
 HEARTBEAT_MISSES = 4
+#: The value of every beat that says the period the node beats at [s].
+HEARTBEAT_PERIOD_KEY = 'heartbeat_period_s'
+#: The plant's pace, latched: [dt_s, speed]; speed 0 means lockstep (as fast as the answers).
+PACE_FIELDS = ['dt_s', 'speed']
+LOCKSTEP_SPEED = 0.0
+
 #: Values of every heartbeat: JSON {topic: count} of the endpoints the node has matched, per
 #: topic it subscribes to (publishers) and per topic it publishes (subscriptions).
 MATCHED_PUBLISHERS = 'matched_publishers'
@@ -177,7 +216,9 @@ TANK_DEMAND_PATTERN = '/tank_line/tank_<i>/demand'
 
 
 def levels_fields(n: int) -> List[str]:
-    return ['t_s'] + [f'h{i}_m' for i in range(1, n + 1)]
+    """The levels topic: the stamp, each tank's reading and its quality (READING_*)."""
+    return (['t_s'] + [f'h{i}_m' for i in range(1, n + 1)]
+            + [f'h{i}_quality' for i in range(1, n + 1)])
 
 
 def flows_fields(n: int) -> List[str]:
@@ -194,7 +235,9 @@ def true_levels_fields(n: int) -> List[str]:
 
 def disturbances_fields(n: int) -> List[str]:
     return (['t_s'] + [f'q{j}_max_kg_min' for j in range(n + 1)]
-            + [f'leak{i}_kg_min' for i in range(1, n + 1)])
+            + [f'leak{i}_kg_min' for i in range(1, n + 1)]
+            + [f'sensor{i}_mode' for i in range(1, n + 1)]
+            + [f'sensor{i}_value_m' for i in range(1, n + 1)])
 
 
 def conditions_fields(n: int) -> List[str]:
@@ -205,7 +248,6 @@ def conditions_fields(n: int) -> List[str]:
 
 DEMAND_FIELDS = ['t_s', 'outlet_demand_kg_min', 'inlet_demand_kg_min', 'outlet_offer_kg_min',
                  'v_kg_min', 'p_term_kg_min', 'i_term_kg_min']
-SETPOINT_FIELDS_HEAD = ['t_s', 'first_flow_index']
 #: The setpoints and demand messages name their publisher (its node name) in a second
 #: ``layout.dim`` whose label is this prefix and the name: the plant counts setpoints of one
 #: flow and sample from two publishers, and a standby sees its partner's answers.
@@ -230,9 +272,11 @@ TOPICS: Tuple[Topic, ...] = (
     Topic(CLOCK_TOPIC, CLOCK, CLOCK_QOS, 'plant', 'all nodes (use_sim_time)',
           'clock = t_k', 's', 'Simulated time, one tick per sample.'),
     Topic(LEVELS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant',
-          'stations, mpc, supervisor, recorder', '[t_s, h1..hN]', 'm',
-          'Levels the sensors read at the sample time t_k (the true levels plus the '
-          'measurement noise, if any).', MEASURED),
+          'stations, mpc, supervisor, recorder', '[t_s, h1..hN, h1_quality..hN_quality]',
+          'm, -', 'Levels the sensors read at the sample time t_k (the true levels plus the '
+          'measurement noise, if any), each with its quality: 0 good, 1 uncertain, 2 bad '
+          '(no reading: NaN, REP 117). A bad reading drops that tank\'s reading only. '
+          '[t_s, h1..hN] is accepted too (quality good, NaN bad).', MEASURED),
     Topic(TRUE_LEVELS, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'plant', 'recorder',
           '[t_s, h1_true..hN_true]', 'm', 'True levels at t_k (equal to the levels without '
           'noise). Not for controllers.', TRUTH),
@@ -253,9 +297,12 @@ TOPICS: Tuple[Topic, ...] = (
           'Operating conditions in force at t_k, as the operator knows them: measured plugs '
           'only (structure_code indexes STRUCTURES).', OPERATOR),
     Topic(DISTURBANCES, FLOAT64_MULTI_ARRAY, LATCHED_STREAM, 'supervisor', 'plant, recorder',
-          '[t_s, q0_max..qN_max, leak1..leakN]', 'kg/min',
+          '[t_s, q0_max..qN_max, leak1..leakN, sensor1_mode..sensorN_mode, '
+          'sensor1_value..sensorN_value]', 'kg/min, -, m',
           'What the plant does over [t_k, t_k + dt): the true flow maxima (measured and '
-          'unmeasured plugs) and the leak out of each tank. Not for controllers.', TRUTH),
+          'unmeasured plugs), the leak out of each tank and each level transmitter\'s fault '
+          '(mode code indexes SENSOR_MODES; value: the stuck reading or the spike [m]). '
+          'Not for controllers.', TRUTH),
     Topic(STRUCTURE, STRING, LATCHED, 'supervisor', 'people, tools',
           'structure name', '-', 'The active control structure (for people; nodes use '
           'the code in the conditions, which is stamped).'),
@@ -301,6 +348,11 @@ TOPICS: Tuple[Topic, ...] = (
     Topic(CMD_LEAK, FLOAT64_MULTI_ARRAY, STREAM, 'people, scripts', 'supervisor',
           '[tank, leak]', 'kg/min', 'An unmeasured leak out of tank 1..N (0: closed).',
           TRUTH),
+    Topic(CMD_SENSOR, STRING, STREAM, 'people, scripts', 'supervisor',
+          '"TANK MODE [VALUE]", e.g. "2 stuck 0.0"', 'm',
+          'A level transmitter fault (the plant alone: the controllers must find it): mode '
+          'ok, lost, frozen, stuck (reads VALUE m) or spike (one reading off by VALUE m).',
+          TRUTH),
     Topic(CMD_TPM_SETPOINT, FLOAT64, STREAM, 'people, scripts', 'supervisor', 'data',
           'kg/min', 'Throughput setpoint.'),
     Topic(CMD_LEVEL_SETPOINT, FLOAT64_MULTI_ARRAY, STREAM, 'people, scripts', 'supervisor',
@@ -313,7 +365,14 @@ TOPICS: Tuple[Topic, ...] = (
           OPERATOR),
     Topic(DIAGNOSTICS, DIAGNOSTIC_ARRAY, STREAM, 'every node', 'supervisor, people',
           'one status: name = node, level, message, values', '-',
-          'Heartbeat and state of each node every HEARTBEAT_PERIOD_S of wall time (0.05 s).'),
+          'Heartbeat and state of each node, on the wall clock at the period the line\'s pace '
+          'gives (0.05 s at x60 to 1 s at x1; 0.5 s in lockstep), named in its value '
+          'heartbeat_period_s.'),
+    Topic(PACE, FLOAT64_MULTI_ARRAY, LATCHED, 'plant',
+          'plant, supervisor, stations, mpc, foxglove_bridge (their heartbeats)',
+          ', '.join(PACE_FIELDS), 's, -',
+          'The plant\'s pace: the sample period and the simulation speed (0: lockstep); '
+          'every node beats at the period it gives. Republished when the speed changes.'),
     Topic(HEALTH, DIAGNOSTIC_ARRAY, LATCHED, 'supervisor', 'start script, people',
           'one status per expected node: OK / WARN / ERROR / STALE', '-',
           'The line\'s health: every expected node and its state (stale heartbeat, samples '
@@ -321,9 +380,7 @@ TOPICS: Tuple[Topic, ...] = (
 )
 
 
-#: What the controllers (stations, MPC) may subscribe to: measured, valve feedback,
-#: operator and control topics (and the clock); never a TRUTH topic.
-CONTROLLER_KNOWLEDGE = (MEASURED, VALVE_FEEDBACK, OPERATOR, CONTROL)
+#: The plant's truth: no controller (station, MPC) subscribes to these.
 TRUTH_TOPICS: Tuple[str, ...] = tuple(t.name for t in TOPICS if t.knows == TRUTH)
 
 

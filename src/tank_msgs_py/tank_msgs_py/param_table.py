@@ -23,6 +23,7 @@ import math
 from typing import Any, Optional, Sequence, Tuple
 
 from tank_msgs_py import redundancy
+from tank_msgs_py.pace import FROM_PACE
 
 #: ROS parameter type names for array parameters whose default is empty.
 DOUBLE_ARRAY = 'double_array'
@@ -79,7 +80,7 @@ def find(table: Sequence[Param], name: str) -> Param:
 
 #: Largest line the parameters allow.
 MAX_TANKS = 50
-#: The report's flow bounds (DESIGN.md): every flow q_0..q_N in 0..9000 kg/min.
+#: The report's flow bounds (docs/design.md §1): every flow q_0..q_N in 0..9000 kg/min.
 Q_MAX_DEFAULT_KG_MIN = 9000.0
 
 _LINE_FIXED = ('the line is the physical process, modelled alike by every node; a running '
@@ -118,7 +119,8 @@ REDUNDANCY_PARAMETERS: Tuple[Param, ...] = (
           'sample silently, drives when the primary\'s answer is missing)',
           choices=redundancy.ROLES, read_only=True,
           why_fixed='a member\'s role is set at start (hand the valves over with cmd/drive)'),
-    Param('takeover_s', 0.0, 'Real time: wall seconds after a sample\'s inputs without the '
-          'partner\'s answer before a standby drives (0: only on command)', (0.0, 3600.0),
-          read_only=True, why_fixed='the pair\'s timing is set at start'),
+    Param('takeover_s', FROM_PACE, 'Real time: wall seconds after a sample\'s inputs '
+          'without the partner\'s answer before a standby drives (0: only on command; -1: '
+          '0.6 of a sample from the line\'s pace, 0 in lockstep)', (FROM_PACE, 3600.0),
+          read_only=True, why_fixed='a given takeover time is fixed; -1 follows the pace'),
 )

@@ -12,8 +12,8 @@ reaches both members), so both measure from the same event.
 Detection is the partner's missing answer at the sample (each member sees its partner's
 answers on the topic it publishes to, and in real time the plant's receipts of them, so an
 answer that reached the valve but not the partner still counts as given): faster than
-any heartbeat (a heartbeat is lost only after contract.HEARTBEAT_MISSES x
-HEARTBEAT_PERIOD_S = 0.2 s), and tied to the sample the plant is waiting for.
+any heartbeat (a heartbeat is lost only after contract.HEARTBEAT_MISSES periods, 0.2 s at
+x60), and tied to the sample the plant is waiting for.
 
 1. **Start.** A primary drives; a standby stands by. A member restarted from a checkpoint
    that knew its partner stands by: a returning primary comes back as standby.
@@ -109,21 +109,26 @@ def role_in_args(argv) -> str:
 class Arbiter:
     """One member's view of its pair (rules in the module docstring)."""
 
+    def set_takeover(self, takeover_s: float, fence_s: Optional[float] = None) -> None:
+        """The pair's timing [s of wall time]: ``takeover_s`` (0: lockstep, no takeover on
+        time) and ``fence_s`` (default FENCE_FRACTION of it); from the next decision on."""
+        if not takeover_s >= 0.0:
+            raise ValueError(f'takeover_s must be >= 0, got {takeover_s}')
+        fence_s = FENCE_FRACTION * takeover_s if fence_s is None else fence_s
+        if takeover_s and not 0.0 < fence_s < takeover_s:
+            raise ValueError(f'fence_s must be in (0, takeover_s), got {fence_s}')
+        self.takeover_s, self.fence_s = takeover_s, fence_s
+
     def __init__(self, name: str, role: str, dt_s: float, takeover_s: float = 0.0,
                  fence_s: Optional[float] = None, partner_known: bool = False,
                  started_s: float = 0.0, grace_s: float = 0.0):
         if role not in ROLES:
             raise ValueError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
-        if not takeover_s >= 0.0:
-            raise ValueError(f'takeover_s must be >= 0, got {takeover_s}')
         self.name = name
         self.role = role
         self.partner = member_name(primary_of(name), STANDBY if role == PRIMARY else PRIMARY)
         self.dt_s = dt_s
-        self.takeover_s = takeover_s
-        self.fence_s = FENCE_FRACTION * takeover_s if fence_s is None else fence_s
-        if takeover_s and not 0.0 < self.fence_s < takeover_s:
-            raise ValueError(f'fence_s must be in (0, takeover_s), got {self.fence_s}')
+        self.set_takeover(takeover_s, fence_s)
         self.partner_known = partner_known
         self.driving = role == PRIMARY and not partner_known
         #: No takeover before started_s + grace_s (rule 2).

@@ -2,9 +2,13 @@
 
 The heartbeat runs on a steady (wall) clock, not the simulated /clock: a node that is dead
 or hung stops beating whatever the simulation speed, and the supervisor sees it STALE after
-``contract.HEARTBEAT_MISSES`` periods. Each beat also carries the node's matched endpoints
-(:func:`matched_endpoints`), from which the start script sees that every subscription has
-matched its publishers before it starts the line.
+``contract.HEARTBEAT_MISSES`` periods. The period follows the line's pace, which the plant
+publishes latched on ``contract.PACE`` (:func:`tank_msgs_py.pace.heartbeat_period_s`: 0.05 s
+at x60, 1 s at x1, 0.5 s in lockstep or before the pace is heard), and every beat names it
+(``contract.HEARTBEAT_PERIOD_KEY``), so a watcher times each node out on its own period and
+a node started by hand beats as one started by the start script. Each beat also carries the
+node's matched endpoints (:func:`matched_endpoints`), from which the start script sees that
+every subscription has matched its publishers before it starts the line.
 
 The beats come from a thread of their own, not from an executor timer: every wake of an rclpy
 executor costs about a millisecond of CPU (measured here on an idle node: a 20 Hz timer
@@ -28,6 +32,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from tank_msgs_py import contract
+from tank_msgs_py.pace import heartbeat_period_s, Pace
+from tank_msgs_py.ros_pace import follow_pace
 from tank_msgs_py.ros_qos import topic_qos
 
 #: (level, message, values) of a node's state: contract.OK/WARN/ERROR, text, key -> value.
@@ -67,8 +73,8 @@ EXECUTOR_STALL_S = 1.0
 
 
 class Heartbeat:
-    """Publishes ``state()`` of ``node`` on /diagnostics every HEARTBEAT_PERIOD_S of wall time,
-    from its own thread, while the node's executor runs (module docstring).
+    """Publishes ``state()`` of ``node`` on /diagnostics at the line's heartbeat period (wall
+    time), from its own thread, while the node's executor runs (module docstring).
 
     ``state`` is called from that thread: it must only read the node (a snapshot of a few
     attributes); when it raises, the beat carries the last state it returned.
@@ -81,6 +87,9 @@ class Heartbeat:
                                          topic_qos(contract.DIAGNOSTICS))
         self._proof_s = time.monotonic()
         self._matched: Dict[str, str] = {}
+        #: The period the thread beats at [s]: from the plant's pace (read by the thread).
+        self.period_s = heartbeat_period_s()
+        follow_pace(node, self._paced)
         self._prove_alive()
         self.timer = node.create_timer(EXECUTOR_PROOF_PERIOD_S, self._prove_alive,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -104,12 +113,16 @@ class Heartbeat:
                          contract.MATCHED_SUBSCRIPTIONS: json.dumps(subscriptions)}
         self._proof_s = time.monotonic()
 
+    def _paced(self, pace: Pace) -> None:
+        """The plant's pace (dt_s, speed; speed 0: lockstep): the period of the next beats."""
+        self.period_s = heartbeat_period_s(pace)
+
     def _run(self) -> None:
         next_s = time.monotonic()
         while not self._stop.wait(max(0.0, next_s - time.monotonic())):
             now = time.monotonic()
             # The next beat one period on; after a pause (a SIGSTOP) from now, not in a burst.
-            next_s = max(next_s + contract.HEARTBEAT_PERIOD_S, now)
+            next_s = max(next_s + self.period_s, now)
             if now - self._proof_s > EXECUTOR_STALL_S:
                 continue
             try:
@@ -139,6 +152,7 @@ class Heartbeat:
         """Publish one beat now."""
         level, message, values = self._current_state()
         values = dict(values, **self._matched)
+        values[contract.HEARTBEAT_PERIOD_KEY] = f'{self.period_s:g}'
         msg = DiagnosticArray()
         msg.header.stamp = self.node.get_clock().now().to_msg()
         msg.status = [status_msg(self.node.get_name(), level, message, values)]

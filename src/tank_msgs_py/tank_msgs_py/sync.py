@@ -82,10 +82,6 @@ class SampleInbox:
         if self._target is not None and self._target <= self._done:
             self._target = None
 
-    @property
-    def last_answered(self) -> Optional[float]:
-        return None if self._done is None else self._done / 1e6
-
 
 class LineInputs:
     """Base of a controller's protocol: the plant's and supervisor's parts of each sample.
@@ -97,10 +93,8 @@ class LineInputs:
     """
 
     def __init__(self, timeout_s: float = 0.0):
-        if not timeout_s >= 0.0:
-            raise ValueError(f'timeout_s must be >= 0, got {timeout_s}')
+        self.set_timeout(timeout_s)
         self.inbox = SampleInbox()
-        self.timeout_s = timeout_s
         self._ready_since: Optional[tuple] = None
 
     def line_sample(self, now_s: float):
@@ -120,6 +114,12 @@ class LineInputs:
             if conditions is not None:
                 return t_s, conditions, True
         return None
+
+    def set_timeout(self, timeout_s: float) -> None:
+        """The deadline [s of wall time] from now on; 0: wait (lockstep)."""
+        if not timeout_s >= 0.0:
+            raise ValueError(f'timeout_s must be >= 0, got {timeout_s}')
+        self.timeout_s = timeout_s
 
     def overdue(self, now_s: float) -> bool:
         """Real time: the current sample's own parts came ``timeout_s`` ago or more."""

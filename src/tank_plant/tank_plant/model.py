@@ -36,13 +36,15 @@ from typing import List, Mapping, Optional, Sequence, Tuple
 
 # The event names are part of the topic contract (the plant publishes them).
 from tank_msgs_py.contract import DRY, OVERFLOW
+# The report's flow bound: one number for the model and every node's parameter table.
+from tank_msgs_py.param_table import Q_MAX_DEFAULT_KG_MIN as Q_MAX_KG_MIN
+from tank_plant.sensors import Transmitters
 
 RHO_WATER_KG_M3 = 1000.0
 TANK_DIAMETER_M = 8.0
 #: The report's area used for the tuning of appendix B (eq. 46); the process itself has pi*4^2.
 REPORT_TUNING_AREA_M2 = 55.2655
 Q_MIN_KG_MIN = 0.0
-Q_MAX_KG_MIN = 9000.0
 H_NOMINAL_M = 4.0
 Q_NOMINAL_KG_MIN = 4500.0
 #: Tank height: the report gives none. 8 m puts the nominal 4 m level at mid-height, so a
@@ -155,12 +157,6 @@ class LineParams:
         return [self.q_max_kg_min] * self.n_flows
 
 
-def level_rates(params: LineParams, flows_kg_min: Sequence[float]) -> List[float]:
-    """dh_i/dt [m/min] for the flows q_0..q_N [kg/min] (eq. 23), no physical limits."""
-    caps = params.capacities_kg_per_m
-    return [(flows_kg_min[i] - flows_kg_min[i + 1]) / caps[i] for i in range(params.n_tanks)]
-
-
 def revealed_flow_maximum(setpoint_kg_min: Optional[float], applied_kg_min: float,
                           tolerance_kg_min: float = 1e-6) -> float:
     """The flow maximum the valve feedback reveals [kg/min]: the inverse of clipping.
@@ -271,6 +267,8 @@ class TankLine:
         self.total_overflow_kg = [0.0] * params.n_tanks
         self.leaks_kg_min = [0.0] * params.n_tanks
         self.total_leaked_kg = [0.0] * params.n_tanks
+        #: The level transmitters and their faults (tank_plant.sensors).
+        self.transmitters = Transmitters(params.heights_m)
 
     def state(self) -> dict:
         """The plant's state as plain data (a checkpoint: levels, limits, leaks, events)."""
@@ -278,7 +276,8 @@ class TankLine:
                 'flow_maxima_kg_min': list(self.flow_maxima_kg_min), 'dry': list(self._dry),
                 'full': list(self._full), 'total_overflow_kg': list(self.total_overflow_kg),
                 'leaks_kg_min': list(self.leaks_kg_min),
-                'total_leaked_kg': list(self.total_leaked_kg)}
+                'total_leaked_kg': list(self.total_leaked_kg),
+                'transmitters': self.transmitters.state()}
 
     def restore(self, state: dict) -> None:
         """Continue from :meth:`state` of a line with the same parameters."""
@@ -295,6 +294,8 @@ class TankLine:
         for i, leak in enumerate(state.get('leaks_kg_min', [0.0] * n), start=1):
             self.set_leak(i, leak)
         self.total_leaked_kg = [float(x) for x in state.get('total_leaked_kg', [0.0] * n)]
+        if state.get('transmitters') is not None:
+            self.transmitters.restore(state['transmitters'])
 
     def set_leak(self, tank: int, value_kg_min: float) -> None:
         """Open (value > 0) or close (0) the leak out of tank ``tank`` (1-based) [kg/min]."""
@@ -305,9 +306,10 @@ class TankLine:
         self.leaks_kg_min[tank - 1] = float(value_kg_min)
 
     def set_disturbances(self, flow_maxima_kg_min: Sequence[float],
-                         leaks_kg_min: Sequence[float]) -> None:
+                         leaks_kg_min: Sequence[float], sensor_faults=None) -> None:
         """Apply the true flow maxima q_0..q_N and leaks l_1..l_N [kg/min] (the plant's truth:
-        measured and unmeasured plugs alike)."""
+        measured and unmeasured plugs alike) and, if given, the transmitters' faults
+        (tank_plant.sensors.SensorFault per tank: from the next reading on)."""
         if len(flow_maxima_kg_min) != self.params.n_flows \
                 or len(leaks_kg_min) != self.params.n_tanks:
             raise ValueError(f'need {self.params.n_flows} flow maxima and '
@@ -316,6 +318,8 @@ class TankLine:
             self.set_flow_maximum(j, q_max)
         for i, leak in enumerate(leaks_kg_min, start=1):
             self.set_leak(i, leak)
+        if sensor_faults is not None:
+            self.transmitters.set_faults(sensor_faults)
 
     def set_flow_maximum(self, index: int, value_kg_min: float) -> None:
         """Lower (plug) or restore the maximum of flow q_index [kg/min]."""
@@ -378,8 +382,10 @@ class TankLine:
         return StepResult(list(applied), overflow, events, leaked)
 
     def measured_levels(self, noise: 'LevelNoise', k: int) -> List[float]:
-        """What the level sensors read at sample ``k`` (:class:`LevelNoise`) [m]."""
-        return noise.measure(self.levels_m, self.params.heights_m, k)
+        """What the level transmitters read at sample ``k`` [m]: the levels with the noise
+        (:class:`LevelNoise`) and the faults in force (tank_plant.sensors; NaN: lost)."""
+        return self.transmitters.read(noise.measure(self.levels_m, self.params.heights_m, k),
+                                      k)
 
     def mass_kg(self) -> float:
         """Liquid in the line [kg]."""

@@ -3,10 +3,12 @@
 ``ros2 run tank_plant plant_node --ros-args -p mode:=lockstep``
 
 Each sample ``k`` it publishes ``/clock`` (t_k), the levels its sensors read at t_k (the
-true levels plus ``noise_m`` noise, tank_plant.model.LevelNoise; the true levels on their own
-plant-only topic) and the flows delivered over the previous interval; it then integrates
+true levels plus ``noise_m`` noise, tank_plant.model.LevelNoise, and the transmitters' faults,
+tank_plant.sensors, each reading with its quality; the true levels on their own plant-only
+topic) and the flows delivered over the previous interval; it then integrates
 over [t_k, t_k + dt) with the flow setpoints and the disturbances stamped t_k: the true flow
-maxima (measured and unmeasured plugs) and leaks, from the supervisor's plant-only topic.
+maxima (measured and unmeasured plugs), leaks and transmitter faults, from the supervisor's
+plant-only topic.
 The conditions (what the controllers are told) only say that the sample is complete.
 
 When it steps is the pure :class:`tank_plant.step_gate.StepGate`'s decision:
@@ -37,7 +39,10 @@ from tank_msgs_py.ros_main import NodeExit, run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
-from tank_plant.model import LevelNoise, LineParams, TankLine
+from tank_plant.model import LevelNoise, LineParams
+from tank_plant.plant_loop import PlantLoop
+from tank_plant.scenario import Disturbances
+from tank_plant.sensors import SensorFault
 from tank_plant.step_gate import LOCKSTEP, MODES, REALTIME, Step, StepGate, Timeout
 
 EXIT_LOCKSTEP_TIMEOUT = 3
@@ -85,22 +90,20 @@ class PlantNode(Node):
             'duration_min': self.set_duration})
         self.params = LineParams.from_parameters(p)
         n = self.params.n_tanks
-        self.plant = TankLine(self.params, p['initial_levels_m'] or None)
         flows = p['initial_flows_kg_min'] or self.params.nominal_flows()
         if len(flows) != n + 1:
             raise ParameterError(f'initial_flows_kg_min needs {n + 1} values, got {len(flows)}')
         self.limits = codec.LineLimits.of(self.params)
-        self.applied = [float(q) for q in flows]
-        self.applied_maxima = list(self.plant.flow_maxima_kg_min)
-        self.noise = LevelNoise(p['noise_m'], p['seed'])
         self.dt_s = p['dt_s']
+        #: The per-sample rule: readings, then a step with the sample's disturbances (pure).
+        self.loop = PlantLoop(self.params, self.dt_s, LevelNoise(p['noise_m'], p['seed']),
+                              p['initial_levels_m'] or None, flows)
         self.mode = p['mode']
         self.duration_min = p['duration_min']
-        self.gate = StepGate(self.params.n_flows, self.mode, self.applied,
+        self.gate = StepGate(self.params.n_flows, self.mode, list(self.loop.applied),
                              p['lockstep_timeout_s'], p['command_timeout_samples'],
                              p['fail_flows_kg_min'])
         self.last_step = None
-        self.k = 0
         self.started = False
         self.finished = False
         self.state_file = p['state_file']
@@ -108,10 +111,7 @@ class PlantNode(Node):
         if saved is not None:
             # The tanks are the physical process: a restarted plant continues from the state
             # it last published, it does not jump back to nominal.
-            self.plant.restore(saved['line'])
-            self.k = int(saved['k'])
-            self.applied = [float(q) for q in saved['applied']]
-            self.applied_maxima = [float(q) for q in saved['applied_maxima']]
+            self.loop.restore(saved)
             self.gate.last_setpoints = [float(q) for q in saved['last_setpoints']]
             self.gate.stale_samples = [int(x) for x in saved['stale_samples']]
             self.gate.conflicting_samples = [int(x) for x in saved.get(
@@ -158,6 +158,10 @@ class PlantNode(Node):
             f'plant: {n} tanks, dt {self.dt_s:g} s, {self.mode}'
             + (f' x{p["speed"]:g}' if self.mode == REALTIME else '')
             + (', waiting for start' if not p['autostart'] else ''))
+        # The line's pace, latched: every node's heartbeat follows it (contract.PACE).
+        self.pub_pace = self.create_publisher(Float64MultiArray, contract.PACE,
+                                              topic_qos(contract.PACE))
+        self.publish_pace(p['speed'])
         self.heartbeat = Heartbeat(self, self.state)
         if p['autostart']:
             self.start()
@@ -175,11 +179,15 @@ class PlantNode(Node):
 
     @property
     def t_s(self) -> float:
-        return self.k * self.dt_s
+        return self.loop.t_s
+
+    @property
+    def k(self) -> int:
+        return self.loop.k
 
     @property
     def dt_min(self) -> float:
-        return self.dt_s / 60.0
+        return self.loop.dt_min
 
     def start(self) -> None:
         if not self.started:
@@ -198,7 +206,13 @@ class PlantNode(Node):
         self.period_s = self.dt_s / speed
         if self.realtime_timer is not None:
             self.realtime_timer.timer_period_ns = int(round(self.period_s * 1e9))
+        self.publish_pace(speed)
         self.get_logger().info(f'plant: speed x{speed:g} (a sample every {self.period_s:g} s)')
+
+    def publish_pace(self, speed: float) -> None:
+        """The pace on contract.PACE: dt and the speed (LOCKSTEP_SPEED in lockstep)."""
+        speed = speed if self.mode == REALTIME else contract.LOCKSTEP_SPEED
+        self.pub_pace.publish(array_msg(codec.pack_pace(self.dt_s, speed), contract.PACE_FIELDS))
 
     def set_duration(self, minutes: float) -> None:
         """Parameter ``duration_min`` changed: hold at the new end; continue if holding before it.
@@ -228,22 +242,20 @@ class PlantNode(Node):
         clock.clock.nanosec = int(round((t_s - int(t_s)) * 1e9))
         self.pub_clock.publish(clock)
         n = self.params.n_tanks
-        measured = self.plant.measured_levels(self.noise, self.k)
-        self.pub_levels.publish(array_msg(codec.pack_levels(t_s, measured),
+        reading = self.loop.reading()
+        self.pub_levels.publish(array_msg(codec.pack_readings(t_s, reading.measured_m),
                                           contract.levels_fields(n)))
-        self.pub_true_levels.publish(array_msg(codec.pack_levels(t_s, self.plant.levels_m),
+        self.pub_true_levels.publish(array_msg(codec.pack_levels(t_s, reading.true_m),
                                                contract.true_levels_fields(n)))
-        self.pub_applied.publish(array_msg(codec.pack_flows(t_s, self.applied),
+        self.pub_applied.publish(array_msg(codec.pack_flows(t_s, reading.applied_kg_min),
                                            contract.flows_fields(n)))
-        self.pub_maxima.publish(array_msg(codec.pack_flows(t_s, self.applied_maxima),
+        self.pub_maxima.publish(array_msg(codec.pack_flows(t_s, reading.applied_maxima_kg_min),
                                           contract.maxima_fields(n)))
         if self.state_file:
-            checkpoint.save(self.state_file, {
-                'k': self.k, 'line': self.plant.state(), 'applied': self.applied,
-                'applied_maxima': self.applied_maxima,
-                'last_setpoints': self.gate.last_setpoints,
-                'stale_samples': self.gate.stale_samples,
-                'conflicting_samples': self.gate.conflicting_samples})
+            checkpoint.save(self.state_file, dict(
+                self.loop.state(), last_setpoints=self.gate.last_setpoints,
+                stale_samples=self.gate.stale_samples,
+                conflicting_samples=self.gate.conflicting_samples))
         if self.duration_min and self.k * self.dt_min >= self.duration_min - 1e-9:
             self.finished = True
             self.get_logger().info(f'plant: reached {self.duration_min:g} min, holding')
@@ -296,16 +308,14 @@ class PlantNode(Node):
 
     def advance(self, decision: Step) -> None:
         d = decision.disturbances
-        if d is not None:
-            self.plant.set_disturbances(d.flow_maxima, d.leaks_kg_min)
-        self.applied_maxima = list(self.plant.flow_maxima_kg_min)
-        result = self.plant.step(decision.setpoints, self.dt_min)
-        self.applied = result.applied_flows_kg_min
+        disturbances = None if d is None else Disturbances(
+            tuple(d.flow_maxima), tuple(d.leaks_kg_min),
+            tuple(SensorFault(m, v) for m, v in d.sensor_faults))
+        result = self.loop.step(decision.setpoints, disturbances)
         for event in result.events:
             text = codec.pack_event(event.t_min, event.tank, event.kind)
             self.get_logger().warning(f'plant event: {text}')
             self.pub_events.publish(String(data=text))
-        self.k += 1
         self.publish_sample()
 
 

@@ -22,16 +22,23 @@ kind                target                          value
 ``tpm_setpoint``    none                            throughput setpoint q_0 [kg/min]
 ``level_setpoint``  tank 1..N                       level setpoint [m]
 ``structure``       none                            name of the control structure to use
+``sensor``          tank 1..N                       with ``mode``: the level transmitter's
+                                                    fault (tank_plant.sensors): ``ok``,
+                                                    ``lost``, ``frozen``, ``stuck`` (reads
+                                                    ``value`` m) or ``spike`` (one reading
+                                                    off by ``value`` m)
 ==================  ==============================  ======================================
 
-Measured and unmeasured disturbances (DESIGN.md): a ``flow_max`` event is **measured** by
+Measured and unmeasured disturbances (docs/design.md §3): a ``flow_max`` event is **measured** by
 default (``measured: true``, the report's case: the operator knows the plug and sets the
 manual setpoint), so it changes both what the plant can pass and the conditions the
 controllers read. With ``measured: false`` it reaches the plant alone: the controllers see it
 only through the levels and the valve feedback (the applied flows). A leak is always
-unmeasured. :class:`Conditions` is what the controllers are told (operator's knowledge),
-:class:`Disturbances` what the plant does (the truth); :class:`ScenarioPlayer` fires the
-events of a scenario at the first sample at or after their time. Loading checks every entry
+unmeasured, and so is a sensor fault (the controllers must find it in the readings; its
+first faulty reading is the next sample's, tank_plant.sensors). :class:`Conditions` is what
+the controllers are told (operator's knowledge), :class:`Disturbances` what the plant does
+(the truth); :class:`ScenarioPlayer` fires the events of a scenario at the first sample at or
+after their time. Loading checks every entry
 and refuses a malformed file with a :class:`ScenarioError` that names the file and the entry.
 """
 from __future__ import annotations
@@ -45,17 +52,22 @@ from typing import List, Optional, Sequence, Tuple, Union
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 import yaml
 
-from tank_msgs_py.contract import Structure
+from tank_msgs_py import codec
+from tank_msgs_py.contract import SENSOR_MODES, SENSOR_VALUED_MODES, Structure
 from tank_plant.model import LineParams
+from tank_plant.sensors import NO_FAULT, SensorFault
 
 FLOW_MAX = 'flow_max'
 LEAK = 'leak'
 TPM_SETPOINT = 'tpm_setpoint'
 LEVEL_SETPOINT = 'level_setpoint'
 STRUCTURE = 'structure'
-EVENT_KINDS = (FLOW_MAX, LEAK, TPM_SETPOINT, LEVEL_SETPOINT, STRUCTURE)
+SENSOR = 'sensor'
+EVENT_KINDS = (FLOW_MAX, LEAK, TPM_SETPOINT, LEVEL_SETPOINT, STRUCTURE, SENSOR)
 #: Kinds that change the plant (Disturbances); the rest change only the conditions.
-PLANT_KINDS = (FLOW_MAX, LEAK)
+PLANT_KINDS = (FLOW_MAX, LEAK, SENSOR)
+#: Kinds the controllers are never told of.
+UNMEASURED_KINDS = (LEAK, SENSOR)
 #: Events closer than this to a sample time fire at that sample [min].
 TIME_TOLERANCE_MIN = 1e-9
 
@@ -70,13 +82,15 @@ class Event:
     kind: str
     target: Optional[int] = None
     value: Union[float, str] = 0.0
-    #: Whether the controllers are told (conditions); a leak never is.
+    #: Whether the controllers are told (conditions); a leak or a sensor fault never is.
     measured: bool = True
+    #: A sensor event's mode (contract.SENSOR_MODES); None for the other kinds.
+    mode: Optional[str] = None
 
     @property
     def known_to_controllers(self) -> bool:
         """Whether the event changes the conditions the controllers read."""
-        return self.kind != LEAK and (self.kind != FLOW_MAX or self.measured)
+        return self.kind not in UNMEASURED_KINDS and (self.kind != FLOW_MAX or self.measured)
 
 
 @dataclass(frozen=True)
@@ -130,14 +144,21 @@ def _check_options(noise_m, seed, model_area_m2, where: str) -> None:
 
 @dataclass(frozen=True)
 class Disturbances:
-    """What the plant alone knows: the flow maxima its valves can pass, and the leaks.
+    """What the plant alone knows: the flow maxima its valves can pass, the leaks and the
+    level transmitters' faults.
 
-    Measured plugs are here and in the :class:`Conditions`; unmeasured plugs and leaks only
-    here (the plant applies them, no controller reads them).
+    Measured plugs are here and in the :class:`Conditions`; unmeasured plugs, leaks and
+    sensor faults only here (the plant applies them, no controller reads them).
     """
 
     flow_maxima: Tuple[float, ...]       # q_0..q_N maxima the valves can pass [kg/min]
     leaks_kg_min: Tuple[float, ...]      # unmeasured outflow of tanks 1..N [kg/min]
+    #: Tanks 1..N's transmitter faults (tank_plant.sensors); () means none.
+    sensor_faults: Tuple[SensorFault, ...] = ()
+
+    def __post_init__(self):
+        if not self.sensor_faults:
+            object.__setattr__(self, 'sensor_faults', (NO_FAULT,) * len(self.leaks_kg_min))
 
     @classmethod
     def nominal(cls, params: LineParams) -> 'Disturbances':
@@ -153,6 +174,10 @@ class Disturbances:
             leaks = list(self.leaks_kg_min)
             leaks[event.target - 1] = float(event.value)
             return replace(self, leaks_kg_min=tuple(leaks))
+        if event.kind == SENSOR:
+            faults = list(self.sensor_faults)
+            faults[event.target - 1] = SensorFault(event.mode, float(event.value))
+            return replace(self, sensor_faults=tuple(faults))
         return self
 
     def apply_all(self, events: Sequence[Event]) -> 'Disturbances':
@@ -208,7 +233,7 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
     """Check one entry of ``events`` against the line and return it as an :class:`Event`."""
     if not isinstance(entry, dict):
         raise ScenarioError(f'{where}: an event is a mapping with t_min, kind, target, value')
-    unknown = set(entry) - {'t_min', 'kind', 'target', 'value', 'measured'}
+    unknown = set(entry) - {'t_min', 'kind', 'target', 'value', 'measured', 'mode'}
     if unknown:
         raise ScenarioError(f'{where}: unknown field(s) {sorted(unknown)}')
     kind = entry.get('kind')
@@ -224,9 +249,13 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
     measured = entry.get('measured', True)
     if 'measured' in entry and kind != FLOW_MAX:
         raise ScenarioError(f'{where}: only a flow_max event takes measured (a {kind} event is '
-                            f'{"never" if kind == LEAK else "always"} measured)')
+                            f'{"never" if kind in UNMEASURED_KINDS else "always"} measured)')
     if not isinstance(measured, bool):
         raise ScenarioError(f'{where}: measured must be true or false, got {measured!r}')
+    if 'mode' in entry and kind != SENSOR:
+        raise ScenarioError(f'{where}: only a sensor event takes a mode')
+    if kind == SENSOR:
+        return _sensor_event(float(t_min), target, entry.get('mode'), entry, params, where)
     if kind == STRUCTURE:
         if not isinstance(value, str) or not value:
             raise ScenarioError(f'{where}: a structure event needs a structure name as value')
@@ -263,6 +292,26 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
         if not 0.0 < number < top:
             raise ScenarioError(f'{where}: level setpoint {number} outside 0..{top} m')
     return Event(float(t_min), kind, target, number)
+
+
+def _sensor_event(t_min: float, target, mode, entry: dict, params: LineParams,
+                  where: str) -> Event:
+    if isinstance(target, bool) or not isinstance(target, int) \
+            or not 1 <= target <= params.n_tanks:
+        raise ScenarioError(f'{where}: tank {target!r} outside 1..{params.n_tanks}')
+    if mode not in SENSOR_MODES:
+        raise ScenarioError(f'{where}: a sensor event needs a mode, one of '
+                            f'{", ".join(SENSOR_MODES)}; got {mode!r}')
+    if mode not in SENSOR_VALUED_MODES:
+        if 'value' in entry:
+            raise ScenarioError(f'{where}: a {mode} sensor takes no value')
+        return Event(t_min, SENSOR, target, 0.0, True, mode)
+    value = _number(entry.get('value'), where)
+    try:
+        codec.check_sensor_fault(mode, value, target, codec.LineLimits.of(params), where)
+    except codec.InvalidMessage as exc:
+        raise ScenarioError(str(exc)) from None
+    return Event(t_min, SENSOR, target, value, True, mode)
 
 
 def scenario_dirs() -> List[Path]:

@@ -6,14 +6,16 @@ One sample ``k`` at ``t_k = k dt``, exactly as the distributed system does it ov
    measured plug reaches the plant and the controllers at the same sample (the report's
    plug is known, it sets the manual setpoint); an unmeasured plug and a leak reach the
    plant alone (tank_plant.scenario.Disturbances); the supervisor's MPC fallback, if the MPC
-   reported itself failed, changes the structure;
+   reported itself failed, changes the structure (the supervisor node's own rule,
+   tank_supervisor.supervision.Supervision);
 2. the controllers answer sample ``k`` from the *measured* levels (the true ones with the
    scenario's sensor noise, tank_plant.model.LevelNoise), the applied flows and the
    conditions, with the line as they model it (LineParams.model_line: the model area),
    through the same protocol objects the nodes use
    (tank_src_controllers.protocol.SrcLine for the stations, tank_mpc.protocol.MpcProtocol
    for the MPC): the conditions' structure says which one drives;
-3. the plant integrates over ``[t_k, t_k + dt)`` and reports the delivered flows and events.
+3. the plant integrates over ``[t_k, t_k + dt)`` and reports the delivered flows and events
+   (the plant node's own rule, tank_plant.plant_loop.PlantLoop).
 
 Every structure runs here, the MPC included; :func:`simulate` returns a
 :class:`~tank_sim.record.RunRecord` with, besides the time series, the setpoints asked for
@@ -24,10 +26,11 @@ from __future__ import annotations
 from typing import Callable, Optional, Sequence
 
 from tank_msgs_py.contract import DEFAULT_FALLBACK, Structure
-from tank_plant.model import LevelNoise, LineParams, TankLine
-from tank_plant.scenario import (Conditions, Disturbances, Event, Scenario, ScenarioPlayer,
-                                 STRUCTURE)
+from tank_plant.model import LevelNoise, LineParams
+from tank_plant.plant_loop import PlantLoop
+from tank_plant.scenario import Conditions, Scenario
 from tank_src_controllers.protocol import SrcLine
+from tank_supervisor.supervision import Supervision
 
 from tank_sim.record import RunRecord
 
@@ -65,8 +68,9 @@ class LineControl:
     def step(self, t_s: float, levels: Sequence[float], conditions: Conditions,
              applied_flows: Sequence[float]):
         """(setpoints q_0..q_N, MpcResult or None) for sample ``t_s``."""
-        if Structure(conditions.structure) is not Structure.MPC:
-            return self.src.step(t_s, levels, conditions, applied_flows), None
+        setpoints = self.src.step(t_s, levels, conditions, applied_flows)
+        if setpoints is not None:
+            return setpoints, None
         mpc = self.mpc_protocol
         mpc.add_levels(t_s, levels)
         mpc.add_applied(t_s, applied_flows)
@@ -97,33 +101,26 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
     structure = Structure.parse(structure)
     params = params.with_model_area(scenario.model_area_m2)
     noise = LevelNoise(scenario.noise_m, scenario.seed)
-    fallback = (None if fallback_structure is None
-                else Structure.parse(fallback_structure, src_only=True))
-    plant = TankLine(params, initial_levels)
-    applied = list(initial_flows) if initial_flows is not None else params.nominal_flows()
+    # The plant's and the supervisor's rules, as their nodes run them.
+    plant = PlantLoop(params, dt_min * 60.0, noise, initial_levels, initial_flows)
+    supervision = Supervision(params, scenario, structure, fallback_structure)
     control = LineControl(params.model_line(), dt_min, mpc, mpc_settings)
-    conditions = Conditions.nominal(params, structure)
-    disturbances = Disturbances.nominal(params)
-    player = ScenarioPlayer(scenario)
     record = RunRecord(structure, scenario.name, params.n_tanks, dt_min)
-    fallback_due = False
     for k in range(int(round(duration_min / dt_min))):
         t = k * dt_min
-        conditions, fired = player.advance(conditions, t)
-        disturbances = disturbances.apply_all(fired)
-        plant.set_disturbances(disturbances.flow_maxima, disturbances.leaks_kg_min)
-        if fallback_due:
-            conditions = conditions.apply(Event(t, STRUCTURE, None, fallback))
-        levels = plant.levels_m
-        measured = plant.measured_levels(noise, k)
+        supervision.sample(k, dt_min)
+        conditions, disturbances = supervision.conditions, supervision.disturbances
+        reading = plant.reading()
         if before_sample is not None:
             before_sample(k, control)
-        setpoints, mpc_result = control.step(k * dt_min * 60.0, measured, conditions, applied)
-        fallback_due = fallback is not None and mpc_result is not None and mpc_result.failed
-        result = plant.step(setpoints, dt_min)
-        applied = result.applied_flows_kg_min
-        record.append(t, levels, applied, plant.flow_maxima_kg_min, conditions.tpm_setpoint,
-                      conditions.level_setpoints, measured, disturbances.leaks_kg_min)
+        setpoints, mpc_result = control.step(reading.t_s, reading.measured_m, conditions,
+                                             reading.applied_kg_min)
+        if mpc_result is not None and mpc_result.failed:
+            supervision.fall_back()   # from the next sample on
+        result = plant.step(setpoints, disturbances)
+        record.append(t, list(reading.true_m), plant.applied, plant.applied_maxima,
+                      conditions.tpm_setpoint, conditions.level_setpoints,
+                      list(reading.measured_m), disturbances.leaks_kg_min)
         record.setpoints.append(list(setpoints))
         record.mpc_results.append(mpc_result)
         for event in result.events:
@@ -131,7 +128,8 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
         if mpc_result is not None:
             record.diagnostics.setdefault('mpc_solve_time_s', []).append(
                 mpc_result.solve_time_s)
-    record.final_levels = list(plant.levels_m)
-    record.overflow_kg = [float(x) for x in plant.total_overflow_kg]
-    record.leaked_kg = [float(x) for x in plant.total_leaked_kg]
+    line = plant.line
+    record.final_levels = list(line.levels_m)
+    record.overflow_kg = [float(x) for x in line.total_overflow_kg]
+    record.leaked_kg = [float(x) for x in line.total_leaked_kg]
     return record

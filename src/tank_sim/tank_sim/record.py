@@ -43,15 +43,16 @@ def csv_header(n_tanks: int, measured: bool = False, leaks: bool = False) -> Lis
     readings (levels topic) follow; ``leaks``: the leaks (disturbances topic).
     """
     conditions = contract.conditions_fields(n_tanks)
-    fields = (contract.levels_fields(n_tanks)[1:] + contract.flows_fields(n_tanks)[1:]
+    readings = contract.levels_fields(n_tanks)[1:n_tanks + 1]
+    fields = (readings + contract.flows_fields(n_tanks)[1:]
               + contract.maxima_fields(n_tanks)[1:] + [conditions[2]]
               + conditions[-n_tanks:])
     header = ['t_min'] + [contract.column_name(f) for f in fields]
     if measured:
-        header += [f'{contract.column_name(f)}_meas' for f in contract.levels_fields(n_tanks)[1:]]
+        header += [f'{contract.column_name(f)}_meas' for f in readings]
     if leaks:
         header += [contract.column_name(f)
-                   for f in contract.disturbances_fields(n_tanks)[-n_tanks:]]
+                   for f in contract.disturbances_fields(n_tanks)[n_tanks + 2:2 * n_tanks + 2]]
     return header
 
 

@@ -17,7 +17,14 @@ RECORDED_TOPICS = (contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
                    contract.FLOW_SETPOINTS, contract.MPC_DIAGNOSTICS, contract.MPC_STATUS,
                    contract.MPC_ESTIMATE,
                    contract.CMD_STRUCTURE, contract.CMD_FLOW_MAX, contract.CMD_TPM_SETPOINT,
-                   contract.CMD_LEVEL_SETPOINT, contract.CMD_DRIVE)
+                   contract.CMD_LEVEL_SETPOINT, contract.CMD_SENSOR, contract.CMD_DRIVE,
+                   contract.PACE)
+
+
+def recorded_topics(n_tanks: int) -> list:
+    """Every topic a bag of a line of ``n_tanks`` tanks records: RECORDED_TOPICS and each
+    station's demand topic (its telemetry)."""
+    return list(RECORDED_TOPICS) + [contract.tank_topic(i) for i in range(1, n_tanks + 1)]
 
 
 def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data) -> None:
@@ -25,7 +32,7 @@ def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data)
     if topic == contract.LEVELS:
         assembler.add_levels(*codec.unpack_levels(data, limits))
     elif topic == contract.TRUE_LEVELS:
-        assembler.add_true_levels(*codec.unpack_levels(data, limits, contract.TRUE_LEVELS))
+        assembler.add_true_levels(*codec.unpack_true_levels(data, limits))
     elif topic == contract.DISTURBANCES:
         d = codec.unpack_disturbances(data, limits)
         assembler.add_disturbances(d.t_s, d.leaks_kg_min)
@@ -45,8 +52,9 @@ def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data)
 
 
 #: A recorder has written all it was sent once its message count has not changed for this
-#: long [s of wall time] after the run, as its own heartbeats report it (they come every
-#: 0.05 s): local delivery takes milliseconds, so nothing is on its way to it by then.
+#: long [s of wall time] after the run, as its own heartbeats report it (at the line's
+#: heartbeat period, 0.05 s at x60 and 0.5 s in lockstep: then the first beat that repeats
+#: the count): local delivery takes milliseconds, so nothing is on its way to it by then.
 RECORDER_QUIET_S = 0.2
 
 

@@ -87,10 +87,13 @@ class StationProtocol(LineInputs):
         self.dt_s = dt_s
         #: Stamp key of the last sample this station computed (None: none yet).
         self._last_computed: Optional[int] = None
+        #: Stamp key of the last sample the station observed (computed or listened to).
+        self._last_observed: Optional[int] = None
 
     def state(self, reply: Optional[StationReply] = None) -> dict:
         """A checkpoint: the law's state, the last sample computed and its reply."""
         saved = {'tank': self.tank, 'last_computed_key': self._last_computed,
+                 'last_observed_key': self._last_observed,
                  'station': self.station.state(), 'reply': None}
         if reply is not None:
             saved['reply'] = {'t_s': reply.t_s, 'demand': list(vars(reply.demand).values()),
@@ -110,6 +113,7 @@ class StationProtocol(LineInputs):
             raise ValueError(f'a checkpoint of tank {state.get("tank")}, not {self.tank}')
         self.station.restore(state['station'])
         self._last_computed = state['last_computed_key']
+        self._last_observed = state.get('last_observed_key')
         r = state.get('reply')
         if r is None:
             return None
@@ -137,6 +141,9 @@ class StationProtocol(LineInputs):
         t_s, conditions, conditions_substituted = sample
         structure = Structure(conditions.structure)
         if not structure.is_src:
+            # The MPC's sample: only listen, but keep the tank's estimate current.
+            self.station.observe(self._inputs(t_s, conditions, self.inbox.get(APPLIED, t_s),
+                                              math.inf, math.inf), self._observing(t_s))
             self.inbox.answered(t_s)
             return Idle(t_s)
         overdue = self.overdue(now_s)
@@ -175,17 +182,26 @@ class StationProtocol(LineInputs):
             return None
         return _WAIT
 
+    def _observing(self, t_s: float) -> bool:
+        """Whether the station observed the sample before ``t_s`` (else, after a restart or
+        a gap, the estimate starts anew from this sample's reading)."""
+        continuing = self._last_observed == stamp_key(t_s - self.dt_s)
+        self._last_observed = stamp_key(t_s)
+        return continuing
+
+    def _inputs(self, t_s, conditions, applied, downstream_demand, offer):
+        return station_inputs(self.tank, self.inbox.get(LEVELS, t_s),
+                              conditions.level_setpoints, conditions.flow_maxima,
+                              conditions.tpm_setpoint, applied, downstream_demand, offer)
+
     def _compute(self, t_s, structure, conditions, applied, downstream_demand, offer, seed,
                  substituted) -> StationReply:
         station = self.station
         if seed:
             station.reseed()
         station.switch(structure)
-        inputs = station_inputs(
-            self.tank, self.inbox.get(LEVELS, t_s), conditions.level_setpoints,
-            conditions.flow_maxima, conditions.tpm_setpoint, applied,
-            downstream_demand, offer)
-        out = station.step(inputs, self.dt_s / 60.0)
+        inputs = self._inputs(t_s, conditions, applied, downstream_demand, offer)
+        out = station.step(inputs, self.dt_s / 60.0, self._observing(t_s))
         self.inbox.answered(t_s)
         self._last_computed = stamp_key(t_s)
         demand = DemandMsg(t_s, out.outlet_demand, out.inlet_demand, out.outlet_offer, out.v,
@@ -208,6 +224,7 @@ class SrcLine:
     def __init__(self, params: LineParams, dt_s: float, structure: str = SRC_BIAS,
                  **station_kwargs):
         self.params = params
+        station_kwargs.setdefault('dt_min', dt_s / 60.0)
         self.protocols = [StationProtocol(TankStation(i, params, structure, **station_kwargs),
                                           params.n_tanks, dt_s)
                           for i in range(1, params.n_tanks + 1)]
@@ -217,13 +234,20 @@ class SrcLine:
         return [p.station for p in self.protocols]
 
     def step(self, t_s: float, levels_m: Sequence[float], conditions,
-             applied_flows: Sequence[float]) -> List[float]:
-        """Flow setpoints q_0..q_N for sample ``t_s`` (conditions with an SRC structure)."""
+             applied_flows: Sequence[float]) -> Optional[List[float]]:
+        """Flow setpoints q_0..q_N for sample ``t_s``; None if the MPC drives (the stations
+        only listen, as their nodes do: they keep their tanks' estimates)."""
         n = self.params.n_tanks
         for protocol in self.protocols:
             protocol.add_levels(t_s, levels_m)
             protocol.add_applied(t_s, applied_flows)
             protocol.add_conditions(t_s, conditions)
+        if not Structure(conditions.structure).is_src:
+            for protocol in self.protocols:
+                if not isinstance(protocol.poll(), Idle):
+                    raise RuntimeError(f'station {protocol.tank} did not listen at t = '
+                                       f'{t_s:g} s')
+            return None
         setpoints = [0.0] * (n + 1)
         for i in range(n, 0, -1):
             reply = self.protocols[i - 1].poll()

@@ -83,18 +83,30 @@ def design_split_range(v_range: Tuple[float, float],
 class SplitRangeBlock:
     """Maps the internal signal v to the MVs (figure 10), with optional moved limits."""
 
+    #: How many split_max tuples' segment starts a block keeps (a station asks for the same
+    #: few, the limits in force, several times a sample).
+    _CACHED_SPLITS = 16
+
     def __init__(self, design: SplitRangeDesign):
         self.design = design
+        self._starts: dict = {}
 
     def segment_starts(self, split_max: Optional[Sequence[float]] = None) -> Tuple[float, ...]:
         """Split values s_0..s_n; with ``split_max`` they follow the available MV ranges."""
         d = self.design
         if split_max is None:
             return d.split_values
-        starts = [d.v_min]
-        for lo, hi, alpha in zip(d.mv_min, split_max, d.alphas):
-            starts.append(starts[-1] + max(hi - lo, 0.0) / abs(alpha))
-        return tuple(starts)
+        key = tuple(split_max)
+        starts = self._starts.get(key)
+        if starts is None:
+            values = [d.v_min]
+            for lo, hi, alpha in zip(d.mv_min, key, d.alphas):
+                values.append(values[-1] + max(hi - lo, 0.0) / abs(alpha))
+            starts = tuple(values)
+            if len(self._starts) >= self._CACHED_SPLITS:
+                self._starts.clear()
+            self._starts[key] = starts
+        return starts
 
     def outputs(self, v: float, mv_max: Optional[Sequence[float]] = None,
                 split_max: Optional[Sequence[float]] = None) -> Tuple[float, ...]:

@@ -29,7 +29,6 @@ import re
 import sys
 import time
 
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
@@ -38,15 +37,18 @@ from tank_msgs_py import checkpoint, redundancy
 from tank_msgs_py.param_table import (LINE_PARAMETERS, MAX_TANKS, Param, REDUNDANCY_PARAMETERS,
                                       STATE_FILE)
 from tank_msgs_py.ros_diagnostics import Heartbeat
+from tank_msgs_py.pace import FROM_PACE
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
+from tank_msgs_py.ros_pace import PacedDeadline
 from tank_msgs_py.ros_redundancy import PairShell
 from tank_msgs_py.sync import Idle
 from tank_plant.model import LineParams
 from tank_src_controllers.protocol import StationProtocol, StationReply
-from tank_src_controllers.structures import TAU_C_MIN, TankStation
+from tank_plant.level_observer import DISTURBANCE_NOISE_KG_MIN, fault_report, NOISE_M
+from tank_src_controllers.structures import PV_AUTO, PV_SOURCES, TAU_C_MIN, TankStation
 
 PARAMETERS = LINE_PARAMETERS + (
     Param('tank', 1, 'Which tank this station controls (1..n_tanks)', (1, MAX_TANKS),
@@ -58,9 +60,19 @@ PARAMETERS = LINE_PARAMETERS + (
                     + contract.CMD_STRUCTURE),
     Param('tau_c_min', TAU_C_MIN, 'SIMC closed-loop time constant [min] (changeable while '
           'running: retunes K_c and tau_I bumplessly at the next sample)', (0.01, 1000.0)),
-    Param('neighbour_timeout_s', 0.0, 'Real time: wall seconds to wait for a neighbour\'s '
-          'demand before its substitute (0: wait, as lockstep must)', (0.0, 3600.0),
-          read_only=True, why_fixed='the deadline timer is set up with it'),
+    Param('pv_source', PV_AUTO, 'Level the law controls while the reading is good: auto (the '
+          'estimate for src_tracking, the reading for the report\'s structures), estimate or '
+          'reading; a rejected reading is never used (changeable while running)',
+          choices=PV_SOURCES),
+    Param('pv_noise_m', NOISE_M, 'Level estimate: standard deviation of the reading\'s noise '
+          '[m] (Kalman tuning, docs/structures.md; changeable while running)', (1e-6, 1.0)),
+    Param('pv_disturbance_kg_min', DISTURBANCE_NOISE_KG_MIN, 'Level estimate: how fast an '
+          'unmeasured outflow may change, standard deviation per sample [kg/min] (Kalman '
+          'tuning; changeable while running)', (0.0, 1000.0)),
+    Param('neighbour_timeout_s', FROM_PACE, 'Real time: wall seconds to wait for a '
+          'neighbour\'s demand before its substitute (0: wait, as lockstep must; -1: half a '
+          'sample from the line\'s pace, 0 in lockstep)', (FROM_PACE, 3600.0),
+          read_only=True, why_fixed='a given deadline is fixed; -1 follows the pace'),
     STATE_FILE,
 ) + REDUNDANCY_PARAMETERS
 
@@ -69,7 +81,11 @@ class SrcNode(Node):
 
     def __init__(self, node_name: str = 'src_station'):
         super().__init__(node_name)
-        p = declare_parameters(self, PARAMETERS, {'tau_c_min': self.retune})
+        p = declare_parameters(self, PARAMETERS, {
+            'tau_c_min': self.retune,
+            'pv_source': lambda v: self.protocol.station.set_pv_source(v),
+            'pv_noise_m': lambda v: self.retune_estimate(noise_m=v),
+            'pv_disturbance_kg_min': lambda v: self.retune_estimate(disturbance_kg_min=v)})
         self.params = LineParams.from_parameters(p)
         n, i = self.params.n_tanks, p['tank']
         if not 1 <= i <= n:
@@ -78,19 +94,20 @@ class SrcNode(Node):
         self.limits = codec.LineLimits.of(self.params)
         # The station tunes with the line as it models it (model_areas_m2: model error).
         station = TankStation(i, self.params.model_line(), p['structure'],
-                              tau_c_min=p['tau_c_min'])
-        self.protocol = StationProtocol(station, n, p['dt_s'], p['neighbour_timeout_s'])
+                              tau_c_min=p['tau_c_min'], pv_source=p['pv_source'],
+                              pv_noise_m=p['pv_noise_m'],
+                              pv_disturbance_kg_min=p['pv_disturbance_kg_min'],
+                              dt_min=p['dt_s'] / 60.0)
+        self.protocol = StationProtocol(station, n, p['dt_s'])
         self.state_file = p['state_file']
         saved = checkpoint.load(self.state_file)
         resent = self.protocol.restore(saved) if saved is not None else None
         self.pair = PairShell(self, p, self.limits, saved)
         self.arbiter = self.pair.arbiter
         self.last_reply = None
-        self.wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
-        if p['neighbour_timeout_s'] > 0.0:
-            # Nothing arrives from a dead neighbour: look at the deadline on the wall clock.
-            self.create_timer(p['neighbour_timeout_s'] / 4.0, self.answer,
-                              clock=self.wall_clock)
+        # Nothing arrives from a dead neighbour: the deadline is looked at on the wall clock.
+        self.deadline = PacedDeadline(self, 'neighbour_timeout_s', p['neighbour_timeout_s'],
+                                      self.protocol.set_timeout, self.answer)
         self.heartbeat = Heartbeat(self, self.state)
 
         self.pub_demand = self.create_publisher(Float64MultiArray, contract.tank_topic(i),
@@ -129,6 +146,16 @@ class SrcNode(Node):
                                f'{station.kc:.5g} (kg/min)/m, tau_I {station.tau_i_min:g} min '
                                'from the next sample')
 
+    def retune_estimate(self, noise_m=None, disturbance_kg_min=None) -> None:
+        """A level-estimate parameter changed: the new gain from the next sample."""
+        observer = self.protocol.station.observer
+        observer.retune(observer.noise_m if noise_m is None else noise_m,
+                        observer.disturbance_noise_kg_min if disturbance_kg_min is None
+                        else disturbance_kg_min)
+        self.get_logger().info(f'station {self.tank}: level estimate with noise '
+                               f'{observer.noise_m:g} m, disturbance '
+                               f'{observer.disturbance_noise_kg_min:g} kg/min per sample')
+
     def _subscribe(self, topic, unpack, store):
         subscribe_validated(self, Float64MultiArray, topic, unpack, store,
                             self.pair.after_message(self.answer), on_message=self.pair.on_message)
@@ -141,10 +168,17 @@ class SrcNode(Node):
         self.pair.partner_message(msg, demand.t_s)
 
     def state(self):
-        """Heartbeat: WARN while a neighbour's message is replaced by its substitute."""
+        """Heartbeat: WARN while the tank's reading is rejected (naming the tank and the
+        mode) or a neighbour's message is replaced by its substitute."""
         reply = self.last_reply
+        seen = self.protocol.station.observation
         values = dict(self.pair.values(),
                       last_answer_t_s=None if reply is None else reply.t_s)
+        if seen is not None:
+            values.update(reading_mode=seen.mode, level_estimate_m=seen.level_m)
+            faults = fault_report([seen.mode], [self.tank])
+            if faults:
+                return contract.WARN, faults, values
         if reply is not None and reply.substituted:
             return contract.WARN, f'substitute for {", ".join(reply.substituted)}', values
         return contract.OK, 'ok', values
@@ -161,21 +195,9 @@ class SrcNode(Node):
                                       f'deadline at t = {reply.t_s:g} s: using substitutes')
         self.last_reply = reply
 
-        def save() -> None:
-            if self.state_file:
-                checkpoint.save(self.state_file, dict(self.protocol.state(reply),
-                                                      pair=self.arbiter.state()))
-
-        def save_then_publish() -> None:
-            # Write-ahead: a process killed between the two resends this reply on restart
-            # (StationProtocol.restore); the other order could lose the sample: restarted one
-            # sample behind, the station reseeded instead of continuing (seen in CI).
-            save()
-            self.publish(reply)
-
         # The standby computed the same sample; only the member that drives publishes.
-        if not self.pair.offer(reply.t_s, save_then_publish):
-            save()
+        self.pair.answer(reply.t_s, self.state_file, lambda: self.protocol.state(reply),
+                         lambda: self.publish(reply))
 
     def publish(self, reply: StationReply) -> None:
         d = reply.demand
@@ -195,7 +217,8 @@ def node_name_for(argv) -> str:
     match = re.search(r'(?:^|\s)tank:=(\d+)(?:\s|$)', text)
     if not match:
         return 'src_station'
-    return redundancy.member_name(f'src_tank_{match.group(1)}', redundancy.role_in_args(argv))
+    return redundancy.member_name(contract.station_name(int(match.group(1))),
+                                  redundancy.role_in_args(argv))
 
 
 def main(args=None):

@@ -22,7 +22,7 @@ The *available* maxima of a station's MVs follow from the selectors:
 ``U1 = min(q_i^max, MV2_{i+1})`` (outlet) and ``U2 = min(q_{i-1}^max, offer_{i-1})`` for
 ``i >= 2`` or ``U2 = min(q_0^max, q_TPM^sp)`` for tank 1 (inlet).
 
-Structures (names as in DESIGN.md):
+Structures (names as in docs/design.md §2):
 
 ``pi_outlet``
     figure 7: PI on the outlet only, the TPM stays at the inlet. Under a downstream plug the
@@ -55,8 +55,11 @@ Structures (names as in DESIGN.md):
     reveals a limit at the delivered flow (tank_plant.model.revealed_flow_maximum). The split
     then uses ``U1 = min(q_i^max, MV2_{i+1}, q_i^{revealed})``, so v sits at the split and
     the inlet takes over at the next error, as with a known plug. While the outlet is at
-    that revealed limit the station keeps asking the valve fully open (``q_i^max``): a
-    cleared plug then shows at once (the flow follows the setpoint again).
+    that revealed limit the station asks the valve ``REVEAL_PROBE_KG_MIN`` above it: a
+    cleared plug then shows at once (the flow follows the setpoint again), with a step of
+    the probe. The limit is kept while the outlet is asked below it (such a sample shows
+    nothing), and an inlet delivered below both the station's claim and the upstream's
+    offer was cut upstream (an unmeasured plug there): it says nothing of the station's v.
 
     Because ``U1`` contains the downstream inlet demand, the outlet demand of a station on
     its inlet segment is the downstream's own demand; offering *that* to the downstream bias
@@ -85,6 +88,8 @@ import math
 from typing import Dict, Optional, Sequence, Tuple
 
 from tank_msgs_py.contract import Structure
+from tank_plant.level_observer import DISTURBANCE_NOISE_KG_MIN, NOISE_M, Observation, \
+    TankObserver
 from tank_plant.model import LineParams, revealed_flow_maximum
 
 from tank_src_controllers.pi import level_pi_tuning, PIController
@@ -104,6 +109,17 @@ INF = math.inf
 SEED_SAMPLES = 2
 #: Flows closer than this are taken as equal when deciding which MV acts [kg/min].
 FLOW_TOLERANCE_KG_MIN = 1e-6
+#: src_tracking at a revealed (unmeasured) outlet limit asks this much more than the limit
+#: [kg/min]: not delivered while the plug holds, the flow's step when it clears.
+REVEAL_PROBE_KG_MIN = 100.0
+
+#: Which level a law controls (``pv_source``): the estimate (tank_plant.level_observer) or
+#: the reading itself; ``auto`` is the estimate for ``src_tracking`` (this project's
+#: structure) and the reading for the report's structures, whose figures it reproduces. A
+#: reading the observer rejects (lost, stuck, spike, frozen) is never used: every law then
+#: controls the estimate.
+PV_AUTO, PV_ESTIMATE, PV_READING = 'auto', 'estimate', 'reading'
+PV_SOURCES = (PV_AUTO, PV_ESTIMATE, PV_READING)
 
 
 @dataclass(frozen=True)
@@ -123,6 +139,11 @@ class StationInputs:
     #: Flows q_i and q_{i-1} delivered by the plant in the previous sample.
     applied_outlet: float
     applied_inlet: float
+
+    def with_level(self, level_m: float) -> 'StationInputs':
+        """The same inputs with another level (the estimate in place of the reading); as
+        dataclasses.replace, without its per-call look at the fields (every sample)."""
+        return StationInputs(**{**self.__dict__, 'level_m': level_m})
 
     @property
     def available_outlet(self) -> float:
@@ -205,36 +226,20 @@ class _PiOutletLaw(_Law):
 
 
 class _SplitRangeLaw(_Law):
-    """``src`` (moves nothing), ``src_bias`` (MV2 maximum) or ``src_tracking`` (all)."""
+    """``src`` (figure 9): a PI controller's v through the split-range block; the MVs' limits
+    and splits stay the design's, so a plug moves nothing until the integral winds."""
 
-    def __init__(self, name: str, pi: PIController, block: SplitRangeBlock):
+    name = SRC
+
+    def __init__(self, pi: PIController, block: SplitRangeBlock):
         super().__init__(pi)
-        self.name = name
         self.block = block
-        self._applied_limits = (None, None)
+        #: Whether MV2 claimed the inlet last sample (v past the first split).
         self._inlet_claimed = True
-        #: src_tracking: the outlet setpoint asked last sample (None: none since seeding).
-        self._asked_outlet: Optional[float] = None
-
-    def revealed_outlet_max(self, inputs: StationInputs) -> float:
-        """src_tracking: the outlet limit the valve feedback reveals (inf: none)."""
-        if self.name != SRC_TRACKING:
-            return INF
-        return revealed_flow_maximum(self._asked_outlet, inputs.applied_outlet,
-                                     FLOW_TOLERANCE_KG_MIN)
 
     def _limits(self, inputs: StationInputs):
-        d = self.block.design
-        if self.name == SRC:
-            return None, None
-        if self.name == SRC_BIAS:
-            return (d.mv_max[0], inputs.available_inlet), None
-        available = (min(inputs.available_outlet, self.revealed_outlet_max(inputs)),
-                     inputs.available_inlet)
-        return available, available
-
-    def asked(self, outlet_setpoint: float) -> None:
-        self._asked_outlet = outlet_setpoint
+        """(mv_max, split_max) of the block this sample; None: the design's."""
+        return None, None
 
     def _v_for_applied(self, inputs):
         mv_max, split_max = self._limits(inputs)
@@ -247,57 +252,182 @@ class _SplitRangeLaw(_Law):
 
     def seed(self, inputs, last_error):
         super().seed(inputs, last_error)
-        self._applied_limits = self._limits(inputs)
         self._inlet_claimed = True
-        self._asked_outlet = None
 
     def compute(self, inputs, dt_min):
         mv_max, split_max = self._limits(inputs)
-        if self.name == SRC_TRACKING:
-            # Back-calculate with the limits the applied flows were produced under: a change
-            # of limits then moves the MVs through the new split, not the controller's v.
-            # An inlet we did not claim was set by the upstream tank, not by us: it says
-            # nothing about our v (read it as MV2 at rest).
-            applied_max, applied_split = self._applied_limits
-            applied_inlet = inputs.applied_inlet if self._inlet_claimed else INF
-            self.pi.track(self.block.inverse((inputs.applied_outlet, applied_inlet),
-                                             applied_max, applied_split))
-            starts = self.block.segment_starts(split_max)
-            self.pi.output_limits = (starts[0], starts[-1])
-            self._applied_limits = (mv_max, split_max)
         v = self.pi.update(inputs.level_m, dt_min)
         mv1, mv2 = self.block.outputs(v, mv_max, split_max)
-        if (self.name == SRC_TRACKING and mv_max[0] < inputs.available_outlet
-                and mv1 >= mv_max[0] - FLOW_TOLERANCE_KG_MIN):
-            # At the revealed limit: ask the valve fully open, so that the feedback keeps
-            # showing the plug while it lasts and shows at once when it clears.
-            mv1 = inputs.outlet_max
+        return mv1, self._claim(v, mv2, split_max), v
+
+    def _claim(self, v: float, mv2: float, split_max) -> float:
+        """MV2 as a claim on the inlet: inf (none) while v rests below the first split."""
         self._inlet_claimed = v > self.block.segment_starts(split_max)[1]
         if not self._inlet_claimed:
             # MV2 at rest claims nothing: a resting MV2 equals the bias, one sample old, and
             # as a selector input it would cap the upstream outlet at last sample's flow.
-            mv2 = INF
+            return INF
+        return mv2
+
+    def state(self) -> dict:
+        return dict(super().state(), inlet_claimed=self._inlet_claimed)
+
+    def restore(self, state: dict) -> None:
+        super().restore(state)
+        self._inlet_claimed = bool(state['inlet_claimed'])
+
+
+class _SrcBiasLaw(_SplitRangeLaw):
+    """``src_bias`` (section 3.4): as ``src``, with MV2's maximum at the available inlet."""
+
+    name = SRC_BIAS
+
+    def _limits(self, inputs):
+        return (self.block.design.mv_max[0], inputs.available_inlet), None
+
+
+class _SrcTrackingLaw(_SplitRangeLaw):
+    """``src_tracking`` (this project's): the limits move both the MVs' maxima and the splits,
+    v tracks the applied, selected MVs (external reset feedback), and the valve feedback
+    reveals the limits nobody announced (docs/structures.md §7)."""
+
+    name = SRC_TRACKING
+
+    def __init__(self, pi: PIController, block: SplitRangeBlock):
+        super().__init__(pi, block)
+        #: The (mv_max, split_max) the applied flows were produced under.
+        self._applied_limits = (None, None)
+        #: The outlet setpoint asked last sample (None: none since seeding).
+        self._asked_outlet: Optional[float] = None
+        #: The outlet limit revealed so far (inf: none), see _reveal_outlet.
+        self._revealed_outlet = INF
+        #: The inlet claimed last sample, min(inlet maximum, MV2) [kg/min] (None: no claim,
+        #: or none since seeding).
+        self._claimed_inlet: Optional[float] = None
+
+    def _reveal_outlet(self, inputs: StationInputs) -> float:
+        """The outlet limit after last sample's feedback [kg/min] (inf: none).
+
+        An outlet delivered below its setpoint reveals a limit at the delivered flow
+        (tank_plant.model.revealed_flow_maximum). One delivered as asked shows none if it
+        was asked at or above the limit revealed before (the limit is gone); asked below
+        that limit it shows nothing either way, so the limit is kept. (Forgetting it there
+        made the upstream tank of an unmeasured plug offer its inlet again as soon as the
+        downstream claim fell below the plug: moving_bottleneck's limit cycle.)
+        """
+        asked = self._asked_outlet
+        revealed = revealed_flow_maximum(asked, inputs.applied_outlet, FLOW_TOLERANCE_KG_MIN)
+        if (revealed == INF and asked is not None
+                and asked < self._revealed_outlet - FLOW_TOLERANCE_KG_MIN):
+            return self._revealed_outlet
+        return revealed
+
+    def _inlet_set_upstream(self, inputs: StationInputs) -> bool:
+        """Whether last sample's claimed inlet was cut by a limit the station was not told.
+
+        The inlet flow is ``min(q_{i-1}^max, MV1_{i-1}, MV2_i)``; ``MV1_{i-1}`` is in the
+        upstream's offer of that sample (this sample's input). An inlet delivered below both
+        the claim and that offer reveals an inlet limit upstream (an unmeasured plug): the
+        inlet was set there, not by this controller's v.
+        """
+        claimed = self._claimed_inlet
+        return claimed is not None and inputs.applied_inlet < (
+            min(claimed, inputs.upstream_outlet_offer) - FLOW_TOLERANCE_KG_MIN)
+
+    def _outlet_cut_by_a_limit_told_late(self, inputs: StationInputs) -> bool:
+        """Whether last sample's outlet was cut by a limit the station is told of only now.
+
+        A measured plug whose conditions come a sample after the plant felt it (the
+        supervisor past its deadline at the plug's sample: rule 4 of
+        tank_src_controllers.protocol keeps the conditions in force) delivers the outlet
+        below its setpoint, at the maximum now known. The limit set that flow, not the
+        controller's v: tracking it would read the plug as a level move and answer with
+        feedback alone (the unmeasured response, tens of samples); the known limit then
+        moves the MVs through the new split, as on time, one sample later.
+        """
+        asked, applied_max = self._asked_outlet, self._applied_limits[0]
+        if asked is None or applied_max is None:
+            return False
+        known = inputs.available_outlet
+        return (known < applied_max[0] - FLOW_TOLERANCE_KG_MIN
+                and inputs.applied_outlet < asked - FLOW_TOLERANCE_KG_MIN
+                and abs(inputs.applied_outlet - known) <= FLOW_TOLERANCE_KG_MIN)
+
+    def _limits(self, inputs):
+        available = (min(inputs.available_outlet, self._revealed_outlet),
+                     inputs.available_inlet)
+        return available, available
+
+    def asked(self, outlet_setpoint: float) -> None:
+        self._asked_outlet = outlet_setpoint
+
+    def seed(self, inputs, last_error):
+        # A limit remembered from before the seeding (another law drove) says nothing now.
+        self._revealed_outlet = INF
+        self._revealed_outlet = self._reveal_outlet(inputs)
+        super().seed(inputs, last_error)
+        self._applied_limits = self._limits(inputs)
+        self._asked_outlet = None
+        self._revealed_outlet = INF
+        self._claimed_inlet = None
+
+    def compute(self, inputs, dt_min):
+        self._revealed_outlet = self._reveal_outlet(inputs)
+        mv_max, split_max = self._limits(inputs)
+        # Back-calculate with the limits the applied flows were produced under: a change
+        # of limits then moves the MVs through the new split, not the controller's v.
+        # An inlet we did not claim, or one cut upstream below our claim by a limit we
+        # were not told (an unmeasured plug), was set there, not by us: it says nothing
+        # about our v (read it as MV2 at rest).
+        # An outlet cut by a limit told a sample late was set by that limit: as asked.
+        applied_max, applied_split = self._applied_limits
+        applied_inlet = (inputs.applied_inlet if self._inlet_claimed
+                         and not self._inlet_set_upstream(inputs) else INF)
+        applied_outlet = (self._asked_outlet if self._outlet_cut_by_a_limit_told_late(inputs)
+                          else inputs.applied_outlet)
+        self.pi.track(self.block.inverse((applied_outlet, applied_inlet),
+                                         applied_max, applied_split))
+        starts = self.block.segment_starts(split_max)
+        self.pi.output_limits = (starts[0], starts[-1])
+        self._applied_limits = (mv_max, split_max)
+        v = self.pi.update(inputs.level_m, dt_min)
+        mv1, mv2 = self.block.outputs(v, mv_max, split_max)
+        if (mv_max[0] < inputs.available_outlet
+                and mv1 >= mv_max[0] - FLOW_TOLERANCE_KG_MIN):
+            # At the revealed limit: ask a probe above it, so that the feedback keeps showing
+            # the plug while it lasts (delivered below the setpoint) and shows at once when
+            # it clears (delivered as asked), with a flow step of the probe at most.
+            mv1 = min(inputs.outlet_max, mv_max[0] + REVEAL_PROBE_KG_MIN)
+        mv2 = self._claim(v, mv2, split_max)
+        self._claimed_inlet = min(inputs.inlet_max, mv2) if self._inlet_claimed else None
         return mv1, mv2, v
 
     def state(self) -> dict:
         return dict(super().state(), applied_limits=self._applied_limits,
-                    inlet_claimed=self._inlet_claimed, asked_outlet=self._asked_outlet)
+                    asked_outlet=self._asked_outlet,
+                    revealed_outlet=(None if self._revealed_outlet == INF
+                                     else self._revealed_outlet),
+                    claimed_inlet=self._claimed_inlet)
 
     def restore(self, state: dict) -> None:
         super().restore(state)
         self._applied_limits = tuple(None if x is None else tuple(x)
                                      for x in state['applied_limits'])
-        self._inlet_claimed = bool(state['inlet_claimed'])
         self._asked_outlet = state.get('asked_outlet')
+        revealed = state.get('revealed_outlet')
+        self._revealed_outlet = INF if revealed is None else float(revealed)
+        self._claimed_inlet = state.get('claimed_inlet')
 
     def offer(self, inputs, mv1, v):
-        if self.name == SRC_TRACKING:
-            _, split_max = self._limits(inputs)
-            if v >= self.block.segment_starts(split_max)[1]:
-                # What it can pass on: its outlet's limit (known or revealed) and its inlet.
-                return min(inputs.outlet_max, self.revealed_outlet_max(inputs),
-                           inputs.available_inlet)
+        _, split_max = self._limits(inputs)
+        if v >= self.block.segment_starts(split_max)[1]:
+            # What it can pass on: its outlet's limit (known or revealed) and its inlet.
+            return min(inputs.outlet_max, self._revealed_outlet, inputs.available_inlet)
         return mv1
+
+
+#: The law class of each split-range structure.
+SPLIT_RANGE_LAWS = {SRC: _SplitRangeLaw, SRC_BIAS: _SrcBiasLaw, SRC_TRACKING: _SrcTrackingLaw}
 
 
 class TankStation:
@@ -305,7 +435,10 @@ class TankStation:
 
     def __init__(self, tank: int, params: LineParams, structure: str = SRC_BIAS,
                  level_setpoint_m: Optional[float] = None, tau_c_min: float = TAU_C_MIN,
-                 area_for_tuning_m2: Optional[float] = None):
+                 area_for_tuning_m2: Optional[float] = None, pv_source: str = PV_AUTO,
+                 pv_noise_m: float = NOISE_M,
+                 pv_disturbance_kg_min: float = DISTURBANCE_NOISE_KG_MIN,
+                 dt_min: float = 10.0 / 60.0):
         if not 1 <= tank <= params.n_tanks:
             raise ValueError(f'tank {tank} outside 1..{params.n_tanks}')
         structure = Structure.parse(structure, src_only=True)
@@ -322,11 +455,43 @@ class TankStation:
         self.laws: Dict[str, _Law] = {
             PI_OUTLET: _PiOutletLaw(PIController(self.kc, self.tau_i_min, setpoint, q_bounds)),
         }
-        for name in (SRC, SRC_BIAS, SRC_TRACKING):
-            pi = PIController(self.design.kc, self.tau_i_min, setpoint, v_limits)
-            self.laws[name] = _SplitRangeLaw(name, pi, block)
+        for name, law in SPLIT_RANGE_LAWS.items():
+            self.laws[name] = law(PIController(self.design.kc, self.tau_i_min, setpoint,
+                                               v_limits), block)
         self.active = structure
         self._seed_samples = SEED_SAMPLES
+        self.set_pv_source(pv_source)
+        #: The tank's level estimate and the verdict on its readings, from the reading and
+        #: the tank's inflow and outflow (the model's area: what the station knows).
+        self.observer = TankObserver(params.areas_m2[tank - 1], params.rho_kg_m3,
+                                     params.heights_m[tank - 1], dt_min, params.q_max_kg_min,
+                                     pv_noise_m, pv_disturbance_kg_min)
+        #: The last observation (None before the first sample).
+        self.observation: Optional[Observation] = None
+
+    def set_pv_source(self, pv_source: str) -> None:
+        """Which level the laws control (PV_SOURCES), from the next sample."""
+        if pv_source not in PV_SOURCES:
+            raise ValueError(f"pv_source '{pv_source}' is not one of {', '.join(PV_SOURCES)}")
+        self.pv_source = pv_source
+
+    def uses_estimate(self) -> bool:
+        """Whether the active law controls the estimate while the reading is good."""
+        if self.pv_source == PV_AUTO:
+            return self.active == SRC_TRACKING
+        return self.pv_source == PV_ESTIMATE
+
+    def observe(self, inputs: 'StationInputs', continuing: bool = True) -> Observation:
+        """Sample k's reading and flows into the observer (every sample, MPC ones too).
+
+        ``continuing`` False (the sample before was not observed: a restart, a gap): the
+        estimate starts anew from this reading, as the flows of the gap are not known.
+        """
+        if not continuing:
+            self.observer.reset()
+        self.observation = self.observer.update(inputs.level_m, inputs.applied_inlet,
+                                                inputs.applied_outlet, inputs.level_setpoint_m)
+        return self.observation
 
     def _tune(self, tau_c_min: float) -> None:
         """SIMC tuning (appendix B) and the split-range design for ``tau_c_min``."""
@@ -370,7 +535,8 @@ class TankStation:
     def state(self) -> dict:
         """Everything that changes per sample, as plain data (JSON: a checkpoint)."""
         return {'active': str(self.active), 'seed_samples': self._seed_samples,
-                'laws': {name: law.state() for name, law in self.laws.items()}}
+                'laws': {name: law.state() for name, law in self.laws.items()},
+                'observer': self.observer.state()}
 
     def restore(self, state: dict) -> None:
         """Continue exactly from :meth:`state` of a station with the same parameters."""
@@ -378,9 +544,20 @@ class TankStation:
         self._seed_samples = int(state['seed_samples'])
         for name, law_state in state['laws'].items():
             self.laws[name].restore(law_state)
+        if state.get('observer') is not None:
+            self.observer.restore(state['observer'])
 
-    def step(self, inputs: StationInputs, dt_min: float) -> StationOutput:
-        """One sample of the active law: demands, selected setpoints, telemetry."""
+    def step(self, inputs: StationInputs, dt_min: float, continuing: bool = True
+             ) -> StationOutput:
+        """One sample of the active law: demands, selected setpoints, telemetry.
+
+        ``inputs.level_m`` is the reading (NaN: lost); the law controls the reading or the
+        observer's estimate (:meth:`uses_estimate`; the estimate whenever the reading is
+        rejected); ``continuing`` as in :meth:`observe`.
+        """
+        seen = self.observe(inputs, continuing)
+        if not seen.trusted or self.uses_estimate():
+            inputs = inputs.with_level(seen.level_m)
         law = self.law
         law.pi.setpoint = inputs.level_setpoint_m
         if self._seed_samples:

@@ -2,9 +2,11 @@
 
 Two independent signs of a node's loss, whichever comes first:
 
-* **heartbeat** (wall clock): every node beats on /diagnostics every HEARTBEAT_PERIOD_S; one
-  not heard for HEARTBEAT_MISSES periods is STALE. This holds at any simulation speed and
-  catches every node, the plant included (4 x 0.05 s = 0.2 s).
+* **heartbeat** (wall clock): every node beats on /diagnostics at the period the line's pace
+  gives (tank_msgs_py.pace), and names it in each beat; one not heard for
+  HEARTBEAT_MISSES of its own periods is STALE. This holds at any simulation speed and
+  catches every node, the plant included (4 x 0.05 s = 0.2 s at x60). A beat that names no
+  period (a tool's) is timed out on the default ``heartbeat_timeout_s``.
 * **answers** (samples): the controllers that own the flows under the active structure
   (station i: q_i, station 1 also q_0; the MPC: q_0..q_N) must answer each sample. One that
   answered neither of the two samples before the current one is ERROR (see
@@ -25,16 +27,10 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
-from tank_msgs_py.contract import (ERROR, HEARTBEAT_MISSES, HEARTBEAT_PERIOD_S, OK, STALE,
-                                   Structure)
+from tank_msgs_py.contract import (ERROR, HEARTBEAT_FASTEST_S, HEARTBEAT_PERIOD_KEY,
+                                   MPC_NODE as MPC, OK, STALE, station_name, Structure)
+from tank_msgs_py.pace import heartbeat_timeout_s as stale_after_s
 from tank_msgs_py.redundancy import primary_of
-
-
-def station_name(tank: int) -> str:
-    return f'src_tank_{tank}'
-
-
-PLANT, MPC = 'plant', 'mpc'
 
 
 def setpoint_owner(first: int, count: int, n_tanks: int) -> Optional[str]:
@@ -69,18 +65,29 @@ class NodeState:
     driving: Optional[bool] = None
 
 
+def _period_s(text) -> Optional[float]:
+    """A beat's announced period [s], or None (absent, or not a positive number)."""
+    try:
+        period = float(text)
+    except (TypeError, ValueError):
+        return None
+    return period if period > 0 and period < float('inf') else None
+
+
 class LineHealth:
     """Health of the expected nodes (see the module docstring)."""
 
     def __init__(self, expected: Sequence[str], n_tanks: int, dt_s: float,
                  missed_samples_error: int = 1,
-                 heartbeat_timeout_s: float = HEARTBEAT_MISSES * HEARTBEAT_PERIOD_S):
+                 heartbeat_timeout_s: float = stale_after_s(HEARTBEAT_FASTEST_S)):
         self.expected = tuple(expected)
         self.n_tanks = n_tanks
         self.dt_s = dt_s
         self.missed_samples_error = missed_samples_error
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self._heard: Dict[str, Tuple[float, int, str]] = {}
+        #: Per node, the STALE timeout its last beat's period gives [s].
+        self._timeouts: Dict[str, float] = {}
         self._roles: Dict[str, Tuple[str, bool]] = {}
         self._answers: Dict[str, float] = {}
         self._missed: Dict[str, int] = {}
@@ -91,6 +98,9 @@ class LineHealth:
               values: Optional[Mapping[str, str]] = None) -> None:
         """A heartbeat of ``name`` at wall time ``now_s`` with its own level and values."""
         self._heard[name] = (now_s, level, message)
+        period = _period_s((values or {}).get(HEARTBEAT_PERIOD_KEY))
+        if period is not None:
+            self._timeouts[name] = stale_after_s(period)
         if values and 'role' in values and 'driving' in values:
             self._roles[name] = (str(values['role']), str(values['driving']) == 'True')
 
@@ -135,7 +145,7 @@ class LineHealth:
         if heard is None:
             return NodeState(STALE, 'not heard yet', None, answer, role, None)
         _at, level, message = heard
-        if now_s - at > self.heartbeat_timeout_s:
+        if now_s - at > self._timeouts.get(name, self.heartbeat_timeout_s):
             return NodeState(STALE, f'no heartbeat for {now_s - at:.2f} s', at, answer, role,
                              False)
         return NodeState(level, message or 'ok', at, answer, role, driving)

@@ -7,9 +7,11 @@ the commands received since the last sample (each validated; a bad one is logged
 ignored), and publishes two messages stamped with the sample: the conditions (what the
 controllers are told: measured flow maxima, TPM setpoint, level setpoints, structure code)
 and, on a plant-only topic, the disturbances (what the plant does: the true flow maxima,
-unmeasured plugs included, and the leaks). ``unmeasured:=true`` makes every plug unmeasured
-(the scenario's and the commanded ones). The plant and the controllers use exactly those,
-so a scenario plays the same in lockstep as in the in-process simulator.
+unmeasured plugs included, the leaks and the level transmitters' faults, e.g.
+``ros2 topic pub --once /tank_line/cmd/sensor std_msgs/msg/String "{data: '2 stuck 0'}"``).
+``unmeasured:=true`` makes every plug unmeasured (the scenario's and the commanded ones).
+The plant and the controllers use exactly those, so a scenario plays the same in lockstep as
+in the in-process simulator.
 
 Switch structure from the command line::
 
@@ -23,7 +25,6 @@ applied flows) and stays there until commanded back. It publishes the line's hea
 """
 from __future__ import annotations
 
-from dataclasses import replace
 import sys
 
 import time
@@ -34,7 +35,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.contract import Structure
+from tank_msgs_py.contract import MPC_NODE, PLANT_NODE, station_name, Structure
 from tank_msgs_py import checkpoint, redundancy
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat, status_msg
@@ -42,11 +43,11 @@ from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
-from tank_plant.model import LineParams, Q_NOMINAL_KG_MIN
-from tank_plant.scenario import (Conditions, Disturbances, Event, load_scenario, Scenario,
-                                 ScenarioError, ScenarioPlayer, FLOW_MAX, LEAK, LEVEL_SETPOINT,
-                                 STRUCTURE, TPM_SETPOINT)
-from tank_supervisor.health import LineHealth, MPC, PLANT, setpoint_owner, station_name
+from tank_plant.model import LineParams, Q_MAX_KG_MIN, Q_NOMINAL_KG_MIN
+from tank_plant.commands import describe, SUPERVISOR_COMMANDS
+from tank_plant.scenario import load_scenario, Scenario, ScenarioError
+from tank_supervisor.health import LineHealth, setpoint_owner
+from tank_supervisor.supervision import Supervision
 
 PARAMETERS = LINE_PARAMETERS + (
     Param('structure', Structure.SRC_BIAS, 'Control structure at start',
@@ -70,7 +71,7 @@ PARAMETERS = LINE_PARAMETERS + (
           why_fixed='the nodes whose health is watched are set at start'),
     STATE_FILE,
     Param('tpm_setpoint_kg_min', Q_NOMINAL_KG_MIN, 'Throughput setpoint at start [kg/min]',
-          (0.0, 9000.0), read_only=True,
+          (0.0, Q_MAX_KG_MIN), read_only=True,
           why_fixed=f'it is the setpoint at start; change it with '
                     f'{contract.CMD_TPM_SETPOINT}'),
 )
@@ -81,27 +82,23 @@ class SupervisorNode(Node):
     def __init__(self):
         super().__init__('supervisor')
         p = declare_parameters(self, PARAMETERS, {
-            'fallback_structure': lambda v: setattr(self, 'fallback', v),
+            'fallback_structure': lambda v: setattr(self.supervision, 'fallback',
+                                                    Structure.parse(v, src_only=True)),
             'fallback_on_lost_mpc': lambda v: setattr(self, 'fallback_on_lost', v)})
         self.params = LineParams.from_parameters(p)
         self.limits = codec.LineLimits.of(self.params)
         self.dt_s = p['dt_s']
-        self.fallback = p['fallback_structure']
         self.fallback_on_lost = p['fallback_on_lost_mpc']
-        self.conditions = replace(Conditions.nominal(self.params, p['structure']),
-                                  tpm_setpoint=p['tpm_setpoint_kg_min'])
-        self.disturbances = Disturbances.nominal(self.params)
-        self.unmeasured = p['unmeasured']
         scenario = Scenario('none', ())
         if p['scenario']:
             try:
                 scenario = load_scenario(p['scenario'], self.params)
             except ScenarioError as exc:
                 raise ParameterError(f'scenario refused: {exc}') from None
-        if self.unmeasured:
-            scenario = scenario.unmeasured()
-        self.player = ScenarioPlayer(scenario)
-        self.pending = []          # validated commands, applied at the next sample
+        #: The per-sample rule: conditions, disturbances, commands, fallback (pure).
+        self.supervision = Supervision(self.params, scenario, p['structure'],
+                                       p['fallback_structure'], p['tpm_setpoint_kg_min'],
+                                       p['unmeasured'])
         self.last_key = None
         self.last_t_s = None
         self.state_file = p['state_file']
@@ -110,7 +107,8 @@ class SupervisorNode(Node):
             self.restore(saved)
             self.get_logger().warning(
                 f'supervisor: continuing from {self.state_file} after t = {self.last_t_s:g} s '
-                f'({self.conditions.structure}, {self.player.fired} scenario events fired)')
+                f'({self.conditions.structure}, {self.supervision.player.fired} scenario '
+                f'events fired)')
 
         self.pub_conditions = self.create_publisher(Float64MultiArray, contract.CONDITIONS,
                                                     topic_qos(contract.CONDITIONS))
@@ -120,24 +118,20 @@ class SupervisorNode(Node):
                                                    topic_qos(contract.STRUCTURE))
         sub = self.create_subscription
         sub(Float64MultiArray, contract.LEVELS, self.on_levels, topic_qos(contract.LEVELS))
-        sub(String, contract.CMD_STRUCTURE, self.on_cmd_structure,
-            topic_qos(contract.CMD_STRUCTURE))
-        sub(Float64MultiArray, contract.CMD_FLOW_MAX, self.on_cmd_flow_max,
-            topic_qos(contract.CMD_FLOW_MAX))
-        sub(Float64MultiArray, contract.CMD_LEAK, self.on_cmd_leak, topic_qos(contract.CMD_LEAK))
-        sub(Float64, contract.CMD_TPM_SETPOINT, self.on_cmd_tpm,
-            topic_qos(contract.CMD_TPM_SETPOINT))
-        sub(Float64MultiArray, contract.CMD_LEVEL_SETPOINT, self.on_cmd_level_setpoint,
-            topic_qos(contract.CMD_LEVEL_SETPOINT))
+        message_types = {contract.STRING: String, contract.FLOAT64: Float64,
+                         contract.FLOAT64_MULTI_ARRAY: Float64MultiArray}
+        for topic in SUPERVISOR_COMMANDS:
+            sub(message_types[contract.find_topic(topic).type], topic,
+                lambda msg, topic=topic: self.on_command(topic, msg.data), topic_qos(topic))
         sub(String, contract.MPC_STATUS, self.on_mpc_status, topic_qos(contract.MPC_STATUS))
         n = self.params.n_tanks
         controllers = [station_name(i) for i in range(1, n + 1)]
-        controllers += [MPC] if p['with_mpc'] else []
+        controllers += [MPC_NODE] if p['with_mpc'] else []
         members = [redundancy.member_name(c, role) for c in controllers
                    for role in (redundancy.ROLES if p['with_standbys'] else
                                 (redundancy.PRIMARY,))]
-        self.mpc_members = [m for m in members if redundancy.primary_of(m) == MPC]
-        self.health = LineHealth([PLANT] + members, n, self.dt_s)
+        self.mpc_members = [m for m in members if redundancy.primary_of(m) == MPC_NODE]
+        self.health = LineHealth([PLANT_NODE] + members, n, self.dt_s)
         self.health_published = None
         self.pub_health = self.create_publisher(DiagnosticArray, contract.HEALTH,
                                                 topic_qos(contract.HEALTH))
@@ -145,7 +139,7 @@ class SupervisorNode(Node):
             topic_qos(contract.DIAGNOSTICS))
         sub(Float64MultiArray, contract.FLOW_SETPOINTS, self.on_setpoints,
             topic_qos(contract.FLOW_SETPOINTS))
-        self.create_timer(contract.HEARTBEAT_PERIOD_S, self.check_health,
+        self.create_timer(contract.HEARTBEAT_FASTEST_S, self.check_health,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.heartbeat = Heartbeat(self, lambda: (
             contract.OK, f'structure {self.conditions.structure}', {'last_t_s': self.last_t_s}))
@@ -159,54 +153,16 @@ class SupervisorNode(Node):
 
     # --- commands: validate now, apply at the next sample -----------------------------
 
-    def _queue(self, event: Event, text: str) -> None:
-        self.pending.append(event)
+    def on_command(self, topic: str, data) -> None:
+        """A command (tank_plant.commands): checked now, applied at the next sample."""
+        try:
+            event = self.supervision.command(topic, data, self.limits)
+        except codec.InvalidMessage as exc:
+            self.get_logger().error(f'ignored {topic}: {exc}')
+            return
         last = 'none yet' if self.last_t_s is None else f't = {self.last_t_s:g} s'
-        self.get_logger().info(f'command accepted: {text} (last sample {last}; applies at the '
-                               f'next sample)')
-
-    def on_cmd_structure(self, msg: String) -> None:
-        try:
-            name = codec.parse_structure(msg.data)
-        except codec.InvalidMessage as exc:
-            self.get_logger().error(f'ignored {contract.CMD_STRUCTURE}: {exc}')
-            return
-        self._queue(Event(0.0, STRUCTURE, None, name.value), f'structure {name}')
-
-    def on_cmd_flow_max(self, msg: Float64MultiArray) -> None:
-        try:
-            index, value, measured = codec.parse_cmd_flow_max(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            self.get_logger().error(f'ignored: {exc}')
-            return
-        measured = measured and not self.unmeasured
-        self._queue(Event(0.0, FLOW_MAX, index, value, measured),
-                    f'q{index} maximum {value:g} kg/min ({"" if measured else "un"}measured)')
-
-    def on_cmd_leak(self, msg: Float64MultiArray) -> None:
-        try:
-            tank, value = codec.parse_cmd_leak(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            self.get_logger().error(f'ignored: {exc}')
-            return
-        self._queue(Event(0.0, LEAK, tank, value), f'tank {tank} leak {value:g} kg/min')
-
-    def on_cmd_tpm(self, msg: Float64) -> None:
-        try:
-            value = codec.parse_cmd_tpm_setpoint(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            self.get_logger().error(f'ignored: {exc}')
-            return
-        self._queue(Event(0.0, TPM_SETPOINT, None, value), f'TPM setpoint {value:g} kg/min')
-
-    def on_cmd_level_setpoint(self, msg: Float64MultiArray) -> None:
-        try:
-            tank, value = codec.parse_cmd_level_setpoint(msg.data, self.limits)
-        except codec.InvalidMessage as exc:
-            self.get_logger().error(f'ignored: {exc}')
-            return
-        self._queue(Event(0.0, LEVEL_SETPOINT, tank, value),
-                    f'tank {tank} level setpoint {value:g} m')
+        self.get_logger().info(f'command accepted: {describe(event)} (last sample {last}; '
+                               f'applies at the next sample)')
 
     def on_mpc_status(self, msg: String) -> None:
         if msg.data.startswith('failed'):
@@ -214,10 +170,8 @@ class SupervisorNode(Node):
 
     def fall_back(self, why: str) -> None:
         """Queue the switch from the MPC to the fallback structure (once)."""
-        fallback = Event(0.0, STRUCTURE, None, self.fallback)
-        if self.conditions.structure == Structure.MPC and fallback not in self.pending:
-            self.get_logger().error(f'{why}: switching to {self.fallback}')
-            self.pending.append(fallback)
+        if self.supervision.fall_back():
+            self.get_logger().error(f'{why}: switching to {self.supervision.fallback}')
 
     # --- health -----------------------------------------------------------------------
 
@@ -247,7 +201,7 @@ class SupervisorNode(Node):
         """
         if not self.fallback_on_lost or not self.mpc_members:
             return
-        state = self.health.state(MPC, now_s)
+        state = self.health.state(MPC_NODE, now_s)
         if state.level == contract.ERROR or len(
                 self.health.lost(now_s, self.mpc_members)) == len(self.mpc_members):
             self.fall_back(f'MPC lost ({state.message})')
@@ -289,34 +243,38 @@ class SupervisorNode(Node):
         self.last_key = key
         self.last_t_s = t_s
         # The scenario's clock is the sample index, as in the in-process simulator.
-        t_min = round(t_s / self.dt_s) * (self.dt_s / 60.0)
-        before = self.conditions.structure
-        self.health.new_sample(t_s, before)
+        k = round(t_s / self.dt_s)
+        self.health.new_sample(t_s, self.conditions.structure)
         self.check_mpc(time.monotonic())
-        self.conditions, fired = self.player.advance(self.conditions, t_min)
-        self.disturbances = self.disturbances.apply_all(fired + self.pending)
-        for event in fired:
+        changes = self.supervision.sample(k, self.dt_s / 60.0)
+        t_min = k * self.dt_s / 60.0
+        for event in changes.fired:
             self.get_logger().info(f'scenario event at {t_min:g} min: {event.kind} '
                                    f'{event.target if event.target is not None else ""} '
                                    f'{event.value}')
-        for event in self.pending:
-            self.conditions = self.conditions.apply(event)
-        if self.pending:
-            self.get_logger().info(f'applied {len(self.pending)} command(s) at t = {t_s:g} s')
-        self.pending = []
+        if changes.commands:
+            self.get_logger().info(f'applied {len(changes.commands)} command(s) at '
+                                   f't = {t_s:g} s')
         c = self.conditions
         self.publish_conditions(t_s)
-        if c.structure != before:
-            self.get_logger().info(f'structure {before} -> {c.structure} at {t_min:g} min')
+        if c.structure != changes.structure_before:
+            self.get_logger().info(f'structure {changes.structure_before} -> {c.structure} '
+                                   f'at {t_min:g} min')
             self.pub_structure.publish(String(data=c.structure))
         if self.state_file:
             checkpoint.save(self.state_file, self.state())
 
+    @property
+    def conditions(self):
+        """The conditions in force (what the controllers are told)."""
+        return self.supervision.conditions
+
     def publish_conditions(self, t_s: float) -> None:
         """The sample's conditions (controllers) and disturbances (the plant alone)."""
-        c, d, n = self.conditions, self.disturbances, self.params.n_tanks
+        c, d, n = self.conditions, self.supervision.disturbances, self.params.n_tanks
         self.pub_disturbances.publish(array_msg(
-            codec.pack_disturbances(t_s, d.flow_maxima, d.leaks_kg_min),
+            codec.pack_disturbances(t_s, d.flow_maxima, d.leaks_kg_min,
+                                    [(f.mode, f.value_m) for f in d.sensor_faults]),
             contract.disturbances_fields(n)))
         self.pub_conditions.publish(array_msg(
             codec.pack_conditions(t_s, c.structure, c.tpm_setpoint, c.flow_maxima,
@@ -326,31 +284,12 @@ class SupervisorNode(Node):
     # --- checkpoint -------------------------------------------------------------------
 
     def state(self) -> dict:
-        """The conditions in force, the scenario's progress and the queued commands."""
-        c = self.conditions
-        return {'last_key': self.last_key, 'last_t_s': self.last_t_s,
-                'conditions': {'flow_maxima': list(c.flow_maxima),
-                               'tpm_setpoint': c.tpm_setpoint,
-                               'level_setpoints': list(c.level_setpoints),
-                               'structure': str(c.structure)},
-                'disturbances': {'flow_maxima': list(self.disturbances.flow_maxima),
-                                 'leaks_kg_min': list(self.disturbances.leaks_kg_min)},
-                'fired': self.player.fired,
-                'pending': [[e.t_min, e.kind, e.target, e.value, e.measured]
-                            for e in self.pending]}
+        """The supervision's state (conditions, scenario, queue) and the last sample."""
+        return dict(self.supervision.state(), last_key=self.last_key, last_t_s=self.last_t_s)
 
     def restore(self, state: dict) -> None:
         """Continue from :meth:`state`: a plug stays, fired events do not fire again."""
-        c = state['conditions']
-        self.conditions = Conditions(tuple(c['flow_maxima']), float(c['tpm_setpoint']),
-                                     tuple(c['level_setpoints']),
-                                     Structure.parse(c['structure']))
-        d = state.get('disturbances')
-        self.disturbances = (Disturbances(tuple(d['flow_maxima']), tuple(d['leaks_kg_min']))
-                             if d is not None else Disturbances(self.conditions.flow_maxima,
-                                                                (0.0,) * self.params.n_tanks))
-        self.player.skip(int(state['fired']))
-        self.pending = [Event(*e) for e in state['pending']]
+        self.supervision.restore(state)
         self.last_key, self.last_t_s = state['last_key'], state['last_t_s']
 
 

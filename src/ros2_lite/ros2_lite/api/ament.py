@@ -14,7 +14,7 @@ from ament_index_python.packages import get_package_prefix, PackageNotFoundError
 AMENT_PREFIX_PATH = 'AMENT_PREFIX_PATH'
 
 # The ros_wheels_bootstrapper .pth re-execs Python once to set LD_LIBRARY_PATH and marks that
-# with this variable; a child must inherit both variables or neither (DESIGN.md).
+# with this variable; a child must inherit both variables or neither (docs/design.md §5).
 _BOOTSTRAP_MARK = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'
 _LIBRARY_PATH = 'LD_LIBRARY_PATH'
 

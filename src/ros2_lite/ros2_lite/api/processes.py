@@ -7,12 +7,16 @@ deadline, because a killed node stays in the DDS graph for the lease duration (~
 
 :class:`ProcessGroup` watches several of them and respawns those that exit unexpectedly, by the
 rules of :class:`~.respawn.RespawnPolicy` (ROS 2 launch's ``respawn`` / ``respawn_delay``,
-systemd's ``Restart=`` / ``RestartSec=``), and keeps a status file of PIDs and restart counts.
+systemd's ``Restart=`` / ``RestartSec=``), and keeps a status file of PIDs, start times and
+restart counts. A tool that signals a child of a run it did not start (a test, the fault
+matrix) opens it with :func:`open_child`: a pidfd checked against the start time, never a
+remembered PID, since PIDs wrap (at 32768 on small machines) and a dead node's may be reused.
 """
 from dataclasses import asdict, dataclass
 import json
 import os
 import re
+import select
 import signal
 import subprocess
 import time
@@ -36,6 +40,8 @@ class ManagedProcess:
         self.env = dict(env)
         self.log_path = None if log_path is None else os.fspath(log_path)
         self._popen: subprocess.Popen | None = None
+        #: The running process's start time (process_start_ticks), with its PID what names it.
+        self.start_ticks: int | None = None
         self._log = None
         #: How many times :meth:`restart` started the command again.
         self.restarts = 0
@@ -92,6 +98,8 @@ class ManagedProcess:
                 log.close()
             raise
         self._popen, self._log = popen, log
+        # Not reaped yet, so the PID is still this child's.
+        self.start_ticks = process_start_ticks(popen.pid)
 
     def poll(self) -> int | None:
         """Return the exit code, or None while running (or before start)."""
@@ -132,6 +140,12 @@ class ManagedProcess:
             return self._popen.wait(timeout=max(0.0, timeout_s))
         except subprocess.TimeoutExpired:
             return None
+
+    def send_signal(self, sig: int) -> None:
+        """Send ``sig`` to the process, if it still runs (by its Popen: a child not yet
+        reaped keeps its PID, so no other process can be hit)."""
+        if self.poll() is None:
+            self._popen.send_signal(sig)
 
     def _terminate(self):
         # By PID: the process itself, never a group or a name, so nothing else is hit.
@@ -408,8 +422,10 @@ class ProcessGroup:
         return [n for n, m in self._members.items() if m.state == DEAD]
 
     def status(self) -> dict:
-        """``{name: {"pid": int, "restarts": int}}`` of every child started at least once."""
-        return {name: {'pid': m.process.pid, 'restarts': m.restarts}
+        """``{name: {"pid": int, "start_ticks": int, "restarts": int}}`` of every child
+        started at least once (``start_ticks``: process_start_ticks, for open_child)."""
+        return {name: {'pid': m.process.pid, 'start_ticks': m.process.start_ticks,
+                       'restarts': m.restarts}
                 for name, m in self._members.items() if m.process.pid is not None}
 
     def _write_status_if_changed(self):
@@ -463,18 +479,86 @@ class ProcessGroup:
         return False
 
 
-def wait_for_pid(status_path, name: str, timeout_s: float) -> int:
-    """The PID of child ``name`` from a ProcessGroup's status file, once it is there.
+def process_start_ticks(pid: int) -> int | None:
+    """When process ``pid`` started [clock ticks since boot] (``/proc/PID/stat`` field 22);
+    None if there is no such process. With the PID, it names one process."""
+    try:
+        with open(f'/proc/{pid}/stat') as stat:
+            text = stat.read()
+    except OSError:
+        return None
+    # Field 2 (the command) is in parentheses and may hold spaces: count after the last ')'.
+    return int(text.rsplit(')', 1)[1].split()[19])
 
-    For tools and tests that signal a node of a run they did not start themselves.
-    :raises TimeoutError: if the file does not list ``name`` within ``timeout_s``.
+
+class ChildHandle:
+    """A process that another one started, held by a pidfd (Linux 5.3).
+
+    Opened by PID and start time (a status file's entry): it refuses a PID that names
+    another process by now, and once open its signals reach that process or none, whatever
+    the PID is reused for. Close it (or use it as a context manager) when done.
     """
+
+    def __init__(self, name: str, pid: int, start_ticks: int):
+        self.name = name
+        self.pid = pid
+        self._fd = os.pidfd_open(pid)   # ProcessLookupError: no process has that PID
+        # The start time read after the pidfd is open: if it is the recorded one, the process
+        # was alive throughout, so the pidfd is that process.
+        if process_start_ticks(pid) != start_ticks:
+            os.close(self._fd)
+            raise ProcessLookupError(f'{name}: pid {pid} is no longer the process that was '
+                                     f'started (start time {start_ticks})')
+
+    def __repr__(self):
+        return f'ChildHandle({self.name!r}, pid={self.pid}, alive={self.alive()})'
+
+    def send_signal(self, sig: int) -> bool:
+        """Send ``sig``; False if the process has exited already."""
+        try:
+            signal.pidfd_send_signal(self._fd, sig)
+        except ProcessLookupError:
+            return False
+        return True
+
+    def alive(self) -> bool:
+        """Whether the process still runs (one that exited counts as stopped, reaped or
+        not: a pidfd reads ready when its process exits)."""
+        poller = select.poll()
+        poller.register(self._fd, select.POLLIN)
+        return not poller.poll(0)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        self.close()
+        return False
+
+
+def _status_entry(status_path, name: str, timeout_s: float) -> dict:
     deadline = time.monotonic() + timeout_s
     while True:
         try:
             with open(status_path) as status:
-                return int(json.load(status)[name]['pid'])
+                return json.load(status)[name]
         except (FileNotFoundError, KeyError, json.JSONDecodeError):
             if time.monotonic() > deadline:
                 raise TimeoutError(f'{name} not in {status_path} within {timeout_s:g} s')
             time.sleep(0.05)   # the file is written by another process: poll it
+
+
+def open_child(status_path, name: str, timeout_s: float) -> ChildHandle:
+    """A :class:`ChildHandle` on child ``name`` of a ProcessGroup's status file, once listed.
+
+    For tools and tests that signal a node of a run they did not start themselves.
+    :raises TimeoutError: if the file does not list ``name`` within ``timeout_s``.
+    :raises ProcessLookupError: if the listed process is gone.
+    """
+    entry = _status_entry(status_path, name, timeout_s)
+    return ChildHandle(name, int(entry['pid']), int(entry['start_ticks']))

@@ -119,7 +119,8 @@ def add_arguments(parser):
     sub.add_argument('--heartbeat', default='', metavar='NAME',
                      help='Publish diagnostic_msgs/DiagnosticArray on /diagnostics every '
                           '--heartbeat-period seconds of wall time: one status named NAME, '
-                          'level OK, with the number of messages recorded, so that a watcher '
+                          'level OK, with the number of messages recorded and the period '
+                          '(values messages, heartbeat_period_s), so that a watcher '
                           'sees a dead or hung recorder. (Not in rosbag2.)')
     sub.add_argument('--heartbeat-period', type=_positive_float, default=0.05,
                      metavar='SECONDS', help='Period of --heartbeat. Default: %(default)g.')
@@ -203,7 +204,9 @@ class Recorder:
             status = DiagnosticStatus(
                 level=DiagnosticStatus.OK, name=self.args.heartbeat,
                 message=f'recording {len(self.subscribed)} topics',
-                values=[KeyValue(key='messages', value=str(self.message_count))])
+                values=[KeyValue(key='messages', value=str(self.message_count)),
+                        KeyValue(key='heartbeat_period_s',
+                                 value=f'{self.args.heartbeat_period:g}')])
             msg = DiagnosticArray(status=[status])
             msg.header.stamp = self.node.get_clock().now().to_msg()
             publisher.publish(msg)
