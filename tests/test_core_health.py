@@ -112,6 +112,33 @@ def test_an_answer_still_in_flight_is_not_a_miss():
         assert health.state('src_tank_2', 0.0).level == OK
 
 
+@pytest.mark.parametrize('members', [('mpc',), ('mpc', 'mpc_standby')])
+def test_a_controller_is_lost_by_its_beats_only_while_the_current_sample_is_unanswered(
+        members):
+    """Every member's beats late past their timeout (the watcher's view under load) does not
+    make a controller that answers the current sample lost; once a sample goes unanswered
+    with the beats still lost, it is lost at once (not two samples later)."""
+    health = LineHealth(NODES + ('mpc_standby',), 3, DT_S)
+    timeout_s = HEARTBEAT_MISSES * HEARTBEAT_FASTEST_S
+    for name in members:
+        health.heard(name, 0.0)
+    health.new_sample(0.0, None)
+    health.answered('mpc', 0.0)
+    late_s = timeout_s + 0.01
+    assert health.lost(late_s, members) == list(members), 'the beats are lost'
+    assert health.controller_lost(late_s, 'mpc', members) is None, \
+        'it answered the current sample: alive'
+    health.new_sample(DT_S, Structure.MPC)          # sample 1 starts, not answered yet
+    why = health.controller_lost(late_s, 'mpc', members)
+    assert why is not None and 'not answered' in why, why
+    health.answered('mpc', DT_S)
+    assert health.controller_lost(late_s, 'mpc', members) is None
+    # One member beating keeps the pair alive even with the sample unanswered.
+    health.new_sample(2 * DT_S, Structure.MPC)
+    health.heard(members[-1], late_s)
+    assert health.controller_lost(late_s, 'mpc', members) is None
+
+
 def test_fault_log_separates_exits_from_health_episodes():
     log = FaultLog(watched_by_health=['src_tank_2'])
     log.health('src_tank_2', ERROR, 10.0, 1.0)          # seen unwell (slow), not exited

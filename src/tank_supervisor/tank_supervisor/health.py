@@ -164,6 +164,31 @@ class LineHealth:
                     out[primary_of(name)].append(name)
         return out
 
+    def controller_lost(self, now_s: float, owner: str, members: Sequence[str]
+                        ) -> Optional[str]:
+        """Why the controller ``owner`` is lost now (None: it is not), given the members
+        that answer for it (its pair: ``owner`` and ``<owner>_standby``; or itself alone).
+
+        Lost when it is ERROR (no member answered either of the two samples before the
+        current one), or when every member's heartbeat is lost and the current sample is
+        not answered. An answer to the current sample proves the controller alive whatever
+        its beats say: under load a watcher sees a live member's beats late (the standby of
+        a killed MPC, answering every sample, was seen 0.40 s after its last beat at x30,
+        over its 0.4 s timeout, and the line fell back from a working MPC).
+        """
+        state = self.state(owner, now_s)
+        if state.level == ERROR:
+            return state.message
+        if len(self.lost(now_s, members)) < len(members):
+            return None
+        answered = self._answers.get(owner)
+        if (answered is not None and self._current_t_s is not None
+                and answered >= self._current_t_s - 1e-6):
+            return None
+        return (f'no heartbeat of {", ".join(members)} and sample t = {self._current_t_s:g} s '
+                f'not answered' if self._current_t_s is not None
+                else f'no heartbeat of {", ".join(members)}')
+
     def lost(self, now_s: float, names: Iterable[str]) -> List[str]:
         """Which of ``names`` are lost now: ERROR, or STALE after having been heard."""
         out = []

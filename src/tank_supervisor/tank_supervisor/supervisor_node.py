@@ -197,14 +197,14 @@ class SupervisorNode(Node):
         Not in lockstep: the plant steps only once every flow is answered, so a sample this
         node sees unanswered is an answer still in flight to it (DDS orders messages per
         writer, not across writers: a repaired packet can arrive samples late under load).
-        With a standby, a lost heartbeat counts only when both members are lost.
+        A lost heartbeat counts only when every member's is lost (both, with a standby)
+        and the current sample is not answered (LineHealth.controller_lost).
         """
         if not self.fallback_on_lost or not self.mpc_members:
             return
-        state = self.health.state(MPC_NODE, now_s)
-        if state.level == contract.ERROR or len(
-                self.health.lost(now_s, self.mpc_members)) == len(self.mpc_members):
-            self.fall_back(f'MPC lost ({state.message})')
+        why = self.health.controller_lost(now_s, MPC_NODE, self.mpc_members)
+        if why is not None:
+            self.fall_back(f'MPC lost ({why})')
 
     def check_health(self) -> None:
         """Publish the health on change; fall back from an MPC whose heartbeat stopped."""
