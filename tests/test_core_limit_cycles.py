@@ -169,11 +169,14 @@ def test_unmeasured_q3_plug_still_moves_the_tpm_one_sample_after_the_plug():
 
 # --- a measured plug told one sample late --------------------------------------------------
 
-def run_plug_told_late(n_tanks, pipe, lag_samples, duration_min=12.0, plug_min=2.0):
+def run_plug_told_late(n_tanks, pipe, lag_samples, duration_min=12.0, plug_min=2.0,
+                       held=()):
     """src_tracking on a measured plug (pipe ``pipe`` to 3500 kg/min at ``plug_min``) whose
     conditions reach the stations ``lag_samples`` after the plant's disturbance: what a
     station answers with when the supervisor misses its deadline at the plug's sample (rule
-    4 of tank_src_controllers.protocol: the conditions in force, the newest received)."""
+    4 of tank_src_controllers.protocol: the conditions in force, the newest received).
+    At the samples in ``held`` every answer comes late: the plant holds the setpoints it
+    took before (tank_plant.step_gate), as it does in real time."""
     from tank_plant.model import TankLine
     from tank_plant.scenario import Conditions, Event, FLOW_MAX
     from tank_src_controllers.protocol import SrcLine
@@ -184,13 +187,16 @@ def run_plug_told_late(n_tanks, pipe, lag_samples, duration_min=12.0, plug_min=2
     plugged = nominal.apply(Event(plug_min, FLOW_MAX, pipe, 3500.0))
     plug_k = int(round(plug_min / DT))
     applied = params.nominal_flows()
+    taken = list(applied)
     flows = []
     for k in range(int(round(duration_min / DT))):
         maxima = plugged.flow_maxima if k >= plug_k else nominal.flow_maxima
         plant.set_disturbances(maxima, (0.0,) * n_tanks)
         told = plugged if k >= plug_k + lag_samples else nominal
         setpoints = line.step(k * DT * 60.0, plant.levels_m, told, applied)
-        applied = list(plant.step(setpoints, DT).applied_flows_kg_min)
+        if k not in held:
+            taken = list(setpoints)
+        applied = list(plant.step(taken, DT).applied_flows_kg_min)
         flows.append(applied)
     return np.array(flows), plant.levels_m, plug_k
 
@@ -217,3 +223,45 @@ def test_a_plug_told_one_sample_late_is_answered_as_one_told_on_time(n_tanks, pi
                     err_msg='told one sample late, the flows downstream of the plug differ')
     assert_allclose(levels[:pipe], 4.0, atol=0.01,
                     err_msg='upstream of the plug, the stored sample is not given back')
+
+
+# --- answers the plant held --------------------------------------------------------------
+
+@pytest.mark.parametrize('n_tanks, pipe', [(3, 3), (3, 2), (5, 5), (5, 3)])
+def test_answers_the_plant_held_neither_lock_the_tpm_nor_make_it_cycle(n_tanks, pipe):
+    """CI's partition run (x60, under load) ended with the q3 plug in force at flows
+    [4500, 4441, 3005, 2101]: the TPM back at its old flow. Its answers had come late for
+    runs of up to 4 samples, and the plant held the setpoints it took before. src_tracking
+    read a held outlet below its last setpoint as a plug it was not told of, and tracked
+    held flows as its own: the MVs wound against each other.
+
+    Here every answer comes late at the plug's sample and the 2 after it, and for 4 samples
+    twice later. Truth, from physics: the plug's capacity is the line's throughput, so at
+    the end every flow upstream of it is at 3500 kg/min and the levels at their setpoints
+    (the volume stored while the plant held the old flows given back); a moving TPM makes
+    no reversal of its moves above the limit-cycle measure's threshold. Before the fix all
+    four cases failed: the 3-tank q3 case ended at q0 = 2971 kg/min, the 5-tank q5 case at
+    q0 = 1790 kg/min, 25 min after the plug.
+    """
+    plug_k = 12
+    held = {plug_k, plug_k + 1, plug_k + 2} | set(range(plug_k + 12, plug_k + 16)) \
+        | set(range(plug_k + 27, plug_k + 31))
+    flows, levels, _ = run_plug_told_late(n_tanks, pipe, 0, duration_min=25.0,
+                                          plug_min=plug_k * DT, held=held)
+    on_time, on_time_levels, _ = run_plug_told_late(n_tanks, pipe, 0, duration_min=25.0,
+                                                    plug_min=plug_k * DT)
+    assert_allclose(flows[-1, :pipe + 1], 3500.0, atol=5.0,
+                    err_msg=f'not at the plug\'s capacity at the end: {flows[-1]}')
+    assert_allclose(levels[:pipe], 4.0, atol=0.01,
+                    err_msg='upstream of the plug the levels are not back at setpoint')
+    # Downstream of it the level feedback alone brings the flows down to the plug's, as
+    # when nothing was held (the reference run: the same plug, every answer on time).
+    assert_allclose(levels[pipe:], on_time_levels[pipe:], atol=0.002,
+                    err_msg='downstream of the plug the levels differ from the on-time run')
+    assert_allclose(flows[-1, pipe + 1:], on_time[-1, pipe + 1:], atol=5.0,
+                    err_msg='downstream of the plug the flows differ from the on-time run')
+    reversals = flow_reversals(list(flows[plug_k:, 0]))
+    assert reversals == 0, f'the TPM reversed its moves {reversals} times: {flows[:, 0]}'
+    assert flows[:, :pipe + 1].min() >= 3000.0, \
+        f'a flow upstream of the plug fell {3500 - flows[:, :pipe + 1].min():.0f} kg/min ' \
+        f'below its capacity'

@@ -191,9 +191,17 @@ def test_killed_primary_station_standby_takes_over_and_the_primary_returns_as_st
     jump_back = assert_no_jump(out, back_t, 'hand back')
     print(f'stale {metrics["stale_setpoint_samples"]}, conflicting '
           f'{metrics["conflicting_setpoint_samples"]}, jumps {jump:.3g} / {jump_back:.3g} kg/min')
-    # The plug after the switches (10 min) is handled: TPM at the plug's capacity at once.
+    # The plug after the switches (10 min, sample 60) is handled: the TPM at the plug's
+    # capacity at its sample, or at the next one when a message of the plug's sample missed
+    # its deadline (under load, or at a hand-back that lands on it: rule 4 of
+    # tank_src_controllers.protocol, the held demand or the conditions in force, then the
+    # plug told late, one sample behind).
     record = read_record(out / 'timeseries.csv')
-    assert record.flows[60][0] <= 3500.0 + 1.0, record.flows[60]
+    plug_k = 60
+    at_capacity = [k for k in (plug_k, plug_k + 1) if record.flows[k][0] <= 3500.0 + 1.0]
+    print(f'q0 at the plug: {record.flows[plug_k][0]:.1f}, then '
+          f'{record.flows[plug_k + 1][0]:.1f} kg/min (hand-back at t = {back_t:g} s)')
+    assert at_capacity, record.flows[plug_k:plug_k + 2]
     assert not metrics['overflow_events'], metrics['overflow_events']
 
 

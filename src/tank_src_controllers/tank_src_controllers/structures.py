@@ -107,6 +107,12 @@ THETA_MIN = 0.0
 INF = math.inf
 #: Samples a newly active law is seeded from the applied flows (bumpless transfer).
 SEED_SAMPLES = 2
+#: How many of its own answers a station remembers to recognise one the plant held (the
+#: plant holds the last setpoints it took while newer ones come late: tank_plant.step_gate).
+#: Holds of up to 5 samples are recognised (CI saw 4 in a row late under load); a longer one
+#: reads as a limit, as before. A plug that cuts a flow exactly to an answer of the last 6
+#: samples is read as a hold until that answer ages out: 6 samples late at worst.
+HELD_MEMORY_SAMPLES = 6
 #: Flows closer than this are taken as equal when deciding which MV acts [kg/min].
 FLOW_TOLERANCE_KG_MIN = 1e-6
 #: src_tracking at a revealed (unmeasured) outlet limit asks this much more than the limit
@@ -196,8 +202,10 @@ class _Law:
     def _v_for_applied(self, inputs: StationInputs) -> float:
         raise NotImplementedError
 
-    def compute(self, inputs: StationInputs, dt_min: float) -> Tuple[float, float, float]:
-        """(MV1, MV2, v) for this sample."""
+    def compute(self, inputs: StationInputs, dt_min: float, held: bool = False
+                ) -> Tuple[float, float, float]:
+        """(MV1, MV2, v) for this sample. ``held``: the plant delivered an older answer of
+        the station over the last sample, not its last (TankStation.held)."""
         raise NotImplementedError
 
     def offer(self, inputs: StationInputs, mv1: float, v: float) -> float:
@@ -220,7 +228,7 @@ class _PiOutletLaw(_Law):
     def _v_for_applied(self, inputs):
         return inputs.applied_outlet
 
-    def compute(self, inputs, dt_min):
+    def compute(self, inputs, dt_min, held=False):
         v = self.pi.update(inputs.level_m, dt_min)
         return v, INF, v
 
@@ -254,7 +262,7 @@ class _SplitRangeLaw(_Law):
         super().seed(inputs, last_error)
         self._inlet_claimed = True
 
-    def compute(self, inputs, dt_min):
+    def compute(self, inputs, dt_min, held=False):
         mv_max, split_max = self._limits(inputs)
         v = self.pi.update(inputs.level_m, dt_min)
         mv1, mv2 = self.block.outputs(v, mv_max, split_max)
@@ -371,22 +379,32 @@ class _SrcTrackingLaw(_SplitRangeLaw):
         self._revealed_outlet = INF
         self._claimed_inlet = None
 
-    def compute(self, inputs, dt_min):
-        self._revealed_outlet = self._reveal_outlet(inputs)
+    def compute(self, inputs, dt_min, held=False):
+        # A held answer (the plant kept an older one: the last came late) is neither a level
+        # move nor a plug: the valves did not do what v asked, and v stays as it was, with
+        # the limits revealed so far. (Tracked, or read as a limit, a hold after a plug
+        # wound the MVs against each other and left the TPM at its old flow for good.)
+        if not held:
+            self._revealed_outlet = self._reveal_outlet(inputs)
         mv_max, split_max = self._limits(inputs)
         # Back-calculate with the limits the applied flows were produced under: a change
         # of limits then moves the MVs through the new split, not the controller's v.
         # An inlet we did not claim, or one cut upstream below our claim by a limit we
         # were not told (an unmeasured plug), was set there, not by us: it says nothing
-        # about our v (read it as MV2 at rest).
+        # about our v (read it as MV2 at rest). One above our claim was the upstream's
+        # held answer: as claimed.
         # An outlet cut by a limit told a sample late was set by that limit: as asked.
         applied_max, applied_split = self._applied_limits
         applied_inlet = (inputs.applied_inlet if self._inlet_claimed
                          and not self._inlet_set_upstream(inputs) else INF)
+        if (self._claimed_inlet is not None
+                and applied_inlet > self._claimed_inlet + FLOW_TOLERANCE_KG_MIN):
+            applied_inlet = self._claimed_inlet
         applied_outlet = (self._asked_outlet if self._outlet_cut_by_a_limit_told_late(inputs)
                           else inputs.applied_outlet)
-        self.pi.track(self.block.inverse((applied_outlet, applied_inlet),
-                                         applied_max, applied_split))
+        if not held:
+            self.pi.track(self.block.inverse((applied_outlet, applied_inlet),
+                                             applied_max, applied_split))
         starts = self.block.segment_starts(split_max)
         self.pi.output_limits = (starts[0], starts[-1])
         self._applied_limits = (mv_max, split_max)
@@ -468,6 +486,9 @@ class TankStation:
                                      pv_noise_m, pv_disturbance_kg_min)
         #: The last observation (None before the first sample).
         self.observation: Optional[Observation] = None
+        #: The setpoints of its own flows it answered lately, newest last: (outlet, inlet)
+        #: for tank 1 (it sets q_0 too), (outlet,) for the others.
+        self._answered: Tuple[Tuple[float, ...], ...] = ()
 
     def set_pv_source(self, pv_source: str) -> None:
         """Which level the laws control (PV_SOURCES), from the next sample."""
@@ -532,11 +553,35 @@ class TankStation:
         """Seed the active law from the applied flows at the next step (after the MPC)."""
         self._seed_samples = SEED_SAMPLES
 
+    def _own_flows(self, inputs: 'StationInputs') -> Tuple[float, ...]:
+        """The delivered flows this station sets, as in ``_answered``."""
+        if self.tank == 1:
+            return (inputs.applied_outlet, inputs.applied_inlet)
+        return (inputs.applied_outlet,)
+
+    def held(self, inputs: 'StationInputs') -> bool:
+        """Whether the plant delivered an older answer of this station over the last sample
+        instead of the last one (that one came late: the plant held its setpoints).
+
+        The signature is exact: every own flow delivered as one earlier answer set it and not
+        as the last answer did. A flow cut below its setpoint by a limit is not delivered as
+        any answer, so a plug is never taken for a hold.
+        """
+        if len(self._answered) < 2:
+            return False
+        delivered = self._own_flows(inputs)
+
+        def as_answered(answer):
+            return all(abs(d - a) <= FLOW_TOLERANCE_KG_MIN for d, a in zip(delivered, answer))
+        return (not as_answered(self._answered[-1])
+                and any(as_answered(a) for a in self._answered[:-1]))
+
     def state(self) -> dict:
         """Everything that changes per sample, as plain data (JSON: a checkpoint)."""
         return {'active': str(self.active), 'seed_samples': self._seed_samples,
                 'laws': {name: law.state() for name, law in self.laws.items()},
-                'observer': self.observer.state()}
+                'observer': self.observer.state(),
+                'answered': [list(a) for a in self._answered]}
 
     def restore(self, state: dict) -> None:
         """Continue exactly from :meth:`state` of a station with the same parameters."""
@@ -546,6 +591,7 @@ class TankStation:
             self.laws[name].restore(law_state)
         if state.get('observer') is not None:
             self.observer.restore(state['observer'])
+        self._answered = tuple(tuple(float(x) for x in a) for a in state.get('answered', ()))
 
     def step(self, inputs: StationInputs, dt_min: float, continuing: bool = True
              ) -> StationOutput:
@@ -558,6 +604,9 @@ class TankStation:
         seen = self.observe(inputs, continuing)
         if not seen.trusted or self.uses_estimate():
             inputs = inputs.with_level(seen.level_m)
+        if not continuing:
+            self._answered = ()
+        held = self.held(inputs)
         law = self.law
         law.pi.setpoint = inputs.level_setpoint_m
         if self._seed_samples:
@@ -567,7 +616,7 @@ class TankStation:
             # law (the upstream computes after us); on the second it is the new law's.
             law.seed(inputs, inputs.level_setpoint_m - inputs.level_m)
             self._seed_samples -= 1
-        mv1, mv2, v = law.compute(inputs, dt_min)
+        mv1, mv2, v = law.compute(inputs, dt_min, held)
         # "No claim" goes on the wire as the line's maximum flow: finite, and as a selector
         # input it changes nothing (every flow is at most q_max).
         mv2 = min(mv2, self.q_max)
@@ -575,6 +624,9 @@ class TankStation:
         out = StationOutput(mv1, mv2, select_outlet(inputs, mv1), select_inlet(inputs, mv2),
                             law.offer(inputs, mv1, v), v, p_term, i_term)
         law.asked(out.outlet_setpoint)
+        own = ((out.outlet_setpoint, out.inlet_setpoint) if self.tank == 1
+               else (out.outlet_setpoint,))
+        self._answered = (self._answered + (own,))[-HELD_MEMORY_SAMPLES:]
         return out
 
 
