@@ -1,7 +1,7 @@
 # The whole line on one host: what scripts/run_system.py runs for
 #   --structure src_tracking --scenario q3_plug --duration 60
 # Run:  scripts/run_host.py deploy/one_host.yaml --host local --out out/one_host
-# Schema: docs/deployment.md (ros2_lite.api.deployment).
+# Schema: docs/deployment.md (tank_launch.deployment).
 name: one_host
 discovery:
   range: localhost          # loopback only (the 120-process profile); domain from the env

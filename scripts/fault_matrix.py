@@ -108,13 +108,13 @@ def ros_env(domain_id):
 def open_node(out, name, timeout_s=60.0):
     """A handle on node ``name`` of the run in ``out`` (a pidfd checked against its start
     time: a PID read from the file may be another process's by now)."""
-    from ros2_lite.api.processes import open_child
+    from tank_launch.processes import open_child
     return open_child(out / 'processes.json', name, timeout_s)
 
 
 def run_case(node, fault, work, domain_id):
     """Run one case (fault None: the reference); return its output directory and timings."""
-    from ros2_lite.api.processes import ManagedProcess
+    from tank_launch.processes import ManagedProcess
     name = f'{node}_{fault}' if fault else f'reference_{structure_of(node)}'
     out = work / name
     work.mkdir(parents=True, exist_ok=True)

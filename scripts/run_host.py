@@ -5,7 +5,7 @@
     scripts/run_host.py deploy/three_hosts.yaml --host plant --out out/plant   # coordinator
 
 Every host of the file runs this script with its own ``--host``; docs/deployment.md has the
-file's schema (ros2_lite.api.deployment) and what to run where. The nodes of the host are
+file's schema (tank_launch.deployment) and what to run where. The nodes of the host are
 started as ``ros2 run`` resolves them, in one ProcessGroup with the file's respawn policy
 (DIR/processes.json, logs in DIR/logs/); the host that runs the discovery server starts it
 first. Discovery follows the file (domain, range, static peers or discovery server).
@@ -24,10 +24,12 @@ from pathlib import Path
 import sys
 
 from rclpy.executors import ExternalShutdownException
-from ros2_lite.api.deployment import DeploymentError, discovery_environment, load_deployment
 
-from run_system import (join_graph, line_run, RunFailed, run_once, RunOptions,
-                        serve, STOP)
+from tank_launch.coordinator import RunOptions, run_once
+from tank_launch.deployment import DeploymentError, discovery_environment, load_deployment
+from tank_launch.hosts import join_graph, RunFailed, serve
+from tank_launch.line import line_run
+from tank_launch.stop import STOP
 from tank_sim.outputs import write_outputs
 
 

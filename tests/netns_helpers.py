@@ -163,7 +163,7 @@ def start_hosts(network, deployment, path, out_dir, env, domain_id, coordinator_
     """
     import sys
 
-    from ros2_lite.api.processes import ManagedProcess
+    from tank_launch.processes import ManagedProcess
     from system_helpers import SCRIPTS
 
     processes = {}
@@ -184,6 +184,6 @@ def start_hosts(network, deployment, path, out_dir, env, domain_id, coordinator_
 
 def stop_hosts(processes, timeout_s=30.0) -> dict:
     """SIGTERM every run_host.py still running (each stops its nodes); their exit codes."""
-    from ros2_lite.api.processes import stop_all
+    from tank_launch.processes import stop_all
     codes = stop_all(list(processes.values()), timeout_s=timeout_s)
     return dict(zip(processes, codes))

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 from ros2_lite.api.ament import command_for, resolve_executable, ros_args, ros_environment
 from ros2_lite.api.domain import unique_domain_id
-from ros2_lite.api.processes import ManagedProcess
+from tank_launch.processes import ManagedProcess
 
 from tank_sim.record import RunRecord
 

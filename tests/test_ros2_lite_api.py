@@ -25,7 +25,7 @@ from ros2_lite.api import domain
 from ros2_lite.api import graph
 from ros2_lite.api import interfaces
 from ros2_lite.api import message
-from ros2_lite.api import processes
+from tank_launch import processes
 from ros2_lite.api import qos
 from ros2_lite.api.rate import RateMeter
 

@@ -35,8 +35,8 @@ from ros2_lite.api import bag
 from ros2_lite.api.ament import ros_environment
 from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.graph import wait_for
-from ros2_lite.api.processes import ManagedProcess
-from ros2_lite.api.processes import stop_all
+from tank_launch.processes import ManagedProcess
+from tank_launch.processes import stop_all
 
 from cli_helpers import cli_environment, ROS2, ros2
 

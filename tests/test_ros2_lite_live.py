@@ -20,7 +20,7 @@ import yaml
 from ros2_lite.api.ament import package_share_directory
 from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.graph import UNKNOWN_NODE_NAME
-from ros2_lite.api.processes import stop_all
+from tank_launch.processes import stop_all
 from cli_helpers import ROS2, ros2 as cli_ros2
 from system_helpers import env, node_process
 from tank_msgs_py import codec, contract

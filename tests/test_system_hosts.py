@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from netns_helpers import network_for, start_hosts, stop_hosts, unavailable
-from ros2_lite.api.deployment import load_deployment
+from tank_launch.deployment import load_deployment
 from ros2_lite.api.domain import unique_domain_id
 from system_helpers import assert_records_equal, env, read_record, ROOT, run_script
 

@@ -11,7 +11,6 @@ the table's default where the script sets none).
 """
 import argparse
 from pathlib import Path
-import runpy
 
 import numpy as np
 from numpy.testing import assert_allclose
@@ -20,6 +19,7 @@ import rclpy
 import yaml
 
 from ros2_lite.api.ament import ros_args
+from tank_launch.line import node_specs
 from tank_msgs_py.contract import Structure
 from tank_msgs_py.param_table import check_value, find, LINE_PARAMETER_NAMES
 from tank_plant.model import LineParams
@@ -35,7 +35,6 @@ def specs_for(structure, params=None, realtime=False, speed=1.0):
     """{node: parameters} that run_system.py gives the line of ``structure`` (3 tanks of
     AREAS unless ``params``)."""
     params = params or LineParams(n_tanks=3, areas_m2=tuple(AREAS))
-    node_specs = runpy.run_path(str(ROOT / 'scripts' / 'run_system.py'))['node_specs']
     args = argparse.Namespace(tanks=3, realtime=realtime, speed=speed, duration=10.0,
                               lockstep_timeout=10.0, mpc_param=[], state_dir=None)
     return {name: p for name, _pkg, _exe, p in

@@ -31,7 +31,7 @@ import time
 import pytest
 
 from netns_helpers import network_for, start_hosts, stop_hosts, unavailable
-from ros2_lite.api.deployment import load_deployment
+from tank_launch.deployment import load_deployment
 from ros2_lite.api.domain import unique_domain_id
 from system_helpers import drivers_in_time, env, read_record
 from tank_msgs_py import codec, contract, redundancy

@@ -11,7 +11,7 @@ import textwrap
 
 import numpy as np
 from ros2_lite.api.graph import wait_for
-from ros2_lite.api.processes import ManagedProcess
+from tank_launch.processes import ManagedProcess
 
 from system_helpers import assert_records_equal, env, read_record, run_script
 from tank_msgs_py.param_table import MAX_TANKS

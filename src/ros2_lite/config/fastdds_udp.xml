@@ -2,7 +2,7 @@
 <!--
   Discovery across hosts (Fast DDS 2.14): UDPv4 on every interface, no shared memory.
 
-  Used by ros2_lite.api.deployment for the ranges subnet and server (discovery server), with
+  Used by tank_launch.deployment for the ranges subnet and server (discovery server), with
   ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET: the rmw leaves the participant's discovery as Fast DDS
   has it (multicast announcements on 239.255.0.1, port 7400 + 250 * domain), adds
   ROS_STATIC_PEERS as unicast initial peers, and Fast DDS turns every participant into a

@@ -1,4 +1,5 @@
 # The report's settings for `mpc` (section 3.5: one MPC for the line (Q = 1000 I, W = 1e-4 I, R = 1e-2 I, N = 360)).
+# Generated from the node specs (tank_launch.parameter_files): do not edit.
 # Every node of the line: ros2 run <pkg> <exe> --ros-args --params-file THIS_FILE
 # (stations: add -p tank:=<i> or -r __node:=src_tank_<i>; see the README).
 /**:

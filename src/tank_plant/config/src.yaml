@@ -1,4 +1,5 @@
 # The report's settings for `src` (figure 9: split-range control with min selectors).
+# Generated from the node specs (tank_launch.parameter_files): do not edit.
 # Every node of the line: ros2 run <pkg> <exe> --ros-args --params-file THIS_FILE
 # (stations: add -p tank:=<i> or -r __node:=src_tank_<i>; see the README).
 /**:

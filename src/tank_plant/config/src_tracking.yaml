@@ -1,4 +1,5 @@
 # The report's settings for `src_tracking` (beyond the report (ch. 6): the internal signal tracks the applied flows).
+# Generated from the node specs (tank_launch.parameter_files): do not edit.
 # Every node of the line: ros2 run <pkg> <exe> --ros-args --params-file THIS_FILE
 # (stations: add -p tank:=<i> or -r __node:=src_tank_<i>; see the README).
 /**:

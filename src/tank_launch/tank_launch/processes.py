@@ -21,8 +21,9 @@ import signal
 import subprocess
 import time
 
-from .graph import wait_for
-from .respawn import RespawnPolicy
+from ros2_lite.api.graph import wait_for
+
+from tank_launch.respawn import RespawnPolicy
 
 
 class ManagedProcess:

@@ -50,14 +50,15 @@ import sys
 
 import yaml
 
-from .ament import (FASTDDS_PROFILES_FILE, package_share_directory, ros_args,
-                    ros_environment)
-from .respawn import RespawnPolicy
+from ros2_lite.api.ament import (FASTDDS_PROFILES_FILE, package_share_directory, ros_args,
+                                 ros_environment)
+
+from tank_launch.respawn import RespawnPolicy
 
 LOCALHOST, SUBNET, OFF = 'localhost', 'subnet', 'off'
 RANGES = (LOCALHOST, SUBNET, OFF)
 #: ROS_AUTOMATIC_DISCOVERY_RANGE of each range (localhost goes through ros_environment's
-#: profile: the rmw's own LOCALHOST mode finds only 32 processes, see ament.py).
+#: profile: the rmw's own LOCALHOST mode finds only 32 processes, see ros2_lite.api.ament).
 _RANGE_VALUES = {SUBNET: 'SUBNET', OFF: 'OFF'}
 #: Fast DDS's default discovery-server port.
 DEFAULT_SERVER_PORT = 11811

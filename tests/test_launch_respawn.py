@@ -12,9 +12,9 @@ import sys
 
 import pytest
 from ros2_lite.api import graph
-from ros2_lite.api.processes import (DEAD, LOST, ManagedProcess, open_child,
-                                     process_start_ticks, ProcessGroup, RESTARTED)
-from ros2_lite.api.respawn import Decision, NO_RESPAWN, RespawnPolicy
+from tank_launch.processes import (DEAD, LOST, ManagedProcess, open_child,
+                                   process_start_ticks, ProcessGroup, RESTARTED)
+from tank_launch.respawn import Decision, NO_RESPAWN, RespawnPolicy
 
 TIMEOUT_S = 30.0
 

@@ -1,19 +1,19 @@
-"""The deployment loader (ros2_lite.api.deployment): schema, errors, processes, environment.
+"""The deployment loader (tank_launch.deployment): schema, errors, processes, environment.
 
 Pure: no process is started. The shipped deploy/ files are loaded and turned into each host's
 processes; invalid files fail with the key that is wrong; the discovery settings become the
 environment variables Fast DDS and the rmw read.
 """
 import argparse
-import runpy
 
 import pytest
 import yaml
 
 from ros2_lite.api.ament import FASTDDS_PROFILES_FILE
-from ros2_lite.api.deployment import (DeploymentError, discovery_environment, load_deployment,
-                                      parse_deployment, SERVER_PROCESS)
 from system_helpers import ROOT
+from tank_launch.deployment import (DeploymentError, discovery_environment, load_deployment,
+                                    parse_deployment, SERVER_PROCESS)
+from tank_launch.line import line_deployment, line_run
 from tank_msgs_py.contract import Structure
 from tank_plant.model import LineParams
 
@@ -59,12 +59,11 @@ def test_every_shipped_file_loads_and_gives_each_host_its_nodes(name):
 
 def test_one_host_example_is_what_run_system_runs():
     """deploy/one_host.yaml has the nodes and parameters run_system.py gives the same run."""
-    script = runpy.run_path(str(ROOT / 'scripts' / 'run_system.py'))
     args = argparse.Namespace(tanks=3, realtime=False, speed=1.0, duration=60.0,
                               lockstep_timeout=10.0, mpc_param=[], no_respawn=False,
                               respawn_delay=0.5, max_restarts=5)
-    built = script['line_deployment'](Structure('src_tracking'), args, LineParams(), 'q3_plug',
-                                      10.0, None)
+    built = line_deployment(Structure('src_tracking'), args, LineParams(), 'q3_plug', 10.0,
+                            None)
     shipped = load_deployment(DEPLOY / 'one_host.yaml')
     assert [n.name for n in built.nodes] == [n.name for n in shipped.nodes]
     for a, b in zip(built.nodes, shipped.nodes):
@@ -79,7 +78,7 @@ def test_one_host_example_is_what_run_system_runs():
                                   if k not in b.parameters})), a.name
     assert built.node('plant').parameters['speed'] == 1.0
     assert built.respawn == shipped.respawn
-    line = script['line_run'](shipped)
+    line = line_run(shipped)
     assert (line.structure, line.scenario.name, line.steps, line.realtime) == (
         'src_tracking', 'q3_plug', 360, False)
 
@@ -177,7 +176,7 @@ def test_discovery_server_environment_and_process():
 
 def test_the_schema_in_the_docstring_is_a_valid_file():
     """The module docstring's example is itself a valid deployment (kept true)."""
-    import ros2_lite.api.deployment as module
+    import tank_launch.deployment as module
     text = module.__doc__.split('Schema')[1].split('::\n')[1].split('\nExactly one')[0]
     deployment = parse_deployment(yaml.safe_load(text))
     assert deployment.discovery.server_locator == '10.77.0.1:11811'

@@ -1,0 +1,293 @@
+"""The coordinator of a run: the start gate, the recording, the end of the run.
+
+:func:`run_once` runs on the coordinator host of a deployment (``scripts/run_system.py``'s
+one host, or the ``coordinator: true`` host of ``scripts/run_host.py``): it starts that host's
+processes, waits until every node of the deployment beats on /diagnostics and has matched its
+peers, starts the plant, records the run from the topics (and into a bag), watches the
+processes and the line's health (the supervisor's LineHealth), and stops its processes at the
+end. It returns the run's record (tank_sim.record).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import json
+from pathlib import Path
+import sys
+import time
+
+from tank_launch.deployment import Deployment, discovery_environment
+from tank_launch.hosts import poll_group, RunFailed, start_host, STOP_S_PER_NODE
+from tank_launch.line import LineRun
+from tank_launch.processes import LOST, RESTARTED
+from tank_launch.recorder import RECORDER, recorder_process
+from tank_launch.stop import STOP
+from tank_msgs_py import codec, contract
+from tank_msgs_py.contract import ERROR, OK, STALE
+from tank_sim.assemble import RecordAssembler
+from tank_sim.faults import FaultLog
+from tank_sim.recording import feed, RecorderDrain
+from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
+
+#: Wall seconds for the nodes of a host to be up (beating) and matched: at least
+#: READY_TIMEOUT_S, and READY_S_PER_NODE per node it starts (a 50-tank line is 53 processes
+#: that import rclpy and discover each other on 2 cores: 60-90 s on the CI machine).
+READY_TIMEOUT_S = 60.0
+READY_S_PER_NODE = 3.0
+#: Wall seconds for the plant's heartbeat after the last sample to reach this process.
+END_REPORT_S = 60.0
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How the coordinator runs: outputs in ``out``, the bag (None: none), the run's wall
+    limit (None: from the duration), node checkpoints in ``state_dir`` (None: none);
+    ``hold``: bring the line up, then wait for /tank_line/cmd/start from outside."""
+
+    out: Path
+    record: Path | None = None
+    storage: str = 'mcap'
+    timeout: float | None = None
+    state_dir: Path | None = None
+    log_prefix: str = ''
+    hold: bool = False
+
+
+def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOptions,
+             log_dir: Path):
+    """Run ``line`` as the coordinator on host ``host_name`` of ``deployment``; its record.
+
+    Starts this host's processes, waits until every node of the deployment (on any host)
+    beats and has matched its peers, starts the plant, records the run from the topics and
+    stops this host's processes at the end.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import Empty, Float64MultiArray, String
+    from tank_msgs_py.ros_diagnostics import matched_endpoints
+    from tank_msgs_py.ros_qos import topic_qos
+
+    structure, params, dt_s, steps = line.structure, line.params, line.dt_s, line.steps
+    limits = codec.LineLimits.of(params)
+    assembler = RecordAssembler(params.n_tanks, dt_s)
+    env = discovery_environment(deployment.discovery)
+    # The coordinator watches the line as the supervisor does (same pure LineHealth), every
+    # node of every host, so a lost supervisor is seen too; faults go to metrics.json.
+    node_names = [n.name for n in deployment.nodes if n.watched]
+    health = LineHealth(node_names + ([RECORDER] if opts.record else []), params.n_tanks, dt_s)
+    faults = FaultLog(watched_by_health=health.expected)
+    newest = {'t_s': 0.0, 'structure': str(structure)}
+
+    node = Node('run_system_recorder')
+    for topic, msg_type in ((contract.LEVELS, Float64MultiArray),
+                            (contract.TRUE_LEVELS, Float64MultiArray),
+                            (contract.DISTURBANCES, Float64MultiArray),
+                            (contract.APPLIED_FLOWS, Float64MultiArray),
+                            (contract.APPLIED_MAXIMA, Float64MultiArray),
+                            (contract.CONDITIONS, Float64MultiArray),
+                            (contract.FLOW_SETPOINTS, Float64MultiArray),
+                            (contract.MPC_DIAGNOSTICS, Float64MultiArray),
+                            (contract.EVENTS, String)):
+        def callback(msg, topic=topic):
+            # Every message is validated before it is used: bad input is logged, not fatal.
+            try:
+                feed(assembler, limits, topic, msg.data)
+                if topic == contract.CONDITIONS:
+                    newest['structure'] = str(codec.unpack_conditions(msg.data,
+                                                                      limits).structure)
+                elif topic == contract.FLOW_SETPOINTS:
+                    t_s, first, flows = codec.unpack_setpoints(msg.data, limits)
+                    owner = setpoint_owner(first, len(flows), params.n_tanks)
+                    if owner is not None:
+                        health.answered(owner, t_s)
+            except (codec.InvalidMessage, ValueError, KeyError) as exc:
+                node.get_logger().error(f'recorder ignored {topic}: {exc}',
+                                        throttle_duration_sec=1.0)
+                return
+            if topic == contract.LEVELS and msg.data[0] > newest['t_s']:
+                health.new_sample(msg.data[0], newest['structure'])
+                newest['t_s'] = msg.data[0]
+        node.create_subscription(msg_type, topic, callback, topic_qos(topic))
+
+    plant_report = {}
+    recorder_drain = RecorderDrain()
+    # Each node's matched endpoints, from its newest heartbeat (its own participant's view).
+    endpoints = {}
+
+    def on_diagnostics(msg):
+        now = time.monotonic()
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            health.heard(status.name, now, status.level[0], status.message, values)
+            if not started and status.name in node_names:
+                if contract.MATCHED_PUBLISHERS in values:
+                    endpoints[status.name] = (
+                        json.loads(values[contract.MATCHED_PUBLISHERS]),
+                        json.loads(values[contract.MATCHED_SUBSCRIPTIONS]))
+            if status.name == 'plant':
+                # The plant counts the samples it integrated without a fresh setpoint, and
+                # those whose setpoints came from two publishers.
+                plant_report.update(values)
+            elif status.name == RECORDER:
+                recorder_drain.heard(now, values.get('messages'))
+    node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, on_diagnostics,
+                             topic_qos(contract.DIAGNOSTICS))
+    start_pub = node.create_publisher(Empty, contract.CMD_START, topic_qos(contract.CMD_START))
+    external_start = []
+    if opts.hold:
+        node.create_subscription(Empty, contract.CMD_START, external_start.append,
+                                 topic_qos(contract.CMD_START))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+
+    def watch():
+        """Spin once, then follow the processes and the health (RunFailed if one is dead);
+        KeyboardInterrupt once a stop was asked for (StopRequest)."""
+        STOP.check()
+        try:
+            executor.spin_once(timeout_sec=0.02)
+            # spin_once runs one callback: drain what is ready, or heartbeats queue up
+            # behind the data streams and the health sees nodes stale that are not.
+            spin_ready(executor)
+        except Exception:
+            # rclpy's signal handler shuts the context down before ours notes the request:
+            # the spin fails (ExternalShutdownException, an invalid context) first.
+            if STOP.requested or not rclpy.ok():
+                raise KeyboardInterrupt from None
+            raise
+        now = time.monotonic()
+        for event in poll_group(group, structure):
+            if event.kind == LOST:
+                # Fault times are on time.monotonic(), one clock for all processes here.
+                faults.lost(event.name, newest['t_s'], now)
+            elif event.kind == RESTARTED:
+                faults.restarted(event.name, newest['t_s'])
+        if started:
+            lost = set(health.lost(now, health.expected))
+            for name in health.expected:
+                faults.health(name, ERROR if name in lost else OK, newest['t_s'], now)
+
+    started = False
+    group = None
+    try:
+        group = start_host(deployment, host_name, opts.out, log_dir, opts.log_prefix,
+                           opts.state_dir)
+        # Ready means beating: a node's heartbeat starts when it spins, after its
+        # constructor (the MPC builds its solver there) and its subscriptions are made.
+        up_since = time.monotonic()
+        ready_s = max(READY_TIMEOUT_S, READY_S_PER_NODE * len(node_names))
+        deadline = up_since + ready_s
+        while missing := [n for n in node_names if health.state(n, time.monotonic()).level
+                          == STALE]:
+            watch()
+            if time.monotonic() > deadline:
+                raise RunFailed(f'nodes not up within {ready_s:g} s: '
+                                f'{", ".join(sorted(missing))}')
+        # Ready means matched too: every subscription of every node (and of this script) has
+        # matched each publisher of its topic among them, and every publisher each
+        # subscription, as the node's own participant sees it. Discovery that misses a pair
+        # (a participant range too small) stops here with the pairs, not at the first sample.
+        while unmatched := unmatched_endpoints(
+                dict(endpoints, run_system=matched_endpoints(node))):
+            watch()
+            if time.monotonic() > deadline:
+                more = f'\n  ... and {len(unmatched) - 10} more' if len(unmatched) > 10 else ''
+                raise RunFailed(f'endpoints not matched within {ready_s:g} s:\n  '
+                                + '\n  '.join(unmatched[:10]) + more)
+        print(f'  {structure}: {len(node_names)} nodes up and matched after '
+              f'{time.monotonic() - up_since:.1f} s', flush=True)
+        if opts.record:
+            opts.record.parent.mkdir(parents=True, exist_ok=True)
+            recorder, needed = recorder_process(line, opts.record, opts.storage,
+                                                log_dir / f'{opts.log_prefix}bag_record.log',
+                                                env)
+            group.add(recorder, start=True)
+            # A respawned recorder continues the same bag (the next split file, one
+            # metadata.yaml): from now on its command appends.
+            recorder.cmd.append('--append')
+            deadline = time.monotonic() + READY_TIMEOUT_S
+            while not all(f"Subscribed to topic '{t}'" in recorder.output() for t in needed) \
+                    or health.state(RECORDER, time.monotonic()).level == STALE:
+                watch()
+                if time.monotonic() > deadline:
+                    raise RunFailed(f'bag recorder not subscribed within {READY_TIMEOUT_S:g}'
+                                    f' s:\n{recorder.output()[-2000:]}')
+        if opts.hold:
+            # Held: someone else starts the line (their tools attached and matched first).
+            print(f'  {structure}: holding; start with: ros2 topic pub --once '
+                  f'{contract.CMD_START} std_msgs/msg/Empty', flush=True)
+            while not external_start:
+                watch()
+        else:
+            start_pub.publish(Empty())
+        started = True
+        wall_start = time.monotonic()
+        last_report = wall_start
+        # Real time: the run's own length; lockstep: far more than it ever takes.
+        run_s = (line.duration_min * 60.0 / line.speed if line.realtime
+                 else 20.0 * line.duration_min)
+        wall_limit = opts.timeout or 60.0 + run_s
+        while not assembler.complete(steps):
+            watch()
+            now = time.monotonic()
+            if now - last_report >= 5.0:
+                done = assembler.last_complete_sample()
+                print(f'  {structure}: t = {done * dt_s / 60.0:.0f}/{line.duration_min:g} min '
+                      f'({now - wall_start:.0f} s)', flush=True)
+                last_report = now
+            if now - wall_start > wall_limit:
+                raise RunFailed(f'run not complete after {wall_limit:g} s: missing '
+                                f'{assembler.missing(steps)}')
+        wall = time.monotonic() - wall_start
+        # The plant's count of stale samples, from a heartbeat sent after the last sample. A
+        # deadline, not a wait: this process drains its subscriptions behind the line (seen
+        # here at 50 tanks on 2 cores: the plant's last sample 45 s before the record's).
+        deadline = time.monotonic() + END_REPORT_S
+        while float(plant_report.get('t_s', -1.0)) < steps * dt_s - 1e-6:
+            watch()
+            if time.monotonic() > deadline:
+                raise RunFailed('no heartbeat of the plant after the last sample')
+        if opts.record:
+            # The recorder is stopped once it has written what was sent to it (RecorderDrain).
+            end_s, deadline = time.monotonic(), time.monotonic() + 5.0
+            while not recorder_drain.drained(end_s):
+                watch()
+                if time.monotonic() > deadline:
+                    print('warning: the recorder kept receiving for 5 s after the run; '
+                          'stopping it', file=sys.stderr)
+                    break
+    finally:
+        codes = {}
+        if group is not None:
+            # The recorder first, so it finalises a complete bag while the nodes are still up.
+            if RECORDER in group:
+                group.stop(RECORDER, timeout_s=30.0)
+            # Dozens of nodes shut their participants down at once on a few cores: give them
+            # time, as one killed midway can leave a shared-memory port that wedges later runs.
+            codes = group.stop_all(timeout_s=max(group.stop_timeout_s,
+                                                 STOP_S_PER_NODE * len(group)))
+        executor.shutdown()
+        node.destroy_node()
+    failed = [(name, c) for name, c in codes.items() if c not in (0, None, -15)]
+    if failed:
+        print(f'warning: exit codes at stop: {failed}', file=sys.stderr)
+    record = assembler.build(structure, line.scenario.name, steps)
+    record.faults = faults.as_list()
+    record.stale_setpoint_samples = json.loads(plant_report['stale_setpoint_samples'])
+    record.conflicting_setpoint_samples = json.loads(
+        plant_report['conflicting_setpoint_samples'])
+    print(f'  {structure}: {steps} samples in {wall:.1f} s wall '
+          f'({line.duration_min * 60.0 / wall:.0f}x real time)')
+    return record
+
+
+def spin_ready(executor, limit=1000) -> None:
+    """Run the callbacks that are ready now, without waiting (at most ``limit``)."""
+    from rclpy.executors import TimeoutException
+    for _ in range(limit):
+        try:
+            handler, _entity, _node = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+        except TimeoutException:
+            return
+        handler()
