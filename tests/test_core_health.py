@@ -1,14 +1,16 @@
 """The pure fault machinery: the line's health, the fault log and the plant's command timeout."""
 import pytest
 
-from tank_msgs_py.codec import ConditionsMsg, DisturbancesMsg
+from tank_msgs_py.codec import DisturbancesMsg
+from tank_msgs_py.conditions import Conditions
 from tank_msgs_py.contract import (ERROR, HEARTBEAT_FASTEST_S, HEARTBEAT_MISSES,
                                    HEARTBEAT_PERIOD_KEY, HEARTBEAT_UNPACED_S, OK, STALE,
-                                   Structure, tank_topic, WARN)
+                                   owned_flows, setpoint_owner, Structure, tank_topic,
+                                   WARN)
 from tank_msgs_py.pace import heartbeat_period_s
 from tank_plant.step_gate import StepGate
 from tank_sim.faults import FaultLog
-from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
+from tank_supervisor.health import LineHealth, unmatched_endpoints
 
 DT_S = 10.0
 NODES = ('plant', 'src_tank_1', 'src_tank_2', 'src_tank_3', 'mpc')
@@ -19,6 +21,20 @@ NODES = ('plant', 'src_tank_1', 'src_tank_2', 'src_tank_3', 'mpc')
     (1, 1, None), (0, 3, None)])
 def test_setpoint_messages_name_their_owner_by_layout(first, count, owner):
     assert setpoint_owner(first, count, 3) == owner
+
+
+@pytest.mark.parametrize('n_tanks', [1, 2, 3, 5])
+def test_every_flow_has_one_owner_per_structure(n_tanks):
+    """The stations' flows cover q_0..q_N once each; the MPC's are all of them."""
+    owned = [j for i in range(1, n_tanks + 1) for j in owned_flows(i, n_tanks)]
+    assert owned == list(range(n_tanks + 1))
+    assert list(owned_flows(None, n_tanks)) == owned
+    for i in range(1, n_tanks + 1):
+        flows = owned_flows(i, n_tanks)
+        expected = 'mpc' if n_tanks == 1 else f'src_tank_{i}'
+        assert setpoint_owner(flows.start, len(flows), n_tanks) == expected
+    with pytest.raises(ValueError):
+        owned_flows(n_tanks + 1, n_tanks)
 
 
 def test_the_start_gate_names_every_endpoint_short_of_its_peers():
@@ -159,7 +175,8 @@ DISTURBANCES = DisturbancesMsg(0.0, (9000.0,) * 4, (0.0,) * 3)
 
 
 def conditions(t_s):
-    return ConditionsMsg(t_s, Structure.SRC_TRACKING, 4500.0, (9000.0,) * 4, (4.0,) * 3)
+    """The conditions of sample ``t_s`` (the stamp travels beside them)."""
+    return Conditions((9000.0,) * 4, 4500.0, (4.0,) * 3, Structure.SRC_TRACKING)
 
 
 @pytest.mark.parametrize('fail_flows, expected_q2', [((), 4200.0), ((0.0,) * 4, 0.0)])

@@ -9,7 +9,8 @@ import math
 from numpy.testing import assert_allclose
 import pytest
 
-from tank_msgs_py.codec import ConditionsMsg, DemandMsg, DisturbancesMsg
+from tank_msgs_py.codec import DemandMsg, DisturbancesMsg
+from tank_msgs_py.conditions import Conditions
 from tank_msgs_py.contract import Structure
 from tank_msgs_py.sync import Idle
 from tank_plant.model import LineParams
@@ -28,7 +29,8 @@ DISTURBANCES = DisturbancesMsg(0.0, (9000.0,) * 4, (0.0,) * 3)
 
 
 def conditions(t_s, structure=Structure.SRC_TRACKING, maxima=(9000.0,) * 4):
-    return ConditionsMsg(t_s, Structure(structure), 4500.0, tuple(maxima), (4.0,) * N)
+    """The conditions of sample ``t_s`` (the stamp travels beside them)."""
+    return Conditions(tuple(maxima), 4500.0, (4.0,) * N, Structure(structure))
 
 
 def station(tank):

@@ -105,8 +105,8 @@ def test_killed_mpc_falls_back_within_two_samples_and_stays(tmp_path):
     codes = {}
 
     def on_conditions(msg):
-        c = codec.unpack_conditions(msg.data, LIMITS)
-        codes[c.t_s] = c.structure
+        t_s, c = codec.unpack_conditions(msg.data, LIMITS)
+        codes[t_s] = c.structure
     watcher.node.create_subscription(Float64MultiArray, contract.CONDITIONS, on_conditions,
                                      topic_qos(contract.CONDITIONS))
     proc, out, console = start_system(tmp_path, 'mpc', 6)

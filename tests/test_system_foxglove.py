@@ -157,7 +157,8 @@ def levels_stamps(client):
 
 
 def conditions(client, limits):
-    return [codec.unpack_conditions(deserialize_message(p, Float64MultiArray).data, limits)
+    """The conditions the client received (without their stamps)."""
+    return [codec.unpack_conditions(deserialize_message(p, Float64MultiArray).data, limits)[1]
             for _t, p in client.frames.get(2, [])]
 
 

@@ -9,6 +9,7 @@ import pytest
 
 from system_helpers import node_process
 from tank_msgs_py import codec
+from tank_msgs_py.conditions import Conditions
 from tank_msgs_py.contract import Structure
 from tank_plant.model import LineParams
 from tank_plant.step_gate import LOCKSTEP, StepGate
@@ -85,9 +86,8 @@ def test_lockstep_timeout_names_the_missing_station(tmp_path):
     params = LineParams(n_tanks=3)
     gate = StepGate(params.n_flows, LOCKSTEP, params.nominal_flows(), LOCKSTEP_TIMEOUT_S)
     gate.sample_published(0.0, 0.0)
-    gate.add_conditions(0.0, codec.ConditionsMsg(
-        0.0, Structure.SRC_TRACKING, 4500.0, tuple(params.default_flow_maxima()),
-        (4.0,) * 3))
+    gate.add_conditions(0.0, Conditions(tuple(params.default_flow_maxima()), 4500.0,
+                                        (4.0,) * 3, Structure.SRC_TRACKING))
     gate.add_disturbances(0.0, codec.DisturbancesMsg(
         0.0, tuple(params.default_flow_maxima()), (0.0,) * 3))
     gate.add_setpoints(0.0, 3, [4500.0])

@@ -64,8 +64,8 @@ class SetpointWatcher(LevelsWatcher):
             self.levels_at.setdefault(msg.data[0], time.monotonic())
 
         def on_conditions(msg):
-            c = codec.unpack_conditions(msg.data, LIMITS)
-            self.codes[c.t_s] = c.structure
+            t_s, c = codec.unpack_conditions(msg.data, LIMITS)
+            self.codes[t_s] = c.structure
         for topic, callback in ((contract.FLOW_SETPOINTS, on_setpoints),
                                 (contract.CONDITIONS, on_conditions),
                                 (contract.LEVELS, on_levels)):

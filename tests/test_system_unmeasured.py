@@ -89,7 +89,8 @@ def test_unmeasured_plug_reaches_the_plant_only(tmp_path, structure):
         for connection, _t, raw in reader.messages(connections=connections):
             decode, into = unpack[connection.topic]
             msg = decode(reader.deserialize(raw, connection.msgtype).data, LIMITS)
-            into[round(msg.t_s, 6)] = msg
+            t_s, msg = msg if connection.topic == contract.CONDITIONS else (msg.t_s, msg)
+            into[round(t_s, 6)] = msg
     steps = DURATION_MIN * 6
     assert len(told) == len(truth) == steps + 1, (len(told), len(truth))
     for t_s, conditions in told.items():

@@ -22,11 +22,11 @@ from tank_launch.processes import LOST, RESTARTED
 from tank_launch.recorder import RECORDER, recorder_process
 from tank_launch.stop import STOP
 from tank_msgs_py import codec, contract
-from tank_msgs_py.contract import ERROR, OK, STALE
+from tank_msgs_py.contract import ERROR, OK, setpoint_owner, STALE
 from tank_sim.assemble import RecordAssembler
 from tank_sim.faults import FaultLog
 from tank_sim.recording import feed, RecorderDrain
-from tank_supervisor.health import LineHealth, setpoint_owner, unmatched_endpoints
+from tank_supervisor.health import LineHealth, unmatched_endpoints
 
 #: Wall seconds for the nodes of a host to be up (beating) and matched: at least
 #: READY_TIMEOUT_S, and READY_S_PER_NODE per node it starts (a 50-tank line is 53 processes
@@ -94,8 +94,8 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
             try:
                 feed(assembler, limits, topic, msg.data)
                 if topic == contract.CONDITIONS:
-                    newest['structure'] = str(codec.unpack_conditions(msg.data,
-                                                                      limits).structure)
+                    _t_s, conditions = codec.unpack_conditions(msg.data, limits)
+                    newest['structure'] = str(conditions.structure)
                 elif topic == contract.FLOW_SETPOINTS:
                     t_s, first, flows = codec.unpack_setpoints(msg.data, limits)
                     owner = setpoint_owner(first, len(flows), params.n_tanks)

@@ -148,7 +148,7 @@ class MpcNode(Node):
                 (contract.APPLIED_FLOWS, lambda d: codec.unpack_flows(d, limits),
                  lambda v: self.protocol.add_applied(*v)),
                 (contract.CONDITIONS, lambda d: codec.unpack_conditions(d, limits),
-                 lambda c: self.protocol.add_conditions(c.t_s, c))):
+                 lambda stamped: self.protocol.add_conditions(*stamped))):
             subscribe_validated(self, Float64MultiArray, topic, unpack, store,
                                 self.pair.after_message(self.answer),
                                 on_message=self.pair.on_message)

@@ -15,6 +15,7 @@ import re
 from typing import List, Optional, Sequence, Tuple
 
 from tank_msgs_py import contract
+from tank_msgs_py.conditions import Conditions
 
 
 class InvalidMessage(ValueError):
@@ -33,15 +34,6 @@ class LineLimits:
     def of(cls, params) -> 'LineLimits':
         """The limits of a line described by ``params`` (e.g. tank_plant.model.LineParams)."""
         return cls(params.n_tanks, params.q_max_kg_min, tuple(params.heights_m))
-
-
-@dataclass(frozen=True)
-class ConditionsMsg:
-    t_s: float
-    structure: str
-    tpm_setpoint: float
-    flow_maxima: Tuple[float, ...]
-    level_setpoints: Tuple[float, ...]
 
 
 @dataclass(frozen=True)
@@ -226,7 +218,9 @@ def pack_conditions(t_s: float, structure: str, tpm_setpoint: float,
             + [float(q) for q in flow_maxima] + [float(h) for h in level_setpoints])
 
 
-def unpack_conditions(data: Sequence[float], limits: LineLimits) -> ConditionsMsg:
+def unpack_conditions(data: Sequence[float], limits: LineLimits
+                      ) -> Tuple[float, Conditions]:
+    """(t_s, the conditions) of a conditions message (tank_msgs_py.conditions)."""
     what = contract.CONDITIONS
     n = limits.n_tanks
     _length(data, 2 * n + 4, what)
@@ -236,8 +230,8 @@ def unpack_conditions(data: Sequence[float], limits: LineLimits) -> ConditionsMs
     maxima = tuple(_flow(q, limits, what) for q in values[3:n + 4])
     setpoints = tuple(_level_setpoint(h, i, limits, what)
                       for i, h in enumerate(values[n + 4:], start=1))
-    return ConditionsMsg(_stamp(values[0], what), contract.Structure.from_code(code), tpm,
-                         maxima, setpoints)
+    return _stamp(values[0], what), Conditions(maxima, tpm, setpoints,
+                                               contract.Structure.from_code(code))
 
 
 @dataclass(frozen=True)

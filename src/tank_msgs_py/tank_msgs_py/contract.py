@@ -37,7 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 import re
-from typing import List, Tuple
+from typing import List, Optional, Tuple
 
 FLOAT64_MULTI_ARRAY = 'std_msgs/msg/Float64MultiArray'
 FLOAT64 = 'std_msgs/msg/Float64'
@@ -144,6 +144,29 @@ PLANT_NODE, SUPERVISOR_NODE, MPC_NODE = 'plant', 'supervisor', 'mpc'
 def station_name(tank: int) -> str:
     """Node name of tank ``tank``'s station (1-based)."""
     return f'src_tank_{tank}'
+
+
+def owned_flows(tank: Optional[int], n_tanks: int) -> range:
+    """The flows a controller sets, as indices of q_0..q_N: station ``tank`` its outlet q_i,
+    station 1 also the TPM q_0 (its inlet); the MPC (``tank`` None) every flow. Its
+    flow_setpoints messages carry these, from the first (``first_flow_index``) on."""
+    if tank is None:
+        return range(0, n_tanks + 1)
+    if not 1 <= tank <= n_tanks:
+        raise ValueError(f'tank {tank} outside 1..{n_tanks}')
+    return range(0 if tank == 1 else tank, tank + 1)
+
+
+def setpoint_owner(first: int, count: int, n_tanks: int) -> Optional[str]:
+    """The controller whose flow_setpoints have this layout (:func:`owned_flows`; None:
+    nobody's). With one tank the MPC's and station 1's are alike: the MPC's."""
+    flows = range(first, first + count)
+    if flows == owned_flows(None, n_tanks):
+        return MPC_NODE
+    for tank in {1, first}:
+        if 1 <= tank <= n_tanks and flows == owned_flows(tank, n_tanks):
+            return station_name(tank)
+    return None
 
 
 def tank_topic(tank: int) -> str:

@@ -134,7 +134,7 @@ class PlantNode(Node):
                                                 topic_qos(contract.APPLIED_MAXIMA))
         subscribe_validated(self, Float64MultiArray, contract.CONDITIONS,
                             lambda d: codec.unpack_conditions(d, self.limits),
-                            lambda c: self.gate.add_conditions(c.t_s, c), self.try_step)
+                            lambda stamped: self.gate.add_conditions(*stamped), self.try_step)
         subscribe_validated(self, Float64MultiArray, contract.DISTURBANCES,
                             lambda d: codec.unpack_disturbances(d, self.limits),
                             lambda d: self.gate.add_disturbances(d.t_s, d), self.try_step)

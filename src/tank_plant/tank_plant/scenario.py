@@ -53,15 +53,13 @@ from ament_index_python.packages import get_package_share_directory, PackageNotF
 import yaml
 
 from tank_msgs_py import codec
+from tank_msgs_py.conditions import (Conditions, FLOW_MAX, LEVEL_SETPOINT, STRUCTURE,
+                                     TPM_SETPOINT)
 from tank_msgs_py.contract import SENSOR_MODES, SENSOR_VALUED_MODES, Structure
 from tank_plant.model import LineParams
 from tank_plant.sensors import NO_FAULT, SensorFault
 
-FLOW_MAX = 'flow_max'
 LEAK = 'leak'
-TPM_SETPOINT = 'tpm_setpoint'
-LEVEL_SETPOINT = 'level_setpoint'
-STRUCTURE = 'structure'
 SENSOR = 'sensor'
 EVENT_KINDS = (FLOW_MAX, LEAK, TPM_SETPOINT, LEVEL_SETPOINT, STRUCTURE, SENSOR)
 #: Kinds that change the plant (Disturbances); the rest change only the conditions.
@@ -185,42 +183,6 @@ class Disturbances:
         for event in events:
             out = out.apply(event)
         return out
-
-
-@dataclass(frozen=True)
-class Conditions:
-    """Operating conditions set from outside the control loop (operator or scenario)."""
-
-    flow_maxima: Tuple[float, ...]       # q_0..q_N maxima [kg/min]
-    tpm_setpoint: float                  # throughput setpoint [kg/min]
-    level_setpoints: Tuple[float, ...]   # h_1..h_N setpoints [m]
-    structure: Optional[str] = None      # control structure asked for, None: unchanged
-
-    @classmethod
-    def nominal(cls, params: LineParams, structure: Optional[str] = None) -> 'Conditions':
-        return cls(tuple(params.default_flow_maxima()), params.q_nominal_kg_min,
-                   tuple(params.nominal_levels()), structure)
-
-    @property
-    def capacity_kg_min(self) -> float:
-        """The line's capacity: the smallest flow maximum and the TPM setpoint."""
-        return min(min(self.flow_maxima), self.tpm_setpoint)
-
-    def apply(self, event: Event) -> 'Conditions':
-        """The conditions after ``event``; unmeasured plugs and leaks change nothing here."""
-        if not event.known_to_controllers:
-            return self
-        if event.kind == FLOW_MAX:
-            maxima = list(self.flow_maxima)
-            maxima[event.target] = float(event.value)
-            return replace(self, flow_maxima=tuple(maxima))
-        if event.kind == TPM_SETPOINT:
-            return replace(self, tpm_setpoint=float(event.value))
-        if event.kind == LEVEL_SETPOINT:
-            setpoints = list(self.level_setpoints)
-            setpoints[event.target - 1] = float(event.value)
-            return replace(self, level_setpoints=tuple(setpoints))
-        return replace(self, structure=str(event.value))
 
 
 def _number(value, where: str) -> float:

@@ -41,8 +41,8 @@ def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data)
     elif topic == contract.APPLIED_MAXIMA:
         assembler.add_maxima(*codec.unpack_flows(data, limits, contract.APPLIED_MAXIMA))
     elif topic == contract.CONDITIONS:
-        c = codec.unpack_conditions(data, limits)
-        assembler.add_conditions(c.t_s, c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
+        t_s, c = codec.unpack_conditions(data, limits)
+        assembler.add_conditions(t_s, c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
     elif topic == contract.EVENTS:
         assembler.add_event(codec.unpack_event(data, limits))
     elif topic == contract.MPC_DIAGNOSTICS:

@@ -39,7 +39,7 @@ import math
 from typing import List, Optional, Sequence, Tuple, Union
 
 from tank_msgs_py.codec import DemandMsg, stamp_key
-from tank_msgs_py.contract import Structure
+from tank_msgs_py.contract import owned_flows, Structure
 from tank_msgs_py.sync import APPLIED, CONDITIONS, Idle, LEVELS, LineInputs
 
 from tank_plant.model import LineParams
@@ -206,10 +206,10 @@ class StationProtocol(LineInputs):
         self._last_computed = stamp_key(t_s)
         demand = DemandMsg(t_s, out.outlet_demand, out.inlet_demand, out.outlet_offer, out.v,
                            out.p_term, out.i_term)
-        if self.tank == 1:
-            return StationReply(t_s, demand, 0, (out.inlet_setpoint, out.outlet_setpoint), seed,
-                                substituted)
-        return StationReply(t_s, demand, self.tank, (out.outlet_setpoint,), seed, substituted)
+        flows = owned_flows(self.tank, self.n_tanks)
+        setpoints = ((out.inlet_setpoint, out.outlet_setpoint) if len(flows) == 2
+                     else (out.outlet_setpoint,))
+        return StationReply(t_s, demand, flows.start, setpoints, seed, substituted)
 
 
 class SrcLine:

@@ -120,7 +120,7 @@ class SrcNode(Node):
         sub(contract.APPLIED_FLOWS, lambda d: codec.unpack_flows(d, limits),
             lambda v: self.protocol.add_applied(*v))
         sub(contract.CONDITIONS, lambda d: codec.unpack_conditions(d, limits),
-            lambda c: self.protocol.add_conditions(c.t_s, c))
+            lambda stamped: self.protocol.add_conditions(*stamped))
         for neighbour in (i - 1, i + 1):
             if 1 <= neighbour <= n:
                 sub(contract.tank_topic(neighbour),

@@ -17,9 +17,10 @@ A node's own reported level (WARN, ERROR) is passed through. :meth:`LineHealth.s
 every expected node's state; the supervisor publishes it on every change.
 
 Redundant pairs (tank_msgs_py.redundancy): a station's answers are its *slot's* (by the
-setpoints' layout, :func:`setpoint_owner`), whichever member drives, so a pair whose standby
-drives misses no sample; the primary is seen lost by its heartbeat. Each member's heartbeat
-says its role and whether it drives; :meth:`LineHealth.drivers` says who drives each slot.
+setpoints' layout, tank_msgs_py.contract.setpoint_owner), whichever member drives, so a pair
+whose standby drives misses no sample; the primary is seen lost by its heartbeat. Each
+member's heartbeat says its role and whether it drives; :meth:`LineHealth.drivers` says who
+drives each slot.
 """
 from __future__ import annotations
 
@@ -31,17 +32,6 @@ from tank_msgs_py.contract import (ERROR, HEARTBEAT_FASTEST_S, HEARTBEAT_PERIOD_
                                    MPC_NODE as MPC, OK, STALE, station_name, Structure)
 from tank_msgs_py.pace import heartbeat_timeout_s as stale_after_s
 from tank_msgs_py.redundancy import primary_of
-
-
-def setpoint_owner(first: int, count: int, n_tanks: int) -> Optional[str]:
-    """The node that publishes a flow_setpoints message of this layout (None: unknown)."""
-    if first == 0 and count == n_tanks + 1:
-        return MPC
-    if first == 0 and count == 2:
-        return station_name(1)
-    if count == 1 and 2 <= first <= n_tanks:
-        return station_name(first)
-    return None
 
 
 def answering_nodes(structure: str, n_tanks: int) -> Tuple[str, ...]:

@@ -35,7 +35,8 @@ from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
-from tank_msgs_py.contract import MPC_NODE, PLANT_NODE, station_name, Structure
+from tank_msgs_py.contract import (MPC_NODE, PLANT_NODE, setpoint_owner, station_name,
+                                   Structure)
 from tank_msgs_py import checkpoint, redundancy
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat, status_msg
@@ -46,7 +47,7 @@ from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams, Q_MAX_KG_MIN, Q_NOMINAL_KG_MIN
 from tank_plant.commands import describe, SUPERVISOR_COMMANDS
 from tank_plant.scenario import load_scenario, Scenario, ScenarioError
-from tank_supervisor.health import LineHealth, setpoint_owner
+from tank_supervisor.health import LineHealth
 from tank_supervisor.supervision import Supervision
 
 PARAMETERS = LINE_PARAMETERS + (
