@@ -226,34 +226,33 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
         except ValueError as exc:
             raise ScenarioError(f'{where}: {exc}') from None
     number = _number(value, where)
+    if kind != TPM_SETPOINT and (isinstance(target, bool) or not isinstance(target, int)):
+        noun = 'flow index' if kind == FLOW_MAX else 'tank'
+        raise ScenarioError(f'{where}: the target {noun} must be a whole number, got '
+                            f'{target!r}')
+    # The values' ranges are the command topics' (tank_msgs_py.codec): one check of an
+    # event, from a scenario file or from the operator.
+    limits = codec.LineLimits.of(params)
     if kind == FLOW_MAX:
-        if isinstance(target, bool) or not isinstance(target, int) \
-                or not 0 <= target <= params.n_tanks:
-            raise ScenarioError(f'{where}: flow index {target!r} outside 0..{params.n_tanks}')
-        if not params.q_min_kg_min <= number <= params.q_max_kg_min:
-            raise ScenarioError(f'{where}: flow maximum {number} outside '
-                                f'{params.q_min_kg_min}..{params.q_max_kg_min} kg/min')
-        return Event(float(t_min), kind, target, number, measured)
-    elif kind == LEAK:
-        if isinstance(target, bool) or not isinstance(target, int) \
-                or not 1 <= target <= params.n_tanks:
-            raise ScenarioError(f'{where}: tank {target!r} outside 1..{params.n_tanks}')
-        if not 0.0 <= number <= params.q_max_kg_min:
-            raise ScenarioError(f'{where}: leak {number} outside 0..{params.q_max_kg_min} '
-                                f'kg/min')
+        index, number, _ = _checked(codec.parse_cmd_flow_max, [target, number], limits, where)
+        return Event(float(t_min), kind, index, number, measured)
+    if kind == LEAK:
+        target, number = _checked(codec.parse_cmd_leak, [target, number], limits, where)
     elif kind == TPM_SETPOINT:
-        if not params.q_min_kg_min <= number <= params.q_max_kg_min:
-            raise ScenarioError(f'{where}: TPM setpoint {number} outside '
-                                f'{params.q_min_kg_min}..{params.q_max_kg_min} kg/min')
-        target = None
+        target, number = None, _checked(codec.parse_cmd_tpm_setpoint, number, limits, where)
     else:
-        if isinstance(target, bool) or not isinstance(target, int) \
-                or not 1 <= target <= params.n_tanks:
-            raise ScenarioError(f'{where}: tank {target!r} outside 1..{params.n_tanks}')
-        top = params.heights_m[target - 1]
-        if not 0.0 < number < top:
-            raise ScenarioError(f'{where}: level setpoint {number} outside 0..{top} m')
+        target, number = _checked(codec.parse_cmd_level_setpoint, [target, number], limits,
+                                  where)
     return Event(float(t_min), kind, target, number)
+
+
+def _checked(parse, data, limits: codec.LineLimits, where: str):
+    """``parse(data, limits)`` (a command's check), its refusal as a ScenarioError."""
+    try:
+        return parse(data, limits)
+    except codec.InvalidMessage as exc:
+        reason = str(exc).split(': ', 1)[-1]      # without the command topic's name
+        raise ScenarioError(f'{where}: {reason}') from None
 
 
 def _sensor_event(t_min: float, target, mode, entry: dict, params: LineParams,
