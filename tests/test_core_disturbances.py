@@ -42,7 +42,7 @@ def test_flow_max_is_measured_by_default_and_unmeasured_on_request():
 @pytest.mark.parametrize('entry, words', [
     ({'t_min': 1, 'kind': 'flow_max', 'target': 1, 'value': 1, 'measured': 'no'}, 'true or false'),
     ({'t_min': 1, 'kind': 'leak', 'target': 4, 'value': 1}, 'tank 4 outside'),
-    ({'t_min': 1, 'kind': 'leak', 'target': 1, 'value': -1}, 'leak -1.0 outside'),
+    ({'t_min': 1, 'kind': 'leak', 'target': 1, 'value': -1}, 'negative leak -1.0'),
     ({'t_min': 1, 'kind': 'leak', 'target': 1, 'value': 1, 'measured': True}, 'only a flow_max'),
 ])
 def test_bad_disturbance_entries_are_refused(entry, words):

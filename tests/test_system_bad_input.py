@@ -125,7 +125,7 @@ CASES = [
     ('cmd_flow_max_measured_flag', contract.CMD_FLOW_MAX, Float64MultiArray, [3.0, 3500.0, 0.5],
      'supervisor', 'measured must be 1 or 0'),
     ('cmd_leak_negative', contract.CMD_LEAK, Float64MultiArray, [2.0, -10.0], 'supervisor',
-     'negative flow'),
+     'negative leak'),
     ('cmd_leak_tank', contract.CMD_LEAK, Float64MultiArray, [9.0, 10.0], 'supervisor',
      'tank 9 outside 1..3'),
     ('cmd_sensor_mode', contract.CMD_SENSOR, String, '2 melted', 'supervisor',

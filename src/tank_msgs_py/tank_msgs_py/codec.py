@@ -73,11 +73,11 @@ def _stamp(t_s: float, what: str) -> float:
     return t_s
 
 
-def _flow(q: float, limits: LineLimits, what: str) -> float:
+def _flow(q: float, limits: LineLimits, what: str, noun: str = 'flow') -> float:
     if q < 0:
-        raise InvalidMessage(f'{what}: negative flow {q} kg/min')
+        raise InvalidMessage(f'{what}: negative {noun} {q} kg/min')
     if q > limits.q_max_kg_min:
-        raise InvalidMessage(f'{what}: flow {q} kg/min above the maximum '
+        raise InvalidMessage(f'{what}: {noun} {q} kg/min above the maximum '
                              f'{limits.q_max_kg_min} kg/min')
     return q
 
@@ -418,7 +418,7 @@ def parse_cmd_flow_max(data: Sequence[float], limits: LineLimits
         if values[2] not in (0.0, 1.0):
             raise InvalidMessage(f'{what}: measured must be 1 or 0, got {values[2]:g}')
         measured = values[2] == 1.0
-    return index, _flow(values[1], limits, what), measured
+    return index, _flow(values[1], limits, what, 'flow maximum'), measured
 
 
 def parse_cmd_leak(data: Sequence[float], limits: LineLimits) -> Tuple[int, float]:
@@ -427,7 +427,7 @@ def parse_cmd_leak(data: Sequence[float], limits: LineLimits) -> Tuple[int, floa
     _length(data, 2, what)
     values = _finite(data, what)
     tank = _index(values[0], 1, limits.n_tanks, what, 'tank')
-    return tank, _flow(values[1], limits, what)
+    return tank, _flow(values[1], limits, what, 'leak')
 
 
 def parse_cmd_sensor(text: str, limits: LineLimits) -> Tuple[int, str, float]:
@@ -461,7 +461,7 @@ def parse_cmd_sensor(text: str, limits: LineLimits) -> Tuple[int, str, float]:
 
 def parse_cmd_tpm_setpoint(value: float, limits: LineLimits) -> float:
     what = contract.CMD_TPM_SETPOINT
-    return _flow(_finite([value], what)[0], limits, what)
+    return _flow(_finite([value], what)[0], limits, what, 'TPM setpoint')
 
 
 def parse_cmd_level_setpoint(data: Sequence[float], limits: LineLimits) -> Tuple[int, float]:
