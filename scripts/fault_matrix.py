@@ -108,7 +108,7 @@ def ros_env(domain_id):
 def open_node(out, name, timeout_s=60.0):
     """A handle on node ``name`` of the run in ``out`` (a pidfd checked against its start
     time: a PID read from the file may be another process's by now)."""
-    from tank_launch.processes import open_child
+    from tank_launch.children import open_child
     return open_child(out / 'processes.json', name, timeout_s)
 
 

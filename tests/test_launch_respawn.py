@@ -12,8 +12,8 @@ import sys
 
 import pytest
 from ros2_lite.api import graph
-from tank_launch.processes import (DEAD, LOST, ManagedProcess, open_child,
-                                   process_start_ticks, ProcessGroup, RESTARTED)
+from tank_launch.children import open_child, process_start_ticks
+from tank_launch.processes import DEAD, LOST, ManagedProcess, ProcessGroup, RESTARTED
 from tank_launch.respawn import Decision, NO_RESPAWN, RespawnPolicy
 
 TIMEOUT_S = 30.0

@@ -43,7 +43,7 @@ def start_system(tmp_path, structure, duration_min, *extra, speed=SPEED):
 def signal_node(out, name, sig, timeout_s=60.0):
     """Send ``sig`` to node ``name`` of the run in ``out`` (by a pidfd checked against its
     start time, never a remembered PID); return the PID it had."""
-    from tank_launch.processes import open_child
+    from tank_launch.children import open_child
     with open_child(out / 'processes.json', name, timeout_s) as node:
         assert node.send_signal(sig), f'{name} had exited before {signal.Signals(sig).name}'
         return node.pid

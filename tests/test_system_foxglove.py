@@ -115,7 +115,7 @@ def stop_leftovers(out):
     Each by a pidfd on the process processes.json names (its PID and start time): a PID
     reused since by another process is never hit.
     """
-    from tank_launch.processes import open_child
+    from tank_launch.children import open_child
     left = []
     try:
         status = json.loads((out / 'processes.json').read_text())
@@ -134,7 +134,7 @@ def stop_leftovers(out):
 
 def kill_and_follow_the_respawn(out, proc, after_s):
     """SIGKILL the bridge: run_system starts it again, and it serves newer samples."""
-    from tank_launch.processes import open_child
+    from tank_launch.children import open_child
     with open_child(out / 'processes.json', 'foxglove_bridge', 10.0) as bridge:
         assert bridge.send_signal(signal.SIGKILL), 'the bridge had exited before its kill'
     deadline = time.monotonic() + 30

@@ -10,7 +10,7 @@ import subprocess
 import pytest
 
 from system_helpers import LevelsWatcher
-from tank_launch.processes import open_child
+from tank_launch.children import open_child
 from test_system_faults import start_system
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
