@@ -33,7 +33,7 @@ from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
 from tank_sim import disturbance_options
 from tank_sim.closed_loop import DEFAULT_DURATION_MIN
-from tank_sim.outputs import write_outputs
+from tank_sim.outputs import summary_lines, write_outputs
 
 
 def key_value(text):
@@ -146,12 +146,7 @@ def main(argv=None):
         print('run_system.py: interrupted, nodes stopped', file=sys.stderr)
         return 130
     metrics = write_outputs(records, args.out, plot=not args.no_plot)
-    for name, m in metrics.items():
-        dev = ', '.join(f'{d:.4f}' for d in m['max_abs_level_dev_m'])
-        print(f"{scenario.name:>18} {name:>13}: TPM moves after {m['tpm_response_min']} min, "
-              f"max |h - h_s| = [{dev}] m, throughput loss {m['throughput_loss_kg']:.0f} kg")
-    written = 'timeseries.csv, metrics.json' + ('' if args.no_plot else ', plot.png')
-    print(f'wrote {written} in {args.out}')
+    print('\n'.join(summary_lines(scenario.name, metrics, args.out, not args.no_plot)))
     return 0
 
 

@@ -16,7 +16,7 @@ from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, ScenarioError
 from tank_sim import disturbance_options
 from tank_sim.closed_loop import DEFAULT_DT_MIN, DEFAULT_DURATION_MIN, simulate
-from tank_sim.outputs import write_outputs
+from tank_sim.outputs import summary_lines, write_outputs
 
 
 def structure_list(text):
@@ -61,13 +61,7 @@ def main(argv=None):
     records = [simulate(params, s, scenario, duration, args.dt / 60.0)
                for s in [args.structure] + [c for c in args.compare if c != args.structure]]
     metrics = write_outputs(records, args.out, plot=not args.no_plot)
-    for name, m in metrics.items():
-        dev = ', '.join(f'{d:.4f}' for d in m['max_abs_level_dev_m'])
-        print(f"{scenario.name:>18} {name:>13}: TPM moves after {m['tpm_response_min']} min, "
-              f"max |h - h_s| = [{dev}] m, throughput loss {m['throughput_loss_kg']:.0f} kg, "
-              f"overflows {len(m['overflow_events'])}")
-    written = 'timeseries.csv, metrics.json' + ('' if args.no_plot else ', plot.png')
-    print(f'wrote {written} in {args.out}')
+    print('\n'.join(summary_lines(scenario.name, metrics, args.out, not args.no_plot)))
     return 0
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Dict, Sequence
+from typing import Dict, List, Sequence
 
 from tank_sim.metrics import compute_metrics
 from tank_sim.plots import plot_runs
@@ -34,3 +34,16 @@ def write_outputs(records: Sequence[RunRecord], out_dir: Path, plot: bool = True
     if plot:
         plot_runs(records, out_dir / 'plot.png')
     return metrics
+
+
+def summary_lines(scenario_name: str, metrics: Dict[str, Dict], out_dir: Path,
+                  plot: bool = True) -> List[str]:
+    """What a run prints at its end: each structure's key metrics, and what was written."""
+    lines = []
+    for name, m in metrics.items():
+        dev = ', '.join(f'{d:.4f}' for d in m['max_abs_level_dev_m'])
+        lines.append(f"{scenario_name:>18} {name:>13}: TPM moves after "
+                     f"{m['tpm_response_min']} min, max |h - h_s| = [{dev}] m, throughput loss "
+                     f"{m['throughput_loss_kg']:.0f} kg, overflows {len(m['overflow_events'])}")
+    written = 'timeseries.csv, metrics.json' + (', plot.png' if plot else '')
+    return lines + [f'wrote {written} in {out_dir}']
