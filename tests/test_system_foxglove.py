@@ -22,6 +22,7 @@ import time
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64, Float64MultiArray
@@ -89,16 +90,34 @@ class FoxgloveClient:
         self.ws.send(struct.pack('<BI', CLIENT_MESSAGE_DATA, channel_id) + payload)
 
 
-def bridge_url(log_path, proc, run=1, timeout_s=60):
-    """The URL the bridge logged in its ``run``-th run (it serves on a free port: --live 0)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and proc.poll() is None:
-        text = log_path.read_text() if log_path.exists() else ''
-        urls = re.findall(r'serving \d+ topics on (ws://127\.0\.0\.1:\d+)', text)
-        if len(urls) >= run:
-            return urls[run - 1]
-        time.sleep(0.05)
-    raise AssertionError(f'no URL of run {run} of the bridge in {log_path}')
+class BridgeBeats:
+    """The bridge's heartbeats on /diagnostics, in ``watcher``'s node: each names the port it
+    serves on and its process (values of its status: data, not its log; --live 0 picks a
+    free port)."""
+
+    def __init__(self, watcher):
+        self.watcher = watcher
+        #: {pid: port} of every bridge process that beat.
+        self.ports = {}
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                values = {kv.key: kv.value for kv in status.values}
+                if status.name == 'foxglove_bridge' and 'port' in values:
+                    self.ports[int(values['pid'])] = int(values['port'])
+        watcher.node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS,
+                                         on_diagnostics, topic_qos(contract.DIAGNOSTICS))
+
+    def url(self, proc, pid=None, timeout_s=60):
+        """The URL of the bridge process ``pid`` (None: of the first that beats)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and proc.poll() is None:
+            self.watcher.executor.spin_once(timeout_sec=0.05)
+            port = (self.ports.get(pid) if pid is not None
+                    else next(iter(self.ports.values()), None))
+            if port is not None:
+                return f'ws://127.0.0.1:{port}'
+        raise AssertionError(f'no heartbeat of the bridge (pid {pid})')
 
 
 def bridge_status(out):
@@ -132,7 +151,7 @@ def stop_leftovers(out):
     return left
 
 
-def kill_and_follow_the_respawn(out, proc, after_s):
+def kill_and_follow_the_respawn(out, proc, after_s, beats):
     """SIGKILL the bridge: run_system starts it again, and it serves newer samples."""
     from tank_launch.children import open_child
     with open_child(out / 'processes.json', 'foxglove_bridge', 10.0) as bridge:
@@ -141,7 +160,8 @@ def kill_and_follow_the_respawn(out, proc, after_s):
     while (bridge_status(out) or {}).get('restarts', 0) < 1:
         assert time.monotonic() < deadline and proc.poll() is None, 'bridge not respawned'
         time.sleep(0.05)
-    url = bridge_url(out / 'logs' / 'src_tracking_foxglove_bridge.log', proc, run=2)
+    # Respawned: the new process (processes.json) beats with the port it serves on.
+    url = beats.url(proc, pid=bridge_status(out)['pid'])
     with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
         client = FoxgloveClient(ws)
         client.until(lambda: contract.LEVELS in client.channels, 10, 'the levels channel')
@@ -234,15 +254,18 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
          '--scenario', str(scenario), '--realtime', '--speed', '60', '--out', str(out),
          '--no-plot', '--hold', '--live', '0', '--domain-id', str(domain_id)],
         env=env(), stdout=console, stderr=subprocess.STDOUT)
+    watcher = LevelsWatcher()
+    beats = BridgeBeats(watcher)
     try:
-        url = bridge_url(out / 'logs' / 'src_tracking_foxglove_bridge.log', proc)
+        url = beats.url(proc)
         with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
             client = FoxgloveClient(ws)
             talk_to_the_bridge(client, limits,
                                held=lambda: 'holding' in (tmp_path / 'console.txt').read_text())
-        kill_and_follow_the_respawn(out, proc, max(levels_stamps(client)))
+        kill_and_follow_the_respawn(out, proc, max(levels_stamps(client)), beats)
         assert proc.wait(timeout=120) == 0, (tmp_path / 'console.txt').read_text()
     finally:
+        watcher.close()
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)   # run_system stops its nodes on SIGINT
             try:
@@ -292,13 +315,14 @@ def test_the_server_time_is_the_clock_and_a_new_run_a_new_session(tmp_path):
     """The bridge alone (``ros2 run``): /clock ticks are the server time, and /clock going
     back (the plant started afresh) starts a new session, so clients drop the old run."""
     watcher = LevelsWatcher()
+    beats = BridgeBeats(watcher)
     clock = watcher.node.create_publisher(Clock, contract.CLOCK_TOPIC,
                                           topic_qos(contract.CLOCK_TOPIC))
     bridge = node_process('foxglove_bridge', 'tank_foxglove', 'foxglove_bridge', {'port': 0},
                           tmp_path)
     try:
         with bridge:
-            url = bridge_url(tmp_path / 'foxglove_bridge.log', bridge)
+            url = beats.url(bridge)
             deadline = time.monotonic() + 30
             while clock.get_subscription_count() == 0:
                 assert time.monotonic() < deadline, 'the bridge never subscribed to /clock'

@@ -24,6 +24,7 @@ It binds to 127.0.0.1 unless ``host`` says otherwise: the commands are not authe
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 import foxglove
@@ -116,8 +117,11 @@ class FoxgloveBridge(Node):
         except Exception as exc:  # foxglove-sdk raises its own error type (port in use, ...)
             raise ParameterError(f"cannot serve on {p['host']}:{p['port']}: {exc}") from None
         self.url = f"ws://{p['host']}:{self.server.port}"
+        # The port it serves on, and which process serves it (a respawn serves elsewhere),
+        # for tools that find the bridge from /diagnostics.
         self.heartbeat = Heartbeat(self, lambda: (contract.OK, f'serving {self.url}',
-                                                  {'port': self.server.port}))
+                                                  {'port': self.server.port,
+                                                   'pid': os.getpid()}))
         self.get_logger().info(f'foxglove bridge: serving {len(self.channels)} topics on '
                                f'{self.url}')
 
