@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 import re
 import subprocess
+import time
 
 import pytest
 import yaml
@@ -150,7 +151,14 @@ def test_param_set_applies_speed_and_refuses_what_makes_no_sense(plant):
     ok = ros2('param', 'set', '/plant', 'speed', '120.0')
     assert (ok.returncode, ok.stdout) == (0, 'Set parameter successful\n'), ok.stderr
     assert ros2('param', 'get', '/plant', 'speed').stdout == 'Double value is: 120.0\n'
-    started(plant, r'plant: speed x120 ')
+    # Applied, as data: the plant republishes its pace (latched) with the new speed.
+    deadline = time.monotonic() + START_S
+    while True:
+        echoed = ros2('topic', 'echo', '--once', contract.PACE)
+        if echoed.returncode == 0 and (yaml.safe_load(echoed.stdout.split('---')[0]) or {}).get(
+                'data') == [10.0, 120.0]:
+            break
+        assert time.monotonic() < deadline, f'pace not at x120: {echoed.stdout}{echoed.stderr}'
     refused = ros2('param', 'set', '/plant', 'n_tanks', '4')
     assert refused.returncode == 1
     assert refused.stderr == ('Setting parameter failed: '
