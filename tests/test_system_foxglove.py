@@ -249,13 +249,14 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
     scenario.write_text('name: quiet\nduration_min: 12\nevents: []\n')
     console = open(tmp_path / 'console.txt', 'w')
     domain_id = unique_domain_id()
+    # Made before the line starts: if it fails, no line is left running.
+    watcher = LevelsWatcher()
+    beats = BridgeBeats(watcher)
     proc = subprocess.Popen(
         [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', 'src_tracking',
          '--scenario', str(scenario), '--realtime', '--speed', '60', '--out', str(out),
          '--no-plot', '--hold', '--live', '0', '--domain-id', str(domain_id)],
         env=env(), stdout=console, stderr=subprocess.STDOUT)
-    watcher = LevelsWatcher()
-    beats = BridgeBeats(watcher)
     try:
         url = beats.url(proc)
         with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:

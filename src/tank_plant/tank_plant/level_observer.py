@@ -207,11 +207,6 @@ class TankObserver:
         self.p = (0.0, 0.0, 0.0)   # P = [[p11, p12], [p12, p22]]
         self.monitor.reset()
 
-    @property
-    def level_std_m(self) -> float:
-        """Standard deviation of the level estimate [m] (0 before the first update)."""
-        return math.sqrt(self.p[0])
-
     def update(self, reading_m: float, inflow_kg_min: float, outflow_kg_min: float,
                prior_m: float) -> Observation:
         """Sample k: predict with the flows delivered over the last sample, judge and correct.

@@ -290,17 +290,20 @@ class SrcTrackingLaw(SplitRangeLaw):
         mv_max, split_max = self._limits(inputs)
         # Back-calculate with the limits the applied flows were produced under: a change
         # of limits then moves the MVs through the new split, not the controller's v.
-        # An inlet we did not claim, or one cut upstream below our claim by a limit we
-        # were not told (an unmeasured plug), was set there, not by us: it says nothing
-        # about our v (read it as MV2 at rest). One above our claim was the upstream's
-        # held answer: as claimed.
+        # An inlet we did not claim says nothing about our v: MV2 at rest. One we claimed
+        # but that was set upstream, cut below the claim by a limit we were not told (an
+        # unmeasured plug) or above it by the upstream's held answer, is read as claimed:
+        # v stays where our claim put it.
         # An outlet cut by a limit told a sample late was set by that limit: as asked.
         applied_max, applied_split = self._applied_limits
-        applied_inlet = (inputs.applied_inlet if self._inlet_claimed
-                         and not self._inlet_set_upstream(inputs) else INF)
-        if (self._claimed_inlet is not None
-                and applied_inlet > self._claimed_inlet + FLOW_TOLERANCE_KG_MIN):
-            applied_inlet = self._claimed_inlet
+        claimed = self._claimed_inlet
+        if not self._inlet_claimed:
+            applied_inlet = INF
+        elif claimed is not None and (self._inlet_set_upstream(inputs) or inputs.applied_inlet
+                                      > claimed + FLOW_TOLERANCE_KG_MIN):
+            applied_inlet = claimed
+        else:
+            applied_inlet = inputs.applied_inlet
         applied_outlet = (self._asked_outlet if self._outlet_cut_by_a_limit_told_late(inputs)
                           else inputs.applied_outlet)
         if not held:
