@@ -44,7 +44,7 @@ import numpy as np
 
 from tank_mpc import LineMpc, MpcSettings
 from tank_mpc.process_memory import keep_freed_solver_memory
-from tank_mpc.qp import options_key
+from tank_mpc.qp_conic import options_key
 from tank_plant.model import LineParams, TankLine
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -37,12 +37,12 @@ Who solves it
 The default solver ``hpipm`` is HPIPM called directly (tank_mpc.hpipm): tank_mpc.qp_staging's
 StagedQp splits H and A into the stage matrices once, with numpy, and a sample is one call into
 HPIPM on buffers allocated once. The same QP through CasADi's conic interface (``hpipm_conic``,
-``piqp``, ``osqp``) goes through one CasADi Function (:func:`plan_function`). Both take the
-same options (``settings.solver_options['hpipm']``, CasADi's names) and return the same plans
-(src/tank_mpc/test/test_tank_mpc_hpipm.py); what each costs to build and per sample is in
-docs/mpc_benchmark.md. CasADi's interface, built once, took 21-27 s at 20 tanks: it assigns
-each stage's block pattern into one growing sparse matrix (N^2), and per call it allocates
-HPIPM's workspace and projects all of H and A onto the stage blocks again.
+``piqp``, ``osqp``) goes through one CasADi Function (tank_mpc.qp_conic.plan_function). Both
+take the same options (``settings.solver_options['hpipm']``, CasADi's names) and return the
+same plans (src/tank_mpc/test/test_tank_mpc_hpipm.py); what each costs to build and per
+sample is in docs/mpc_benchmark.md. CasADi's interface, built once, took 21-27 s at 20 tanks:
+it assigns each stage's block pattern into one growing sparse matrix (N^2), and per call it
+allocates HPIPM's workspace and projects all of H and A onto the stage blocks again.
 
 What the solver sees, and why
 -----------------------------
@@ -93,7 +93,8 @@ problem's (tests/test_mpc_soft_bounds.py compares both paths with the slack NLP)
 is always feasible.
 
 Solver choice: hpipm (Riccati recursion over the stages, so its cost per iteration grows
-linearly with N) in its ``speed_abs`` mode, ``mu0 = 1e-2`` (HPIPM_OPTIONS). The solve times of
+linearly with N) in its ``speed_abs`` mode, ``mu0 = 1e-2`` (tank_mpc.qp_conic.HPIPM_OPTIONS).
+The solve times of
 hpipm, piqp, osqp and IPOPT on the same closed loop, measured side by side, and the build
 times are in docs/mpc_benchmark.md (``scripts/bench_mpc.py --write-doc``). fatrop's conic
 plugin aborts on this QP and the dense solvers (daqp, qpOASES) do not finish in useful time
@@ -103,7 +104,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import time
-from typing import Dict, List, Optional, Tuple
+from typing import List, Optional, Tuple
 
 import casadi as ca
 import numpy as np
@@ -114,6 +115,7 @@ from .hpipm import STATUS as HPIPM_STATUS
 from .problem import (Plan, ProblemData, WarmStartMemory, discrete_model,
                       disturbance_offset_matrix, plan_cost, shift)
 from .ocp_layout import _data_slices, ocp_layout, OcpLayout
+from .qp_conic import options_key, plan_function, solver_options
 from .qp_staging import StagedQp
 from .settings import MpcSettings
 
@@ -121,12 +123,6 @@ from .settings import MpcSettings
 COST_SCALE = 1e-3
 #: Safety factor on the exact-penalty test ``|lambda| <= rho_1`` (solver tolerances).
 EXACTNESS_MARGIN = 0.9
-#: hpipm's options besides the limits taken from the settings (tolerance, iterations);
-#: ``settings.solver_options['hpipm']`` overrides them. ``speed_abs`` computes no residuals
-#: and stops when the mean complementarity falls below ``res_m_max`` (= tolerance, in the
-#: scaled cost). Chosen by iterations per sample (mean, q3 plug closed loop, module docstring):
-#: mu0 = 1e-2: 3.9; 3e-3: 4.2; 3e-2: 4.7; modes speed 7.8, balance 5.9 (both check residuals).
-HPIPM_OPTIONS = {'mode': 'speed_abs', 'mu0': 1e-2, 'warm_start': 0}
 
 
 # --- assembly --------------------------------------------------------------------------------
@@ -283,61 +279,6 @@ def qp_data_function(layout: OcpLayout, params: LineParams, settings: MpcSetting
         _put(uba, upper[:1], heights - h_c - offset - h0_c)
     return ca.Function('line_mpc_qp_data', [data], [g, lbx, ubx, lba, uba],
                        ['data'], ['g', 'lbx', 'ubx', 'lba', 'uba'])
-
-
-def options_key(solver_name: str) -> str:
-    """The key of ``solver_name``'s options in ``settings.solver_options``: ``'hpipm'`` for
-    both hpipm paths (called directly and ``hpipm_conic``), else the solver's name."""
-    return 'hpipm' if solver_name in ('hpipm', 'hpipm_conic') else solver_name
-
-
-def solver_options(settings: MpcSettings, layout: OcpLayout) -> Dict:
-    """CasADi conic options of ``settings.solver_name``, ``settings.solver_options`` merged in.
-
-    hpipm gets the OCP structure, HPIPM_OPTIONS and ``tolerance`` as its residual limits
-    (which its other modes use); piqp and osqp ``tolerance`` as ``eps_abs`` and ``eps_rel``.
-    CasADi's names of hpipm's options: casadi/interfaces/hpipm/hpipm_interface.cpp.
-    """
-    name, tol = settings.solver_name, settings.tolerance
-    if options_key(name) == 'hpipm':
-        opts = {'N': len(layout.nx) - 1, 'nx': list(layout.nx), 'nu': list(layout.nu),
-                'ng': list(layout.ng),
-                'hpipm': dict(HPIPM_OPTIONS, iter_max=settings.iteration_limit,
-                              res_g_max=tol, res_b_max=tol, res_d_max=tol, res_m_max=tol)}
-    elif name == 'piqp':
-        opts = {'piqp': {'max_iter': settings.iteration_limit, 'eps_abs': tol,
-                         'eps_rel': tol, 'verbose': False}}
-    elif name == 'osqp':
-        opts = {'warm_start_primal': True, 'warm_start_dual': False,
-                'osqp': {'max_iter': 50 * settings.iteration_limit, 'eps_abs': tol,
-                         'eps_rel': tol, 'verbose': False, 'polish': True}}
-    else:  # pragma: no cover - MpcSettings validates the name
-        raise ValueError(f'unknown QP solver {name!r}')
-    opts['error_on_fail'] = False
-    opts['print_time'] = False
-    for key, value in settings.solver_options.items():
-        if isinstance(value, dict) and isinstance(opts.get(key), dict):
-            opts[key] = {**opts[key], **value}
-        else:
-            opts[key] = value
-    return opts
-
-
-def plan_function(name: str, solver: ca.Function, data_fn: ca.Function, hess: ca.DM,
-                  amat: ca.DM, layout: OcpLayout) -> ca.Function:
-    """Function ``(data, x0) -> (x, lam_x, lam_a)``: one QP through a CasADi conic solver.
-
-    ``x`` is the solution in the solver's variables, ``lam_x`` the multipliers of their
-    bounds; ``x0`` the initial guess.
-    """
-    data = ca.MX.sym('data', data_fn.size1_in(0))
-    x0 = ca.MX.sym('x0', layout.n_variables)
-    g, lbx, ubx, lba, uba = data_fn(data)
-    sol = solver(h=hess, a=amat, g=g, lbx=lbx, ubx=ubx, lba=lba, uba=uba, x0=x0)
-    # lam_a is an output although nothing reads it: CasADi's hpipm interface writes the
-    # dynamics multipliers without checking for a null output and crashes without it.
-    return ca.Function(name, [data, x0], [sol['x'], sol['lam_x'], sol['lam_a']],
-                       ['data', 'x0'], ['x', 'lam_x', 'lam_a'])
 
 
 # --- solving ---------------------------------------------------------------------------------

@@ -79,7 +79,8 @@ class MpcSettings:
     tolerance: float = 1e-8
     """Convergence tolerance passed to the solver: IPOPT's ``tol``; the QP solvers' residual
     limits (piqp and osqp ``eps_abs``, ``eps_rel``; hpipm's ``res_*_max``, of which its
-    default mode stops on ``res_m_max``, the mean complementarity: tank_mpc.qp.HPIPM_OPTIONS)."""
+    default mode stops on ``res_m_max``, the mean complementarity:
+    tank_mpc.qp_conic.HPIPM_OPTIONS)."""
 
     solver_options: Dict[str, Any] = field(default_factory=dict)
     """Extra options merged into the solver's options: a CasADi plugin dictionary; under
