@@ -1,12 +1,19 @@
 """The report's MPC in closed loop against an independent implementation, and QP == IPOPT.
 
-Reference (independent implementation of the report's formulation, section 3.5: Radau
-collocation, 3 points, 10 s, N = 360, Q = 1000 I, W = 1e-4 I, R = 1e-2 I; A = pi*16 m^2,
-3 tanks, levels 4 m, flows 4500 kg/min; q3 maximum 4500 -> 3500 kg/min at t = 10 min):
+Reference numbers (the report's formulation, section 3.5: 10 s samples, N = 360,
+Q = 1000 I, W = 1e-4 I, R = 1e-2 I; A = pi*16 m^2, 3 tanks, levels 4 m, flows 4500 kg/min;
+q3 maximum 4500 -> 3500 kg/min at t = 10 min), printed as a reference implementation gave
+them and kept here as the targets both formulations must meet:
 
 * first move at the plug sample q = [4402.4, 4401.5, 4397.3, 3500] kg/min;
 * largest level deviations +0.0024, +0.0061, +0.025 m;
 * all flows within 10 kg/min of 3500 from about 63 min after the plug.
+
+The first move is also checked against an independent solve that shares no code with the
+MPC (:func:`dense_first_move`): the same QP written out from the physics (the levels as the
+running sum of the net flows over the tanks' capacities), its Hessian and gradient formed
+densely with numpy, and its box constraints handled by an active-set loop on the KKT
+system. The levels' bounds (0..8 m) are far from active on this step (deviations of cm).
 
 Cost of the suite: IPOPT takes ~50 ms per sample, so it runs only from the plug sample for
 SHORTENED_WINDOW_MIN (the whole transient: the settling time above is 63 min) instead of the
@@ -86,6 +93,64 @@ def ipopt_runs():
         runs = {'q3': ipopt_run('q3')}
         runs['q1'] = q1.result()
     return runs
+
+
+def dense_first_move(params, maxima, h0, u_prev, u_s, h_s, n_steps=360, dt_min=DT,
+                     q_weight=1000.0, w_weight=1e-4, r_weight=1e-2, max_iterations=50):
+    """The first flows q_0..q_N of the MPC's QP at one sample, solved densely (numpy only).
+
+    min sum_k Q |h_k+1 - h_s|^2 + W |u_k - u_s|^2 + R |u_k - u_k-1|^2 (u_-1 = u_prev),
+    h_k+1 = h0 + dt sum_j<=k B u_j with (B u)_i = (q_i-1 - q_i) / (rho A_i), 0 <= u <= maxima.
+    Primal active set: solve the KKT system with the fixed variables at their bounds, fix
+    those that leave their box, free those whose multiplier has the wrong sign.
+    """
+    n, m = params.n_tanks, params.n_tanks + 1
+    rate = np.zeros((n, m))
+    for i, area in enumerate(params.areas_m2):
+        rate[i, i], rate[i, i + 1] = 1.0, -1.0
+        rate[i] /= params.rho_kg_m3 * area
+    running_sum = np.kron(np.tril(np.ones((n_steps, n_steps))), dt_min * rate)
+    moves = np.kron(np.eye(n_steps) - np.eye(n_steps, k=-1), np.eye(m))
+    level_offset = np.tile(np.asarray(h0, float) - np.asarray(h_s, float), n_steps)
+    first_move_ref = np.concatenate([np.asarray(u_prev, float), np.zeros(m * (n_steps - 1))])
+    hess = 2.0 * (q_weight * running_sum.T @ running_sum + w_weight * np.eye(m * n_steps)
+                  + r_weight * moves.T @ moves)
+    grad = 2.0 * (q_weight * running_sum.T @ level_offset - w_weight * u_s
+                  - r_weight * moves.T @ first_move_ref)
+    lower, upper = np.zeros(m * n_steps), np.tile(np.asarray(maxima, float), n_steps)
+    at_lower, at_upper = np.zeros(m * n_steps, bool), np.zeros(m * n_steps, bool)
+    for _ in range(max_iterations):
+        fixed = at_lower | at_upper
+        x = np.where(at_upper, upper, 0.0)
+        free = ~fixed
+        x[free] = np.linalg.solve(hess[np.ix_(free, free)],
+                                  -(grad[free] + hess[np.ix_(free, fixed)] @ x[fixed]))
+        multiplier = hess @ x + grad
+        leaving_low, leaving_high = free & (x < lower - 1e-9), free & (x > upper + 1e-9)
+        wrong_low, wrong_high = at_lower & (multiplier < -1e-9), at_upper & (multiplier > 1e-9)
+        if not (leaving_low.any() or leaving_high.any() or wrong_low.any()
+                or wrong_high.any()):
+            return x[:m]
+        at_lower = (at_lower & ~wrong_low) | leaving_low
+        at_upper = (at_upper & ~wrong_high) | leaving_high
+    raise AssertionError(f'the active set did not settle in {max_iterations} iterations')
+
+
+@pytest.mark.parametrize('formulation', ['qp', 'ipopt'])
+def test_first_move_at_the_plug_equals_an_independent_dense_solve(formulation, params):
+    """One solve at the plug sample from the nominal state: the MPC against the dense QP."""
+    maxima = params.default_flow_maxima()
+    maxima[3] = 3500.0
+    nominal_levels, nominal_flows = params.nominal_levels(), params.nominal_flows()
+    independent = dense_first_move(params, maxima, nominal_levels, nominal_flows, 3500.0,
+                                   nominal_levels)
+    assert_allclose(independent, REFERENCE_FIRST_MOVE_Q3, rtol=0, atol=0.05,
+                    err_msg='the dense solve against the printed reference')
+    mpc = LineMpc(params, MpcSettings(formulation=formulation, time_budget_s=30.0))
+    result = mpc.step(nominal_levels, nominal_flows, maxima, 4500.0, nominal_levels)
+    assert result.success, result.status
+    assert_allclose(result.flows_kg_min, independent, rtol=0, atol=0.01,
+                    err_msg=f'{formulation}: first move against the dense solve (kg/min)')
 
 
 def settling_minutes_after_plug(run, capacity, band=10.0):
