@@ -55,12 +55,13 @@ class LevelsWatcher:
 
     def __init__(self, topics=()):
         """Follow the levels and keep every sample's data (``levels[t_s]``), and keep the
-        data of every message on each of ``topics`` (``received[topic]``, in arrival order).
+        data of every message on each of ``topics`` (``received[topic]``, in arrival order: a
+        list of floats, or the text of a String topic).
         """
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, String
 
         from tank_msgs_py import contract
         from tank_msgs_py.ros_qos import topic_qos
@@ -83,9 +84,11 @@ class LevelsWatcher:
         self.node.create_subscription(Float64MultiArray, contract.LEVELS, on_levels,
                                       topic_qos(contract.LEVELS))
         for topic in topics:
+            text = contract.find_topic(topic).type == contract.STRING
             self.node.create_subscription(
-                Float64MultiArray, topic,
-                lambda msg, topic=topic: self.received[topic].append(list(msg.data)),
+                String if text else Float64MultiArray, topic,
+                lambda msg, topic=topic, text=text: self.received[topic].append(
+                    msg.data if text else list(msg.data)),
                 topic_qos(topic))
 
     def wait_until(self, t_s, timeout_s, proc=None):

@@ -206,12 +206,25 @@ def test_station_retune_over_ros_is_simc(tmp_path):
         result = ros2('param', 'set', '/src_tank_1', 'tau_c_min', '6.0')
         assert (result.returncode, result.stdout) == (0, 'Set parameter successful\n'), \
             result.stderr
-        match = proc.wait_for_output(r'tau_c 6 min, Kc (\S+) \(kg/min\)/m, tau_I (\S+) min',
-                                     START_S)
-        assert match, proc.output()
+        # In force, as data: the station's heartbeat carries the tuning it runs with.
+        deadline = time.monotonic() + START_S
+        while (tuning := beat_values(ros2('topic', 'echo', '--once', contract.DIAGNOSTICS),
+                                     'src_tank_1')).get('tau_c_min') != '6.0':
+            assert time.monotonic() < deadline, f'tau_c not 6 min in the heartbeat: {tuning}'
     area = math.pi * 4.0 ** 2
-    assert float(match.group(1)) == pytest.approx(-1000.0 * area / 6.0, rel=1e-4)
-    assert float(match.group(2)) == pytest.approx(24.0, rel=1e-12)
+    assert float(tuning['kc_kg_min_per_m']) == pytest.approx(-1000.0 * area / 6.0, rel=1e-12)
+    assert float(tuning['tau_i_min']) == pytest.approx(24.0, rel=1e-12)
+
+
+def beat_values(echoed: subprocess.CompletedProcess, node: str) -> dict:
+    """The values of ``node``'s status in one echoed /diagnostics message ({} if not there)."""
+    if echoed.returncode != 0:
+        return {}
+    message = yaml.safe_load(echoed.stdout.split('---')[0]) or {}
+    for status in message.get('status') or []:
+        if status.get('name') == node:
+            return {kv['key']: kv['value'] for kv in status.get('values') or []}
+    return {}
 
 
 # ---------------------------------------------------------------- the settled graph

@@ -12,7 +12,6 @@ again. Beside a lockstep run it changes nothing: the record equals simulate.py's
 server time is /clock, and /clock going back starts a new session.
 """
 import json
-import re
 import signal
 import struct
 import subprocess
@@ -250,8 +249,12 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
     console = open(tmp_path / 'console.txt', 'w')
     domain_id = unique_domain_id()
     # Made before the line starts: if it fails, no line is left running.
-    watcher = LevelsWatcher()
+    watcher = LevelsWatcher(topics=(contract.COMMAND_LOG,))
     beats = BridgeBeats(watcher)
+
+    def verdicts():
+        return sorted((v['topic'], v['accepted'], v['text']) for v in map(
+            json.loads, watcher.received[contract.COMMAND_LOG]))
     proc = subprocess.Popen(
         [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', 'src_tracking',
          '--scenario', str(scenario), '--realtime', '--speed', '60', '--out', str(out),
@@ -263,6 +266,10 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
             client = FoxgloveClient(ws)
             talk_to_the_bridge(client, limits,
                                held=lambda: 'holding' in (tmp_path / 'console.txt').read_text())
+        # The supervisor's verdicts on what reached it: the two valid commands only (the
+        # bridge refused the bad plug and the payloads that did not decode itself).
+        assert watcher.spin_until(lambda: len(verdicts()) >= 2, 30), verdicts()
+        seen = verdicts()
         kill_and_follow_the_respawn(out, proc, max(levels_stamps(client)), beats)
         assert proc.wait(timeout=120) == 0, (tmp_path / 'console.txt').read_text()
     finally:
@@ -296,20 +303,23 @@ def test_foxglove_client_watches_the_line_and_publishes_commands(tmp_path):
                                err_msg='q1 maximum changed by a refused command')
     assert maxima[-1, 2] == 2500.0 and record.tpm_setpoint[-1] == 6000.0, (
         maxima[-1], record.tpm_setpoint[-1])
-    log = (out / 'logs' / 'src_tracking_supervisor.log').read_text()
-    assert len(re.findall(r'command accepted: q\d maximum', log)) == 1, log
+    assert [(topic, accepted) for topic, accepted, _text in seen] == [
+        (contract.CMD_FLOW_MAX, True), (contract.CMD_TPM_SETPOINT, True)], seen
+    assert seen[0][2].startswith('q2 maximum 2500 kg/min'), seen
 
 
 def test_lockstep_with_the_bridge_equals_in_process(tmp_path):
     """The bridge only listens: with --live, a lockstep run still equals simulate.py."""
     args = ['--structure', 'src_bias', '--scenario', 'q1_plug', '--duration', 20, '--no-plot']
-    run_script('run_system.py', *args, '--live', 0, '--out', tmp_path / 'system')
+    result = run_script('run_system.py', *args, '--live', 0, '--out', tmp_path / 'system')
     run_script('simulate.py', *args, '--out', tmp_path / 'sim')
     assert_records_equal(read_record(tmp_path / 'system' / 'timeseries.csv'),
                          read_record(tmp_path / 'sim' / 'timeseries.csv'), atol=1e-9,
                          what='lockstep with --live against simulate.py')
-    log = tmp_path / 'system' / 'logs' / 'src_bias_foxglove_bridge.log'
-    assert re.search(r'serving \d+ topics on ws://127\.0\.0\.1:\d+', log.read_text()), log
+    # The bridge was in the line all along: started once, never respawned, stopped cleanly.
+    bridge = json.loads((tmp_path / 'system' / 'processes.json').read_text())['foxglove_bridge']
+    assert bridge['restarts'] == 0, bridge
+    assert 'exit codes at stop' not in result.stderr, result.stderr
 
 
 def test_the_server_time_is_the_clock_and_a_new_run_a_new_session(tmp_path):

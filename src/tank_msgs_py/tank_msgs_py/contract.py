@@ -201,6 +201,7 @@ CMD_TPM_SETPOINT = '/tank_line/cmd/tpm_setpoint'
 CMD_LEVEL_SETPOINT = '/tank_line/cmd/level_setpoint'
 CMD_START = '/tank_line/cmd/start'
 CMD_DRIVE = '/tank_line/cmd/drive'
+COMMAND_LOG = '/tank_line/command_log'
 DIAGNOSTICS = '/diagnostics'
 HEALTH = '/tank_line/health'
 PACE = '/tank_line/pace'
@@ -386,6 +387,11 @@ TOPICS: Tuple[Topic, ...] = (
           '-', 'Hand a redundant pair\'s valves to this member (e.g. src_tank_2 after it came '
           'back as standby): its partner stops driving, it takes over within takeover_s.',
           OPERATOR),
+    Topic(COMMAND_LOG, STRING, LATCHED_STREAM, 'supervisor', 'recorder, people, tools',
+          'JSON {"topic", "accepted", "text", "last_t_s"}', 's',
+          'Every command the supervisor received, as it judged it: accepted ("text" says '
+          'what it does; it applies at the sample after "last_t_s", the last the supervisor '
+          'had, null before the first) or refused ("text" says why; nothing changed).'),
     Topic(DIAGNOSTICS, DIAGNOSTIC_ARRAY, STREAM, 'every node', 'supervisor, people',
           'one status: name = node, level, message, values', '-',
           'Heartbeat and state of each node, on the wall clock at the period the line\'s pace '

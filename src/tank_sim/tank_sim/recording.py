@@ -18,7 +18,7 @@ RECORDED_TOPICS = (contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
                    contract.MPC_ESTIMATE,
                    contract.CMD_STRUCTURE, contract.CMD_FLOW_MAX, contract.CMD_TPM_SETPOINT,
                    contract.CMD_LEVEL_SETPOINT, contract.CMD_SENSOR, contract.CMD_DRIVE,
-                   contract.PACE)
+                   contract.COMMAND_LOG, contract.PACE)
 
 
 def recorded_topics(n_tanks: int) -> list:

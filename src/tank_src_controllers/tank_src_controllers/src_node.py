@@ -169,11 +169,15 @@ class SrcNode(Node):
 
     def state(self):
         """Heartbeat: WARN while the tank's reading is rejected (naming the tank and the
-        mode) or a neighbour's message is replaced by its substitute."""
+        mode) or a neighbour's message is replaced by its substitute. Its values include
+        the tuning in force (SIMC tau_c, and the Kc and tau_I it gives)."""
         reply = self.last_reply
-        seen = self.protocol.station.observation
+        station = self.protocol.station
+        seen = station.observation
         values = dict(self.pair.values(),
-                      last_answer_t_s=None if reply is None else reply.t_s)
+                      last_answer_t_s=None if reply is None else reply.t_s,
+                      tau_c_min=station.tau_c_min, kc_kg_min_per_m=station.kc,
+                      tau_i_min=station.tau_i_min)
         if seen is not None:
             values.update(reading_mode=seen.mode, level_estimate_m=seen.level_m)
             faults = fault_report([seen.mode], [self.tank])

@@ -25,6 +25,7 @@ applied flows) and stays there until commanded back. It publishes the line's hea
 """
 from __future__ import annotations
 
+import json
 import sys
 
 import time
@@ -117,6 +118,8 @@ class SupervisorNode(Node):
                                                       topic_qos(contract.DISTURBANCES))
         self.pub_structure = self.create_publisher(String, contract.STRUCTURE,
                                                    topic_qos(contract.STRUCTURE))
+        self.pub_command_log = self.create_publisher(String, contract.COMMAND_LOG,
+                                                     topic_qos(contract.COMMAND_LOG))
         sub = self.create_subscription
         sub(Float64MultiArray, contract.LEVELS, self.on_levels, topic_qos(contract.LEVELS))
         message_types = {contract.STRING: String, contract.FLOAT64: Float64,
@@ -160,10 +163,17 @@ class SupervisorNode(Node):
             event = self.supervision.command(topic, data, self.limits)
         except codec.InvalidMessage as exc:
             self.get_logger().error(f'ignored {topic}: {exc}')
+            self.log_command(topic, False, str(exc))
             return
         last = 'none yet' if self.last_t_s is None else f't = {self.last_t_s:g} s'
         self.get_logger().info(f'command accepted: {describe(event)} (last sample {last}; '
                                f'applies at the next sample)')
+        self.log_command(topic, True, describe(event))
+
+    def log_command(self, topic: str, accepted: bool, text: str) -> None:
+        """The verdict on a command, on the command log (contract.COMMAND_LOG)."""
+        self.pub_command_log.publish(String(data=json.dumps(
+            {'topic': topic, 'accepted': accepted, 'text': text, 'last_t_s': self.last_t_s})))
 
     def on_mpc_status(self, msg: String) -> None:
         if msg.data.startswith('failed'):
