@@ -27,10 +27,7 @@ def restarted(line, last_t_s):
     new = SrcLine(PARAMS, DT_MIN * 60.0)
     for p, old in zip(new.protocols, line.protocols):
         p.restore(through_json(old.state()))
-        for part in ('upstream', 'downstream'):
-            demand = old.inbox.get(part, last_t_s)
-            if demand is not None:
-                p.inbox.add(part, demand.t_s, demand)
+    new.demands = [d if d is not None and d.t_s == last_t_s else None for d in line.demands]
     return new
 
 

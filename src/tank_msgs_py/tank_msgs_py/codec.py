@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import json
 import math
 import re
-from typing import List, Optional, Sequence, Tuple
+from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 from tank_msgs_py import contract
 from tank_msgs_py.conditions import Conditions
@@ -36,8 +36,9 @@ class LineLimits:
         return cls(params.n_tanks, params.q_max_kg_min, tuple(params.heights_m))
 
 
-@dataclass(frozen=True)
-class DemandMsg:
+class DemandMsg(NamedTuple):
+    """A station's demand message (contract.DEMAND_FIELDS order: ``tuple(msg)`` is its values)."""
+
     t_s: float
     outlet_demand: float
     inlet_demand: float

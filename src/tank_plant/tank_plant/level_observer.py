@@ -62,9 +62,8 @@ limit of any validation by model, and it is reported as the mode.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 import math
-from typing import Optional, Sequence
+from typing import NamedTuple, Optional, Sequence
 
 from tank_msgs_py.contract import SENSOR_FROZEN, SENSOR_LOST, SENSOR_OK, SENSOR_SPIKE, \
     SENSOR_STUCK
@@ -91,12 +90,17 @@ def fault_report(modes: Sequence[str], tanks: Sequence[int]) -> str:
             + ' (control on the estimate)')
 
 
-@dataclass(frozen=True)
-class Verdict:
+class Verdict(NamedTuple):
     """What the monitor concludes of one reading."""
 
     mode: str          # contract.SENSOR_MODES
     trusted: bool      # use the reading to correct the estimate (and, if asked, as the PV)
+
+
+#: The verdicts (immutable: one of each, not one per sample).
+_TRUSTED = Verdict(SENSOR_OK, True)
+_REJECTED = {mode: Verdict(mode, False)
+             for mode in (SENSOR_LOST, SENSOR_FROZEN, SENSOR_STUCK, SENSOR_SPIKE)}
 
 
 class ReadingMonitor:
@@ -119,10 +123,6 @@ class ReadingMonitor:
         #: Predicted level change since the reading last changed [m].
         self._residual_m = 0.0
 
-    def gate_m(self, innovation_std_m: float) -> float:
-        """How far from the prediction a reading may be [m]."""
-        return self.max_step_m + self.gate_sigmas * innovation_std_m
-
     def judge(self, reading_m: float, predicted_m: float, predicted_change_m: float,
               innovation_std_m: float) -> Verdict:
         """The verdict on ``reading_m`` against the prediction ``predicted_m`` [m].
@@ -132,7 +132,7 @@ class ReadingMonitor:
         """
         if math.isnan(reading_m):
             self.mode = SENSOR_LOST
-            return Verdict(self.mode, False)
+            return _REJECTED[SENSOR_LOST]
         repeated = reading_m == self._last_reading
         self._residual_m = self._residual_m + predicted_change_m if repeated else 0.0
         at_end = (reading_m <= RANGE_END_TOLERANCE_M
@@ -140,15 +140,15 @@ class ReadingMonitor:
         rejected = self.mode in (SENSOR_STUCK, SENSOR_SPIKE)
         self._last_reading = reading_m
         if self.mode == SENSOR_FROZEN and repeated:
-            return Verdict(self.mode, False)
-        if abs(reading_m - predicted_m) > self.gate_m(innovation_std_m):
+            return _REJECTED[SENSOR_FROZEN]
+        if abs(reading_m - predicted_m) > self.max_step_m + self.gate_sigmas * innovation_std_m:
             self.mode = SENSOR_STUCK if at_end or (repeated and rejected) else SENSOR_SPIKE
-            return Verdict(self.mode, False)
+            return _REJECTED[self.mode]
         if repeated and not at_end and abs(self._residual_m) > self.frozen_threshold_m:
             self.mode = SENSOR_FROZEN
-            return Verdict(self.mode, False)
+            return _REJECTED[SENSOR_FROZEN]
         self.mode = SENSOR_OK
-        return Verdict(self.mode, True)
+        return _TRUSTED
 
     def state(self) -> dict:
         return {'mode': self.mode,
@@ -162,8 +162,7 @@ class ReadingMonitor:
         self._residual_m = float(state['residual_m'])
 
 
-@dataclass(frozen=True)
-class Observation:
+class Observation(NamedTuple):
     """The observer's output at one sample."""
 
     level_m: float             # h^: the estimated level [m]
@@ -199,6 +198,9 @@ class TankObserver:
                              f'{noise_m}, {disturbance_noise_kg_min}')
         self.noise_m = float(noise_m)
         self.disturbance_noise_kg_min = float(disturbance_noise_kg_min)
+        #: Their variances, sigma_v^2 [m^2] and sigma_d^2 [(kg/min)^2].
+        self._r = self.noise_m ** 2
+        self._q_d = self.disturbance_noise_kg_min ** 2
 
     def reset(self) -> None:
         """Forget the estimate: the next reading starts it."""
@@ -214,7 +216,7 @@ class TankObserver:
         ``prior_m`` is where the estimate starts when it has never had a reading (the level
         setpoint: the controller then holds its valves until a reading comes).
         """
-        r = self.noise_m ** 2
+        r = self._r
         if self.h is None:
             # Start from the reading, or from the prior with the whole range as its spread.
             start = not math.isnan(reading_m)
@@ -231,7 +233,7 @@ class TankObserver:
         p11, p12, p22 = self.p
         a = p11 - 2.0 * g * p12 + g * g * p22
         b = p12 - g * p22
-        c = p22 + self.disturbance_noise_kg_min ** 2
+        c = p22 + self._q_d
         s = a + r
         verdict = self.monitor.judge(reading_m, h_pred, h_pred - self.h, math.sqrt(s))
         innovation = reading_m - h_pred

@@ -241,6 +241,11 @@ def _tank_segments(h0, cap, height, inflow_segments, q_out, leak=0.0):
     return h, out_segments, overflow, leaked, went_dry, overflowed
 
 
+def _inside(level_m: float, height_m: float) -> bool:
+    """Strictly between empty and full (the fast path of TankLine.step)."""
+    return 0.0 < level_m < height_m
+
+
 class TankLine:
     """The plant: levels as state, stepped with piecewise-constant flow setpoints.
 
@@ -344,7 +349,7 @@ class TankLine:
             raise ValueError(f'need {n + 1} flow setpoints, got {len(setpoints_kg_min)}')
         if not (math.isfinite(dt_min) and dt_min > 0):
             raise ValueError(f'sample time must be finite and positive, got {dt_min} min')
-        if not all(math.isfinite(q) for q in setpoints_kg_min):
+        if not all(map(math.isfinite, setpoints_kg_min)):
             raise ValueError(f'flow setpoints must be finite, got {list(setpoints_kg_min)}')
         q = self.clip_flows(setpoints_kg_min)
         caps, heights, levels = self._caps, self.params.heights_m, self.levels_m
@@ -356,7 +361,7 @@ class TankLine:
         overflow = [0.0] * n
         leaked = [leak * dt_min for leak in leaks]
         events = []
-        if all(0.0 < h < top for h, top in zip(new, heights)):
+        if all(map(_inside, new, heights)):
             applied = q
             self._dry = [False] * n
             self._full = [False] * n

@@ -16,15 +16,13 @@ node: the tanks are the physical process, they do not jump back to nominal.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import List, Optional, Sequence, Tuple
+from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 from tank_plant.model import LevelNoise, LineParams, StepResult, TankLine
 from tank_plant.scenario import Disturbances
 
 
-@dataclass(frozen=True)
-class Reading:
+class Reading(NamedTuple):
     """What the plant publishes for sample ``k``."""
 
     t_s: float
@@ -52,6 +50,8 @@ class PlantLoop:
         self.applied: List[float] = [float(q) for q in (
             params.nominal_flows() if initial_flows is None else initial_flows)]
         self.applied_maxima: List[float] = list(self.line.flow_maxima_kg_min)
+        #: The disturbances applied last (a sample that brings the same ones changes nothing).
+        self._disturbances: Optional[Disturbances] = None
 
     @property
     def t_s(self) -> float:
@@ -72,7 +72,8 @@ class PlantLoop:
              disturbances: Optional[Disturbances] = None) -> StepResult:
         """Integrate sample ``k`` with ``disturbances`` (None: those in force) and the
         setpoints q_0..q_N [kg/min]; then ``k`` is the next sample."""
-        if disturbances is not None:
+        if disturbances is not None and disturbances is not self._disturbances:
+            self._disturbances = disturbances
             self.line.set_disturbances(disturbances.flow_maxima, disturbances.leaks_kg_min,
                                        disturbances.sensor_faults)
         self.applied_maxima = list(self.line.flow_maxima_kg_min)
@@ -89,6 +90,7 @@ class PlantLoop:
     def restore(self, state: dict) -> None:
         """Continue from :meth:`state` (a restarted plant: the tanks kept their levels)."""
         self.line.restore(state['line'])
+        self._disturbances = None
         self.k = int(state['k'])
         self.applied = [float(q) for q in state['applied']]
         self.applied_maxima = [float(q) for q in state['applied_maxima']]

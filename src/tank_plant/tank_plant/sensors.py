@@ -78,6 +78,7 @@ class Transmitters:
         self._held_m: List[float] = [math.nan] * n
         #: The last reading and its sample (for a freeze to hold).
         self._last: List[Tuple[int, float]] = [(-1, math.nan)] * n
+        self._no_faults = [NO_FAULT] * n
 
     def set_faults(self, faults: Sequence[SensorFault]) -> None:
         """The faults in force from the next reading on; a changed fault starts anew."""
@@ -90,6 +91,11 @@ class Transmitters:
 
     def read(self, levels_m: Sequence[float], k: int) -> List[float]:
         """The readings of sample ``k`` [m] (NaN: lost) of the (noisy) levels ``levels_m``."""
+        if self.faults == self._no_faults:
+            # Every transmitter healthy (most samples): each reads its level.
+            out = list(levels_m)
+            self._last = [(k, h) if k >= last[0] else last for h, last in zip(out, self._last)]
+            return out
         out = []
         for i, (h, fault, top) in enumerate(zip(levels_m, self.faults, self.heights_m)):
             if fault.mode != SENSOR_OK and self._onset_k[i] is None:

@@ -100,15 +100,15 @@ class RunRecord:
                leaks: Optional[Sequence[float]] = None) -> None:
         """One row; no ``measured_levels``: the true ones, no ``leaks``: none."""
         self.t_min.append(float(t_min))
-        self.levels.append([float(h) for h in levels])
-        self.flows.append([float(q) for q in flows])
-        self.flow_maxima.append([float(q) for q in flow_maxima])
+        self.levels.append(list(map(float, levels)))
+        self.flows.append(list(map(float, flows)))
+        self.flow_maxima.append(list(map(float, flow_maxima)))
         self.tpm_setpoint.append(float(tpm_setpoint))
-        self.level_setpoints.append([float(h) for h in level_setpoints])
-        self.measured_levels.append([float(h) for h in (
-            levels if measured_levels is None else measured_levels)])
-        self.leaks.append([float(x) for x in (
-            [0.0] * len(levels) if leaks is None else leaks)])
+        self.level_setpoints.append(list(map(float, level_setpoints)))
+        self.measured_levels.append(list(map(float, (
+            levels if measured_levels is None else measured_levels))))
+        self.leaks.append(list(map(float, (
+            [0.0] * len(levels) if leaks is None else leaks))))
 
     @property
     def noisy(self) -> bool:

@@ -9,9 +9,8 @@ the design and the equations are in that module's docstring.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 import math
-from typing import Optional, Sequence, Tuple
+from typing import NamedTuple, Optional, Sequence, Tuple
 
 from tank_msgs_py.contract import Structure
 from tank_plant.model import revealed_flow_maximum
@@ -29,9 +28,11 @@ FLOW_TOLERANCE_KG_MIN = 1e-6
 REVEAL_PROBE_KG_MIN = 100.0
 
 
-@dataclass(frozen=True)
-class StationInputs:
-    """What tank ``i``'s station knows at a sample (flows in kg/min, levels in m)."""
+class StationInputs(NamedTuple):
+    """What tank ``i``'s station knows at a sample (flows in kg/min, levels in m).
+
+    Immutable; a named tuple, as every per-sample record of the simulator's hot path (one
+    is made per tank and sample)."""
 
     level_m: float
     level_setpoint_m: float
@@ -48,9 +49,8 @@ class StationInputs:
     applied_inlet: float
 
     def with_level(self, level_m: float) -> 'StationInputs':
-        """The same inputs with another level (the estimate in place of the reading); as
-        dataclasses.replace, without its per-call look at the fields (every sample)."""
-        return StationInputs(**{**self.__dict__, 'level_m': level_m})
+        """The same inputs with another level (the estimate in place of the reading)."""
+        return StationInputs(level_m, *self[1:])
 
     @property
     def available_outlet(self) -> float:
@@ -63,8 +63,7 @@ class StationInputs:
         return min(self.inlet_max, self.upstream_outlet_offer)
 
 
-@dataclass(frozen=True)
-class StationOutput:
+class StationOutput(NamedTuple):
     """Demands and selected setpoints of one station at one sample."""
 
     outlet_demand: float      # MV1_i [kg/min]

@@ -34,9 +34,8 @@ process, which is how a lockstep run equals the in-process simulator):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 import math
-from typing import List, Optional, Sequence, Tuple, Union
+from typing import List, NamedTuple, Optional, Sequence, Tuple, Union
 
 from tank_msgs_py.codec import DemandMsg, stamp_key
 from tank_msgs_py.contract import owned_flows, Structure
@@ -54,8 +53,7 @@ DEMAND_HOLD_SAMPLES = 3
 _WAIT = object()
 
 
-@dataclass(frozen=True)
-class StationReply:
+class StationReply(NamedTuple):
     """What station ``tank`` publishes for sample ``t_s``."""
 
     t_s: float
@@ -89,6 +87,8 @@ class StationProtocol(LineInputs):
         self._last_computed: Optional[int] = None
         #: Stamp key of the last sample the station observed (computed or listened to).
         self._last_observed: Optional[int] = None
+        #: The first of the flows it sets (contract.owned_flows: q_0 and q_1 for tank 1).
+        self._first_flow = owned_flows(self.tank, n_tanks).start
 
     def state(self, reply: Optional[StationReply] = None) -> dict:
         """A checkpoint: the law's state, the last sample computed and its reply."""
@@ -96,7 +96,7 @@ class StationProtocol(LineInputs):
                  'last_observed_key': self._last_observed,
                  'station': self.station.state(), 'reply': None}
         if reply is not None:
-            saved['reply'] = {'t_s': reply.t_s, 'demand': list(vars(reply.demand).values()),
+            saved['reply'] = {'t_s': reply.t_s, 'demand': list(reply.demand),
                               'first': reply.first_flow_index,
                               'setpoints': list(reply.setpoints)}
         return saved
@@ -133,40 +133,82 @@ class StationProtocol(LineInputs):
     def poll(self, now_s: float = 0.0) -> Decision:
         """What to do at wall time ``now_s`` [s] (module docstring); a reply answers its sample.
 
-        ``now_s`` only matters with a neighbour timeout (rule 4).
+        ``now_s`` only matters with a neighbour timeout (rule 4). Which messages make the
+        sample is decided here (rules 1, 2 and 4); what the station does with them is
+        :meth:`answer` (or :meth:`listen` on the MPC's samples), which the in-process line
+        (:class:`SrcLine`) calls with the same messages directly.
         """
+        decision = self._decide(now_s)
+        if decision is not None:
+            self.inbox.answered(decision.t_s)
+        return decision
+
+    def _decide(self, now_s: float) -> Decision:
         sample = self.line_sample(now_s)
         if sample is None:
             return None
         t_s, conditions, conditions_substituted = sample
-        structure = Structure(conditions.structure)
-        if not structure.is_src:
-            # The MPC's sample: only listen, but keep the tank's estimate current.
-            self.station.observe(self._inputs(t_s, conditions, self.inbox.get(APPLIED, t_s),
-                                              math.inf, math.inf), self._observing(t_s))
-            self.inbox.answered(t_s)
-            return Idle(t_s)
+        levels, applied = self.inbox.get(LEVELS, t_s), self.inbox.get(APPLIED, t_s)
+        if conditions.structure == Structure.MPC:
+            return self.listen(t_s, levels, conditions, applied)
         overdue = self.overdue(now_s)
         substituted = [CONDITIONS] if conditions_substituted else []
-        downstream_demand = math.inf
+        downstream = upstream = None
         if self.tank < self.n_tanks:
             downstream = self._neighbour(DOWNSTREAM, t_s, overdue, substituted)
             if downstream is _WAIT:
                 return None
-            if downstream is not None:
-                downstream_demand = downstream.inlet_demand
-        applied = self.inbox.get(APPLIED, t_s)
         previous_t = t_s - self.dt_s
-        continuing = self._last_computed == stamp_key(previous_t)
-        offer = math.inf if self.tank == 1 else applied[self.tank - 1]
-        if self.tank > 1 and continuing:
+        if self.tank > 1 and self._last_computed == stamp_key(previous_t):
             upstream = self._neighbour(UPSTREAM, previous_t, overdue, substituted)
             if upstream is _WAIT:
                 return None
-            if upstream is not None:
-                offer = upstream.outlet_offer
-        return self._compute(t_s, structure, conditions, applied, downstream_demand, offer,
-                             not continuing, tuple(substituted))
+        return self.answer(t_s, levels, conditions, applied, downstream, upstream,
+                           tuple(substituted))
+
+    def listen(self, t_s: float, levels_m: Sequence[float], conditions,
+               applied_flows: Sequence[float]) -> Idle:
+        """The MPC's sample: only listen, but keep the tank's estimate current."""
+        self.station.observe(self._inputs(levels_m, conditions, applied_flows, math.inf,
+                                          math.inf),
+                             self._observing(stamp_key(t_s), stamp_key(t_s - self.dt_s)))
+        return Idle(t_s)
+
+    def answer(self, t_s: float, levels_m: Sequence[float], conditions,
+               applied_flows: Sequence[float], downstream: Optional[DemandMsg],
+               upstream: Optional[DemandMsg], substituted: Tuple[str, ...] = ()
+               ) -> StationReply:
+        """The station's reply to SRC sample ``t_s`` (rules 2 and 3).
+
+        ``downstream`` is station ``i+1``'s demand of this sample (None: none, no claim on
+        the outlet), ``upstream`` station ``i-1``'s of the previous sample (None: none). The
+        upstream offer is taken only if this station computed the previous sample too,
+        else the law is seeded from the applied flows and the offer is the applied inlet.
+        """
+        tank = self.tank
+        key, previous = stamp_key(t_s), stamp_key(t_s - self.dt_s)
+        continuing = self._last_computed == previous
+        downstream_demand = math.inf if downstream is None else downstream.inlet_demand
+        if tank == 1:
+            offer = math.inf
+        elif continuing and upstream is not None:
+            offer = upstream.outlet_offer
+        else:
+            offer = applied_flows[tank - 1]
+        station = self.station
+        if not continuing:
+            station.reseed()
+        if conditions.structure != station.active:
+            station.switch(conditions.structure)
+        inputs = self._inputs(levels_m, conditions, applied_flows, downstream_demand, offer)
+        out = station.step(inputs, self.dt_s / 60.0, self._observing(key, previous))
+        self._last_computed = key
+        demand = DemandMsg(t_s, out.outlet_demand, out.inlet_demand, out.outlet_offer, out.v,
+                           out.p_term, out.i_term)
+        setpoints = ((out.inlet_setpoint, out.outlet_setpoint) if tank == 1
+                     else (out.outlet_setpoint,))
+        return StationReply(t_s, demand, self._first_flow, setpoints, not continuing,
+                            substituted)
 
     def _neighbour(self, part: str, t_s: float, overdue: bool, substituted: List[str]):
         """A neighbour's message of ``t_s``; None past the deadline (its substitute); _WAIT."""
@@ -182,43 +224,28 @@ class StationProtocol(LineInputs):
             return None
         return _WAIT
 
-    def _observing(self, t_s: float) -> bool:
-        """Whether the station observed the sample before ``t_s`` (else, after a restart or
-        a gap, the estimate starts anew from this sample's reading)."""
-        continuing = self._last_observed == stamp_key(t_s - self.dt_s)
-        self._last_observed = stamp_key(t_s)
+    def _observing(self, key: int, previous: int) -> bool:
+        """Whether the station observed the sample before (stamp key ``previous``) the one it
+        observes now (``key``); else, after a restart or a gap, the estimate starts anew
+        from this sample's reading."""
+        continuing = self._last_observed == previous
+        self._last_observed = key
         return continuing
 
-    def _inputs(self, t_s, conditions, applied, downstream_demand, offer):
-        return station_inputs(self.tank, self.inbox.get(LEVELS, t_s),
-                              conditions.level_setpoints, conditions.flow_maxima,
-                              conditions.tpm_setpoint, applied, downstream_demand, offer)
-
-    def _compute(self, t_s, structure, conditions, applied, downstream_demand, offer, seed,
-                 substituted) -> StationReply:
-        station = self.station
-        if seed:
-            station.reseed()
-        station.switch(structure)
-        inputs = self._inputs(t_s, conditions, applied, downstream_demand, offer)
-        out = station.step(inputs, self.dt_s / 60.0, self._observing(t_s))
-        self.inbox.answered(t_s)
-        self._last_computed = stamp_key(t_s)
-        demand = DemandMsg(t_s, out.outlet_demand, out.inlet_demand, out.outlet_offer, out.v,
-                           out.p_term, out.i_term)
-        flows = owned_flows(self.tank, self.n_tanks)
-        setpoints = ((out.inlet_setpoint, out.outlet_setpoint) if len(flows) == 2
-                     else (out.outlet_setpoint,))
-        return StationReply(t_s, demand, flows.start, setpoints, seed, substituted)
+    def _inputs(self, levels_m, conditions, applied, downstream_demand, offer):
+        return station_inputs(self.tank, levels_m, conditions.level_setpoints,
+                              conditions.flow_maxima, conditions.tpm_setpoint, applied,
+                              downstream_demand, offer)
 
 
 class SrcLine:
     """All stations of the line in one process, wired as the nodes are over topics.
 
-    Each :meth:`step` feeds every station's protocol the sample's levels, applied flows and
-    conditions, then polls stations N..1 in turn, handing each reply's demand to both
-    neighbours: station ``i`` then has station ``i+1``'s demand of this sample and station
-    ``i-1``'s of the previous one, exactly what the distributed stations receive.
+    Each :meth:`step` gives every station the sample's levels, applied flows and conditions
+    and lets stations N..1 answer in turn (StationProtocol.answer): station ``i`` gets
+    station ``i+1``'s demand of this sample and station ``i-1``'s of the previous one,
+    exactly what the distributed stations receive (their inboxes hold nothing else in
+    lockstep), so no message passes through an inbox here.
     """
 
     def __init__(self, params: LineParams, dt_s: float, structure: str = SRC_BIAS,
@@ -228,6 +255,9 @@ class SrcLine:
         self.protocols = [StationProtocol(TankStation(i, params, structure, **station_kwargs),
                                           params.n_tanks, dt_s)
                           for i in range(1, params.n_tanks + 1)]
+        #: Each station's demand of the last sample it answered (None: none yet), what its
+        #: latched demand topic holds: a restored line is given them again.
+        self.demands: List[Optional[DemandMsg]] = [None] * params.n_tanks
 
     @property
     def stations(self) -> List[TankStation]:
@@ -238,24 +268,18 @@ class SrcLine:
         """Flow setpoints q_0..q_N for sample ``t_s``; None if the MPC drives (the stations
         only listen, as their nodes do: they keep their tanks' estimates)."""
         n = self.params.n_tanks
-        for protocol in self.protocols:
-            protocol.add_levels(t_s, levels_m)
-            protocol.add_applied(t_s, applied_flows)
-            protocol.add_conditions(t_s, conditions)
-        if not Structure(conditions.structure).is_src:
-            for protocol in self.protocols:
-                if not isinstance(protocol.poll(), Idle):
-                    raise RuntimeError(f'station {protocol.tank} did not listen at t = '
-                                       f'{t_s:g} s')
+        protocols, demands = self.protocols, self.demands
+        if conditions.structure == Structure.MPC:
+            for protocol in protocols:
+                protocol.listen(t_s, levels_m, conditions, applied_flows)
+            demands[:] = [None] * n
             return None
         setpoints = [0.0] * (n + 1)
+        downstream = None
         for i in range(n, 0, -1):
-            reply = self.protocols[i - 1].poll()
-            if not isinstance(reply, StationReply):
-                raise RuntimeError(f'station {i} did not answer t = {t_s:g} s: {reply!r}')
-            for neighbour in (i - 1, i + 1):
-                if 1 <= neighbour <= n:
-                    self.protocols[neighbour - 1].add_demand(i, reply.demand)
+            reply = protocols[i - 1].answer(t_s, levels_m, conditions, applied_flows,
+                                            downstream, demands[i - 2] if i > 1 else None)
+            downstream = demands[i - 1] = reply.demand
             first = reply.first_flow_index
             setpoints[first:first + len(reply.setpoints)] = reply.setpoints
         return setpoints

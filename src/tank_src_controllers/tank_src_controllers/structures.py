@@ -221,20 +221,13 @@ class TankStation:
 
     def switch(self, structure: str) -> None:
         """Make ``structure`` active; it is seeded from the applied flows at its next step."""
-        structure = Structure.parse(structure, src_only=True)
         if structure != self.active:
-            self.active = structure
+            self.active = Structure.parse(structure, src_only=True)
             self._seed_samples = SEED_SAMPLES
 
     def reseed(self) -> None:
         """Seed the active law from the applied flows at the next step (after the MPC)."""
         self._seed_samples = SEED_SAMPLES
-
-    def _own_flows(self, inputs: 'StationInputs') -> Tuple[float, ...]:
-        """The delivered flows this station sets, as in ``_answered``."""
-        if self.tank == 1:
-            return (inputs.applied_outlet, inputs.applied_inlet)
-        return (inputs.applied_outlet,)
 
     def held(self, inputs: 'StationInputs') -> bool:
         """Whether the plant delivered an older answer of this station over the last sample
@@ -244,14 +237,17 @@ class TankStation:
         as the last answer did. A flow cut below its setpoint by a limit is not delivered as
         any answer, so a plug is never taken for a hold.
         """
-        if len(self._answered) < 2:
+        answered = self._answered
+        if len(answered) < 2:
             return False
-        delivered = self._own_flows(inputs)
-
-        def as_answered(answer):
-            return all(abs(d - a) <= FLOW_TOLERANCE_KG_MIN for d, a in zip(delivered, answer))
-        return (not as_answered(self._answered[-1])
-                and any(as_answered(a) for a in self._answered[:-1]))
+        outlet, tol = inputs.applied_outlet, FLOW_TOLERANCE_KG_MIN
+        inlet = inputs.applied_inlet if self.tank == 1 else None
+        # Newest first: the last answer delivered is no hold; an earlier one is.
+        for age, answer in enumerate(reversed(answered)):
+            if abs(outlet - answer[0]) <= tol and (inlet is None
+                                                   or abs(inlet - answer[1]) <= tol):
+                return age > 0
+        return False
 
     def state(self) -> dict:
         """Everything that changes per sample, as plain data (JSON: a checkpoint)."""
@@ -284,7 +280,7 @@ class TankStation:
         if not continuing:
             self._answered = ()
         held = self.held(inputs)
-        law = self.law
+        law = self.laws[self.active]
         law.pi.setpoint = inputs.level_setpoint_m
         if self._seed_samples:
             # Seeding with the current error as the last one: the first move of the new law
