@@ -165,16 +165,31 @@ def run_case(node, fault, work, domain_id):
     return out, timing
 
 
-def bag_levels_samples(bag):
+def bag_messages(bag, topic):
+    """The data of every message on ``topic`` in the bag, in the order recorded."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import get_typestore, Stores
-    from tank_msgs_py import contract
-    stamps = set()
     with AnyReader([Path(bag)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        connections = [c for c in reader.connections if c.topic == contract.LEVELS]
+        connections = [c for c in reader.connections if c.topic == topic]
         for connection, _t, raw in reader.messages(connections=connections):
-            stamps.add(round(reader.deserialize(raw, connection.msgtype).data[0] / DT_S))
-    return stamps
+            yield reader.deserialize(raw, connection.msgtype).data
+
+
+def bag_levels_samples(bag):
+    from tank_msgs_py import contract
+    return {round(data[0] / DT_S) for data in bag_messages(bag, contract.LEVELS)}
+
+
+def bag_structures(bag, n_tanks=3):
+    """{sample: structure} of the conditions in the bag."""
+    from tank_msgs_py import codec, contract
+    from tank_plant.model import LineParams
+    limits = codec.LineLimits.of(LineParams(n_tanks=n_tanks))
+    out = {}
+    for data in bag_messages(bag, contract.CONDITIONS):
+        t_s, conditions = codec.unpack_conditions(data, limits)
+        out[round(t_s / DT_S)] = str(conditions.structure)
+    return out
 
 
 def measure(node, fault, out, timing, reference):
@@ -225,6 +240,16 @@ def measure(node, fault, out, timing, reference):
         row['recovered_samples'] = None
     recorded = bag_levels_samples(out / 'bag')
     row['bag_missing_samples'] = len([k for k in range(steps) if k not in recorded])
+    if structure_of(node) == 'mpc':
+        # The supervisor's fallback: samples from the fault to the first conditions of
+        # another structure, and whether the line ever went back to the MPC after it.
+        structures = bag_structures(out / 'bag')
+        switched = min((k for k, s in structures.items() if k >= fault_k and s != 'mpc'),
+                       default=None)
+        row['fallback_samples'] = None if switched is None else switched - fault_k
+        row['fallback_structure'] = None if switched is None else structures[switched]
+        row['back_to_mpc'] = switched is not None and any(
+            s == 'mpc' for k, s in structures.items() if k > switched)
     row['tpm_response_min'] = metrics['tpm_response_min']
     row['final_flows_kg_min'] = [float(q) for q in flows[-1]]
     row['overflow_events'] = metrics['overflow_events']

@@ -1,7 +1,8 @@
 """Helpers for the system tests: run the scripts, start nodes, compare records.
 
 Each test process has its own ROS_DOMAIN_ID (ros2_lite.api.domain) and localhost-only
-discovery; every process started here is stopped with SIGTERM by PID in a finally.
+discovery; every process started here is stopped in a finally (tank_launch.processes: by
+its process group, never by a remembered PID).
 """
 from pathlib import Path
 import subprocess
@@ -30,6 +31,44 @@ def run_script(name, *args, timeout_s=600, check=True):
         raise AssertionError(f'{name} {args} failed ({result.returncode}):\n'
                              f'{result.stdout}\n{result.stderr}')
     return result
+
+
+def start_system(tmp_path, structure, duration_min, *extra, speed=60.0):
+    """run_system.py in real time on q3_plug, console to tmp_path/console.txt: (process,
+    output directory, console file)."""
+    out = tmp_path / 'run'
+    console = open(tmp_path / 'console.txt', 'w')
+    proc = subprocess.Popen(
+        [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', structure,
+         '--scenario', 'q3_plug', '--duration', str(duration_min), '--realtime', '--speed',
+         str(speed), '--out', str(out), '--no-plot', '--domain-id', str(unique_domain_id()),
+         *extra], env=env(), stdout=console, stderr=subprocess.STDOUT)
+    return proc, out, console
+
+
+def signal_node(out, name, sig, timeout_s=60.0):
+    """Send ``sig`` to node ``name`` of the run in ``out`` (by a pidfd checked against its
+    start time, never a remembered PID); return the PID it had."""
+    import signal
+
+    from tank_launch.children import open_child
+    with open_child(out / 'processes.json', name, timeout_s) as node:
+        assert node.send_signal(sig), f'{name} had exited before {signal.Signals(sig).name}'
+        return node.pid
+
+
+def finish(proc, console, tmp_path, timeout_s):
+    """Wait for a :func:`start_system` run (SIGTERM past the timeout): (exit code, console)."""
+    import signal
+
+    try:
+        code = proc.wait(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=30)
+        console.close()
+    return code, (tmp_path / 'console.txt').read_text()
 
 
 def node_process(name, package, executable, parameters, log_dir, extra=()):

@@ -12,7 +12,12 @@ must hold, per row:
 * the node's return moves no flow by more than the fault-free run does in the same samples
   plus one PI integral increment for a 5 cm error;
 * the bag misses no sample, except when the recorder itself dies (then at most its last
-  flush interval).
+  flush interval);
+* a station's loss shows in its own flows only: they go without a fresh setpoint for 2
+  samples or more, every other flow for fewer (its neighbours never stall);
+* the MPC's loss: the supervisor falls back to the default SRC structure at most 3 samples
+  after the fault (lost at the first sample after it, the fallback's conditions at most 2
+  later) and stays there.
 """
 import json
 import runpy
@@ -20,6 +25,7 @@ from pathlib import Path
 
 import pytest
 
+from tank_msgs_py import contract
 from tank_src_controllers.structures import TankStation
 from tank_plant.model import LineParams
 
@@ -91,3 +97,14 @@ def test_fault_matrix_row(case, work, domain_id, references):
         assert row['bag_missing_samples'] <= RECORDER_FLUSH_S * SPEED / DT_S + 1, row
     else:
         assert row['bag_missing_samples'] == 0, row
+
+    if node.startswith('src_tank_') and '+' not in node:
+        stale = row['stale_setpoint_samples']
+        own = contract.owned_flows(int(node.rsplit('_', 1)[1]), len(stale) - 1)
+        assert min(stale[j] for j in own) >= 2, row
+        assert all(stale[j] < min(stale[k] for k in own)
+                   for j in range(len(stale)) if j not in own), f'a neighbour stalled: {row}'
+    if 'mpc' in node.split('+'):
+        assert row['fallback_structure'] == contract.DEFAULT_FALLBACK, row
+        assert row['fallback_samples'] <= 3, row
+        assert not row['back_to_mpc'], f'back to the MPC without a command: {row}'

@@ -32,18 +32,23 @@ pytestmark = [pytest.mark.slow, pytest.mark.netns,
 RUN_LIMIT_S = 240.0
 
 
-def run_across_hosts(tmp_path, name, discovery=None, path=None):
+def run_across_hosts(tmp_path, name, discovery=None, path=None, duration_min=None):
     """Run deploy/NAME.yaml, one namespace per host; the coordinator's record and outputs.
 
-    ``discovery`` replaces the file's discovery section; ``path``: a file other than
-    deploy/NAME.yaml. Unless discovery is by multicast, every multicast packet between the
-    hosts is dropped: the line can only come together by unicast (the discovery server,
-    static peers), so a run that passes shows that works.
+    ``discovery`` replaces the file's discovery section, ``duration_min`` the plant's run
+    length; ``path``: a file other than deploy/NAME.yaml. Unless discovery is by multicast,
+    every multicast packet between the hosts is dropped: the line can only come together by
+    unicast (the discovery server, static peers), so a run that passes shows that works.
     """
     path = path or ROOT / 'deploy' / f'{name}.yaml'
-    if discovery is not None:
+    if discovery is not None or duration_min is not None:
         data = yaml.safe_load(path.read_text())
-        data['discovery'] = discovery
+        if discovery is not None:
+            data['discovery'] = discovery
+        if duration_min is not None:
+            plant, = [n for h in data['hosts'] for n in h['nodes']
+                      if n.get('executable') == 'plant_node']
+            plant['parameters']['duration_min'] = duration_min
         path = tmp_path / f'{name}_edited.yaml'
         path.write_text(yaml.safe_dump(data))
     deployment = load_deployment(path)
@@ -84,12 +89,13 @@ STATIC_PEERS = {'range': 'subnet', 'static_peers': ['10.77.0.1', '10.77.0.2']}
     ('two_hosts', None), ('discovery_server', None), ('two_hosts', STATIC_PEERS)],
     ids=['multicast', 'discovery_server', 'static_peers'])
 def test_lockstep_across_hosts_equals_in_process(tmp_path, name, discovery):
-    deployment, out, console = run_across_hosts(tmp_path, name, discovery)
+    # 20 min: the q3 plug at 10 min and its transient (the files say 60).
+    deployment, out, console = run_across_hosts(tmp_path, name, discovery, duration_min=20.0)
     coordinator = deployment.coordinator.name
     run_script('simulate.py', *line_of(deployment), '--out', tmp_path / 'sim')
     system = read_record(out / coordinator / 'timeseries.csv')
     sim = read_record(tmp_path / 'sim' / 'timeseries.csv')
-    assert len(system) == 360, "the file's 60 min of 10 s samples"
+    assert len(system) == 120, '20 min of 10 s samples'
     assert_records_equal(system, sim, atol=1e-9, what=f'deploy/{name}.yaml across hosts')
     # Each host ran its own nodes (and the server host the discovery server), none restarted.
     for host in deployment.hosts:

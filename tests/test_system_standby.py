@@ -17,16 +17,20 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray, String
 
-from system_helpers import drivers_in_time, LevelsWatcher, read_record
+from system_helpers import (drivers_in_time, finish, LevelsWatcher, read_record, signal_node,
+                            start_system)
 from test_fault_matrix import PI_INCREMENT
-from test_system_faults import DT_S, finish, LIMITS, signal_node, start_system
 from tank_msgs_py import codec, contract, redundancy
 from tank_msgs_py.contract import Structure
 from tank_msgs_py.ros_messages import publisher_of_msg
 from tank_msgs_py.ros_qos import topic_qos
+from tank_plant.model import LineParams
 import pytest
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
+
+DT_S = 10.0
+LIMITS = codec.LineLimits.of(LineParams())
 
 KILL_T_S = 120.0
 #: The pairs run at x30 (a sample every 333 ms). A driver must answer within its fence, half

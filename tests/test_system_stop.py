@@ -9,9 +9,8 @@ import subprocess
 
 import pytest
 
-from system_helpers import LevelsWatcher
+from system_helpers import LevelsWatcher, start_system
 from tank_launch.children import open_child
-from test_system_faults import start_system
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
