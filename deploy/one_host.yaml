@@ -23,6 +23,7 @@ hosts:
         executable: supervisor_node
         parameters: {structure: src_tracking, scenario: q3_plug, with_mpc: false,
                      fallback_on_lost_mpc: false}
+      - {name: alarms, package: tank_alarms, executable: alarm_node}
       - {name: src_tank_1, package: tank_src_controllers, executable: src_node,
          parameters: {structure: src_tracking, tank: 1}}
       - {name: src_tank_2, package: tank_src_controllers, executable: src_node,

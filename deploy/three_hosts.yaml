@@ -30,6 +30,7 @@ hosts:
         executable: supervisor_node
         parameters: {structure: mpc, scenario: q3_plug, with_mpc: true, with_standbys: true,
                      fallback_on_lost_mpc: true}
+      - {name: alarms, package: tank_alarms, executable: alarm_node}
   - name: stations
     address: 10.77.0.2
     nodes:

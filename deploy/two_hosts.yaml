@@ -30,6 +30,7 @@ hosts:
         executable: supervisor_node
         parameters: {structure: src_tracking, scenario: q3_plug, with_mpc: false,
                      fallback_on_lost_mpc: false}
+      - {name: alarms, package: tank_alarms, executable: alarm_node}
   - name: stations
     address: 10.77.0.2
     nodes:

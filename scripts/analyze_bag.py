@@ -4,10 +4,12 @@
     scripts/analyze_bag.py out/bags/src_bias --compare out/bags/src_tracking --out out/analysis
 
 Reads each bag with an independent reader (rosbags' AnyReader, MCAP or sqlite3), rebuilds the
-run record from the plant's levels, applied flows and applied flow maxima, the conditions and the
-events (tank_sim.recording.feed, the same code the start script records
-with), and writes DIR/timeseries.csv, DIR/metrics.json and DIR/plot.png. The number of tanks
-and the sample time come from the messages; the structure from /tank_line/structure.
+run record from the plant's levels (the readings and the true ones), applied flows and applied
+flow maxima, the disturbances, the conditions and the events (tank_sim.recording.feed, the
+same code the start script records with), and writes DIR/timeseries.csv, DIR/metrics.json and
+DIR/plot.png; with the alarm node's events in the bag, DIR/alarms.json too (every annunciation
+and state change the operator saw, and the KPIs: tank_alarms.kpi). The number of tanks and the
+sample time come from the messages; the structure from /tank_line/structure.
 """
 import argparse
 from pathlib import Path
@@ -16,11 +18,13 @@ import sys
 from tank_msgs_py import codec, contract
 from tank_plant.model import LineParams
 from tank_sim.assemble import RecordAssembler
-from tank_sim.outputs import write_outputs
+from tank_sim.outputs import summary_lines, write_outputs
 from tank_sim.recording import feed
 
-USED = (contract.LEVELS, contract.APPLIED_FLOWS, contract.APPLIED_MAXIMA, contract.CONDITIONS,
-        contract.EVENTS, contract.STRUCTURE, contract.MPC_DIAGNOSTICS)
+USED = (contract.LEVELS, contract.TRUE_LEVELS, contract.DISTURBANCES, contract.APPLIED_FLOWS,
+        contract.APPLIED_MAXIMA, contract.CONDITIONS,
+        contract.EVENTS, contract.STRUCTURE, contract.MPC_DIAGNOSTICS, contract.ALARM_EVENTS,
+        contract.ALARMS_ACTIVE)
 
 
 class BagError(RuntimeError):
@@ -85,9 +89,9 @@ def main(argv=None):
     except (BagError, codec.InvalidMessage) as exc:
         print(f'analyze_bag.py: {exc}', file=sys.stderr)
         return 1
-    write_outputs(records, args.out, plot=not args.no_plot)
-    written = 'timeseries.csv, metrics.json' + ('' if args.no_plot else ', plot.png')
-    print(f'wrote {written} in {args.out}')
+    metrics = write_outputs(records, args.out, plot=not args.no_plot)
+    print('\n'.join(summary_lines(records[0].scenario, metrics, args.out, not args.no_plot,
+                                  records)))
     return 0
 
 

@@ -146,7 +146,8 @@ def main(argv=None):
         print('run_system.py: interrupted, nodes stopped', file=sys.stderr)
         return 130
     metrics = write_outputs(records, args.out, plot=not args.no_plot)
-    print('\n'.join(summary_lines(scenario.name, metrics, args.out, not args.no_plot)))
+    print('\n'.join(summary_lines(scenario.name, metrics, args.out, not args.no_plot,
+                                  records)))
     return 0
 
 

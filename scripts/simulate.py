@@ -4,7 +4,8 @@
     scripts/simulate.py --structure src_bias --scenario q3_plug --out out/sim
     scripts/simulate.py --structure src_bias --compare src_tracking --scenario q3_plug
 
-Writes DIR/timeseries.csv, DIR/metrics.json and DIR/plot.png (tank_sim.outputs).
+Writes DIR/timeseries.csv, DIR/metrics.json, DIR/alarms.json (the alarm system's events and
+KPIs, tank_alarms) and DIR/plot.png (tank_sim.outputs).
 """
 import argparse
 import math
@@ -58,10 +59,11 @@ def main(argv=None):
     duration = args.duration or scenario.duration_min or DEFAULT_DURATION_MIN
     if disturbance_options.describe(scenario):
         print(f'{scenario.name}: {disturbance_options.describe(scenario)}')
-    records = [simulate(params, s, scenario, duration, args.dt / 60.0)
+    records = [simulate(params, s, scenario, duration, args.dt / 60.0, alarms=True)
                for s in [args.structure] + [c for c in args.compare if c != args.structure]]
     metrics = write_outputs(records, args.out, plot=not args.no_plot)
-    print('\n'.join(summary_lines(scenario.name, metrics, args.out, not args.no_plot)))
+    print('\n'.join(summary_lines(scenario.name, metrics, args.out, not args.no_plot,
+                                  records)))
     return 0
 
 

@@ -13,6 +13,7 @@ import pytest
 
 from tank_foxglove.client_publish import accept_channel, check_command, ClientChannels, \
     COMMANDS, Refused
+from tank_alarms.commands import CommandRefused, parse_alarm_command
 from tank_foxglove.layout import layout, layout_json
 from tank_msgs_py import codec, contract
 from tank_plant.model import LineParams
@@ -29,7 +30,15 @@ SUPERVISOR_CHECKS = {
     contract.CMD_LEVEL_SETPOINT: lambda data: codec.parse_cmd_level_setpoint(data, LIMITS),
     contract.CMD_START: lambda data: None,     # the plant starts on any Empty
     contract.CMD_DRIVE: lambda data: codec.parse_cmd_drive(data),   # stations and MPC check it
+    contract.CMD_ALARM: lambda data: alarm_check(data),             # the alarm node's parse
 }
+
+
+def alarm_check(data):
+    try:
+        parse_alarm_command(data)
+    except CommandRefused as exc:
+        raise codec.InvalidMessage(f'{contract.CMD_ALARM}: {exc}') from None
 
 
 def test_the_commands_are_the_cmd_topics():
@@ -89,6 +98,10 @@ CASES = [
     (contract.CMD_START, None, 'start of the line'),
     (contract.CMD_DRIVE, 'src_tank_2', 'drive src_tank_2'),
     (contract.CMD_DRIVE, 'not a node!', None),
+    (contract.CMD_ALARM, 'ack all by ana', 'alarm command ack all by ana'),
+    (contract.CMD_ALARM, 'shelve tpm_moved 30 by ana', 'alarm command shelve tpm_moved by ana'),
+    (contract.CMD_ALARM, 'ack all', None),                  # who sends it?
+    (contract.CMD_ALARM, 'shelve tpm_moved 1e9 by ana', None),
 ]
 
 
@@ -163,7 +176,8 @@ def test_the_layout_shows_every_panel_once_and_publishes_valid_commands():
     shown = [i for tab in config[doc['layout']]['tabs'] for i in panel_ids(tab['layout'])]
     assert sorted(shown + [doc['layout']]) == sorted(config)
     publish = [c for key, c in config.items() if key.startswith('Publish!')]
-    assert sorted(c['topicName'] for c in publish) == sorted(COMMANDS)
+    # Every command has a Publish panel (the alarm command two: acknowledge all, any).
+    assert sorted({c['topicName'] for c in publish}) == sorted(COMMANDS)
     for c in publish:
         assert c['datatype'] == contract.find_topic(c['topicName']).type
         check_command(c['topicName'], json.loads(c['value']).get('data'), LIMITS)

@@ -38,6 +38,8 @@ from std_msgs.msg import Empty, Float64, Float64MultiArray, String
 
 from ros2_lite.api.domain import unique_domain_id
 from system_helpers import assert_records_equal, env, read_record, run_script, SCRIPTS
+from tank_alarms.alarm_node import COMMAND_LOG_KEYS
+from tank_alarms.commands import CommandRefused, parse_alarm_command
 from tank_msgs_py import codec, contract
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
@@ -52,7 +54,7 @@ DURATION_MIN = 30
 ARGS = ['--structure', 'src_tracking', '--scenario', 'q3_plug', '--duration', DURATION_MIN,
         '--no-plot']
 #: The nodes of the run (each logs to /rosout).
-NODES = ('plant', 'supervisor', 'src_tank_1', 'src_tank_2', 'src_tank_3')
+NODES = ('plant', 'supervisor', 'alarms', 'src_tank_1', 'src_tank_2', 'src_tank_3')
 WALL_LIMIT_S = 180.0
 LIMITS = codec.LineLimits.of(LineParams())
 
@@ -70,7 +72,20 @@ CHECKS = {
     contract.CMD_SENSOR: codec.parse_cmd_sensor,
     contract.CMD_TPM_SETPOINT: codec.parse_cmd_tpm_setpoint,
     contract.CMD_LEVEL_SETPOINT: codec.parse_cmd_level_setpoint,
+    contract.CMD_ALARM: lambda data, limits: alarm_command(data),
+    contract.COMMAND_LOG: lambda data, limits: codec.unpack_json(data, contract.COMMAND_LOG,
+                                                                 COMMAND_LOG_KEYS),
 }
+
+
+def alarm_command(text):
+    """The alarm node's check: its parse's reason is what it reports."""
+    try:
+        return parse_alarm_command(text)
+    except CommandRefused as exc:
+        raise codec.InvalidMessage(str(exc)) from None
+
+
 #: Topics whose first element is the sample stamp [s].
 STAMPED = {contract.FLOW_SETPOINTS, contract.CONDITIONS, contract.DISTURBANCES,
            contract.LEVELS, contract.APPLIED_FLOWS, contract.tank_topic(2)}
@@ -140,6 +155,16 @@ CASES = [
      'supervisor', 'tank 0 outside 1..3'),
     ('cmd_level_high', contract.CMD_LEVEL_SETPOINT, Float64MultiArray, [2.0, 50.0],
      'supervisor', 'outside 0..8.0 m'),
+    ('cmd_alarm_no_sender', contract.CMD_ALARM, String, 'ack all', 'alarms',
+     'who sends it: by NAME'),
+    ('cmd_alarm_verb', contract.CMD_ALARM, String, 'silence tpm_moved by ana', 'alarms',
+     "unknown verb 'silence'"),
+    ('cmd_alarm_shelve_forever', contract.CMD_ALARM, String, 'shelve tpm_moved inf by ana',
+     'alarms', 'shelve for 0 < MINUTES <= 480'),
+    ('command_log_not_json', contract.COMMAND_LOG, String, '{accepted: yes', 'alarms',
+     'not JSON'),
+    ('command_log_keys', contract.COMMAND_LOG, String, '{"topic": "/x"}', 'alarms',
+     'expected a JSON object with topic, accepted, text'),
 ]
 IDS = [c[0] for c in CASES]
 

@@ -43,8 +43,8 @@ def specs_for(structure, params=None, realtime=False, speed=1.0):
 
 def test_start_script_gives_every_node_the_same_line():
     specs = specs_for('mpc')
-    assert set(specs) == {'plant', 'supervisor', 'src_tank_1', 'src_tank_2', 'src_tank_3',
-                          'mpc'}
+    assert set(specs) == {'plant', 'supervisor', 'alarms', 'src_tank_1', 'src_tank_2',
+                          'src_tank_3', 'mpc'}
     for name, p in specs.items():
         line = {k: p[k] for k in LINE_PARAMETER_NAMES}
         assert line == {k: specs['plant'][k] for k in LINE_PARAMETER_NAMES}, name

@@ -87,3 +87,12 @@ def test_failed_mpc_hands_over_to_src_bumplessly(tmp_path):
                     for h, h_prev in zip(record.levels[k], record.levels[k - 1]))
         jump = max(abs(a - b) for a, b in zip(record.flows[k], record.flows[k - 1]))
         assert jump <= bound + 1e-6, f'sample {k}: flow jump {jump:.3f} > PI move {bound:.3f}'
+    # The operator is told: one mpc_fallback alarm, annunciated at the sample the fallback
+    # applies from (the first of the SRC structure), with the supervisor's reason.
+    alarms = json.loads((tmp_path / 'alarms.json').read_text())
+    fallbacks = [e for e in alarms['alarms'] if e['kind'] == 'mpc_fallback'
+                 and e['state'] == 'unacknowledged']
+    assert len(fallbacks) == 1, alarms['alarms']
+    assert fallbacks[0]['t_min'] * 60.0 == pytest.approx(structures[switch][0]), (
+        fallbacks, structures[switch])
+    assert 'MPC reports "failed' in fallbacks[0]['text'], fallbacks

@@ -13,6 +13,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>tank_msgs_py</exec_depend>
   <exec_depend>tank_plant</exec_depend>
+  <exec_depend>tank_alarms</exec_depend>
   <!-- From PyPI (requirements.txt), no rosdep keys: foxglove-sdk; and ros2_lite's api
        (message definitions, fields from JSON), which colcon skips. -->
 

@@ -17,6 +17,7 @@
   <exec_depend>tank_plant</exec_depend>
   <exec_depend>tank_sim</exec_depend>
   <exec_depend>tank_supervisor</exec_depend>
+  <exec_depend>tank_alarms</exec_depend>
   <!-- the parameter files: the nodes' parameter tables -->
   <exec_depend>tank_src_controllers</exec_depend>
   <exec_depend>tank_mpc</exec_depend>

@@ -12,6 +12,7 @@
   <exec_depend>tank_src_controllers</exec_depend>
   <exec_depend>tank_mpc</exec_depend>
   <exec_depend>tank_supervisor</exec_depend>
+  <exec_depend>tank_alarms</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 

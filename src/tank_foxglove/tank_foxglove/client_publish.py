@@ -25,6 +25,7 @@ import threading
 from typing import Any, Callable, Dict, Tuple, Union
 
 from ros2_lite.api.interfaces import full_type_name
+from tank_alarms.commands import CommandRefused, parse_alarm_command
 from tank_msgs_py import codec, contract
 from tank_plant.commands import command_event, describe, SUPERVISOR_COMMANDS
 
@@ -44,6 +45,15 @@ def _start(data: Any, limits: codec.LineLimits) -> str:
     return 'start of the line'   # std_msgs/Empty: nothing to check, as the plant checks nothing
 
 
+def _alarm(data: Any, limits: codec.LineLimits) -> str:
+    """Checked as the alarm node parses it (which alarms exist, it alone knows)."""
+    try:
+        command = parse_alarm_command(data)
+    except CommandRefused as exc:
+        raise codec.InvalidMessage(f'{contract.CMD_ALARM}: {exc}') from None
+    return f'alarm command {command.verb} {command.alarm} by {command.by}'
+
+
 def _supervisor_command(topic: str) -> Callable[[Any, codec.LineLimits], str]:
     return lambda data, limits: describe(command_event(topic, data, limits))
 
@@ -55,6 +65,7 @@ COMMANDS: Dict[str, Callable[[Any, codec.LineLimits], str]] = {
     **{topic: _supervisor_command(topic) for topic in SUPERVISOR_COMMANDS},
     contract.CMD_START: _start,
     contract.CMD_DRIVE: _drive,
+    contract.CMD_ALARM: _alarm,
 }
 
 

@@ -8,7 +8,9 @@ Tab *Line*: levels against their setpoints (measured ``h_i``, true ``h_i_true`` 
 ``h_i_sp`` [m]); flows against the
 maxima the plant applied (``q_j``, ``q_j_max`` [kg/min]); the TPM setpoint with the inflow
 ``q0`` and the outflow ``qN`` [kg/min]; the active structure (its code in the conditions,
-and the name); the line's health (``/tank_line/health``). Tab *Commands*: one Publish panel
+and the name); the line's health (``/tank_line/health``). Tab *Alarms*: the alarm list
+(``/tank_line/alarms/active``, the most urgent first), the newest alarm events, and Publish
+panels that acknowledge all and send any alarm command. Tab *Commands*: one Publish panel
 per operator command, prefilled with an example (a plug, a leak, a structure switch, a TPM
 and a level setpoint, the start of a held line), which the bridge checks and forwards.
 
@@ -104,6 +106,17 @@ def layout(n_tanks: int) -> Dict[str, object]:
         'Publish!start': publish('start (run_system.py --hold)', contract.CMD_START, {}),
         'Publish!drive': publish('hand the valves to (hot standby)', contract.CMD_DRIVE,
                                  {'data': 'src_tank_2'}),
+        'RawMessages!alarms': {'foxglovePanelTitle': 'Alarms (most urgent first)',
+                               'topicPath': f'{contract.ALARMS_ACTIVE}.data',
+                               'expansion': 'all'},
+        'RawMessages!alarm_events': {'foxglovePanelTitle': 'Alarm events (newest)',
+                                     'topicPath': f'{contract.ALARM_EVENTS}.data',
+                                     'expansion': 'all'},
+        'Publish!ack_all': publish('acknowledge all', contract.CMD_ALARM,
+                                   {'data': 'ack all by operator'}),
+        'Publish!alarm': publish('alarm command (ack / shelve / unshelve / out_of_service / '
+                                 'in_service ALARM [MINUTES] by NAME)', contract.CMD_ALARM,
+                                 {'data': 'shelve tpm_moved 30 by operator'}),
     }
     line = split(
         split('Plot!levels', 'Plot!flows', 'column'),
@@ -116,7 +129,10 @@ def layout(n_tanks: int) -> Dict[str, object]:
                      split(split('Publish!tpm', 'Publish!drive', 'row'),
                            split('Publish!level', split('Publish!sensor', 'Publish!start', 'row'),
                                  'row'), 'row'), 'column')
+    alarms = split(split('RawMessages!alarms', 'RawMessages!alarm_events', 'column', 60.0),
+                   split('Publish!ack_all', 'Publish!alarm', 'column'), 'row', 65.0)
     config['Tab!main'] = {'activeTabIdx': 0, 'tabs': [{'title': 'Line', 'layout': line},
+                                                      {'title': 'Alarms', 'layout': alarms},
                                                       {'title': 'Commands',
                                                        'layout': commands}]}
     return {'configById': config, 'globalVariables': {}, 'userNodes': {},

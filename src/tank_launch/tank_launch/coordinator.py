@@ -88,7 +88,9 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
                             (contract.CONDITIONS, Float64MultiArray),
                             (contract.FLOW_SETPOINTS, Float64MultiArray),
                             (contract.MPC_DIAGNOSTICS, Float64MultiArray),
-                            (contract.EVENTS, String)):
+                            (contract.EVENTS, String),
+                            (contract.ALARM_EVENTS, String),
+                            (contract.ALARMS_ACTIVE, String)):
         def callback(msg, topic=topic):
             # Every message is validated before it is used: bad input is logged, not fatal.
             try:
@@ -110,7 +112,7 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
                 newest['t_s'] = msg.data[0]
         node.create_subscription(msg_type, topic, callback, topic_qos(topic))
 
-    plant_report = {}
+    plant_report, alarm_report = {}, {}
     recorder_drain = RecorderDrain()
     # Each node's matched endpoints, from its newest heartbeat (its own participant's view).
     endpoints = {}
@@ -129,6 +131,8 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
                 # The plant counts the samples it integrated without a fresh setpoint, and
                 # those whose setpoints came from two publishers.
                 plant_report.update(values)
+            elif status.name == contract.ALARMS_NODE:
+                alarm_report.update(values)
             elif status.name == RECORDER:
                 recorder_drain.heard(now, values.get('messages'))
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, on_diagnostics,
@@ -248,6 +252,15 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
             watch()
             if time.monotonic() > deadline:
                 raise RunFailed('no heartbeat of the plant after the last sample')
+        # The alarm node's events of the last sample: its beat says it judged it.
+        while contract.ALARMS_NODE in node_names and _stamp(alarm_report.get(
+                'last_t_s')) < (steps - 1) * dt_s - 1e-6:
+            watch()
+            if time.monotonic() > deadline:
+                print('warning: the alarm node had not judged the last sample after '
+                      f'{END_REPORT_S:g} s', file=sys.stderr)
+                break
+        spin_ready(executor)
         if opts.record:
             # The recorder is stopped once it has written what was sent to it (RecorderDrain).
             end_s, deadline = time.monotonic(), time.monotonic() + 5.0
@@ -280,6 +293,14 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     print(f'  {structure}: {steps} samples in {wall:.1f} s wall '
           f'({line.duration_min * 60.0 / wall:.0f}x real time)')
     return record
+
+
+def _stamp(text) -> float:
+    """A stamp from a heartbeat value ('None' or missing: none yet, -inf)."""
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return float('-inf')
 
 
 def spin_ready(executor, limit=1000) -> None:

@@ -44,7 +44,8 @@ def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
     # node started by hand does.
     station = dict(common, structure=structure if structure.is_src else contract.DEFAULT_FALLBACK)
     specs = [('plant', 'tank_plant', 'plant_node', plant),
-             ('supervisor', 'tank_supervisor', 'supervisor_node', supervisor)]
+             ('supervisor', 'tank_supervisor', 'supervisor_node', supervisor),
+             (contract.ALARMS_NODE, 'tank_alarms', 'alarm_node', dict(common))]
     # Without --standby the nodes get exactly the parameters they had before the standbys.
     standby = getattr(args, 'standby', False)
     roles = redundancy.ROLES if standby else (redundancy.PRIMARY,)
@@ -61,10 +62,6 @@ def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
         specs += [(redundancy.member_name('mpc', role), 'tank_mpc', 'mpc_node',
                    member(mpc, role)) for role in roles]
     return specs
-
-
-PACKAGES = {'plant_node': 'tank_plant', 'supervisor_node': 'tank_supervisor',
-            'src_node': 'tank_src_controllers', 'mpc_node': 'tank_mpc'}
 
 
 def line_deployment(structure, args, params, scenario_path, dt_s, domain_id,

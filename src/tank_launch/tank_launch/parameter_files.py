@@ -47,6 +47,8 @@ SHOWN: Dict[str, Tuple[Tuple[str, Optional[str]], ...]] = {
                  ('tau_c_min', 'SIMC tau_c = 3 min, theta = 0 (appendix B)')),
     'mpc_node': (('formulation', None), ('horizon_steps', '60 min'), ('level_weight', None),
                  ('flow_weight', None), ('move_weight', None)),
+    # The alarm node takes the line's keys only (the /** section).
+    'alarm_node': (),
 }
 #: The speed of the files' real-time line (x60: a 10 s sample every 1/6 s).
 SPEED = 60.0
@@ -57,9 +59,10 @@ def node_tables() -> Dict[str, Sequence]:
     from tank_mpc.mpc_node import PARAMETERS as MPC
     from tank_plant.plant_node import PARAMETERS as PLANT
     from tank_src_controllers.src_node import PARAMETERS as STATION
+    from tank_alarms.alarm_node import PARAMETERS as ALARMS
     from tank_supervisor.supervisor_node import PARAMETERS as SUPERVISOR
     return {'plant_node': PLANT, 'supervisor_node': SUPERVISOR, 'src_node': STATION,
-            'mpc_node': MPC}
+            'mpc_node': MPC, 'alarm_node': ALARMS}
 
 
 def specs(structure: Structure) -> List[Tuple[str, str, str, dict]]:
@@ -99,7 +102,8 @@ def render(structure: Structure, tables: Optional[Dict[str, Sequence]] = None) -
     for name, _package, executable, parameters in rows:
         defaults = {row.name: row.default for row in tables[executable]}
         shown = [(k, parameters.get(k, defaults[k]), c) for k, c in SHOWN[executable]]
-        lines += [f'{name}:', '  ros__parameters:'] + _section('    ', shown)
+        if shown:
+            lines += [f'{name}:', '  ros__parameters:'] + _section('    ', shown)
     return '\n'.join(lines) + '\n'
 
 

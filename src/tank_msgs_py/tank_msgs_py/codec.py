@@ -398,6 +398,19 @@ def _labelled(labels: Sequence[str], prefix: str) -> str:
 _NODE_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]{0,254}')
 
 
+def unpack_json(text: str, what: str, keys: Sequence[str]) -> dict:
+    """A JSON object with at least ``keys`` (the String topics that carry JSON: the command
+    log, the fallback)."""
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError) as exc:
+        raise InvalidMessage(f'{what}: not JSON ({exc})') from None
+    if not isinstance(value, dict) or not all(k in value for k in keys):
+        raise InvalidMessage(f'{what}: expected a JSON object with {", ".join(keys)}, got '
+                             f'{text[:80]!r}')
+    return value
+
+
 def parse_cmd_drive(name: str) -> str:
     """The node a drive command names (a valid ROS node name)."""
     if not isinstance(name, str) or _NODE_NAME.fullmatch(name) is None:

@@ -138,7 +138,7 @@ class Topic:
 
 
 #: The line's node names (a standby's adds tank_msgs_py.redundancy's suffix).
-PLANT_NODE, SUPERVISOR_NODE, MPC_NODE = 'plant', 'supervisor', 'mpc'
+PLANT_NODE, SUPERVISOR_NODE, MPC_NODE, ALARMS_NODE = 'plant', 'supervisor', 'mpc', 'alarms'
 
 
 def station_name(tank: int) -> str:
@@ -202,6 +202,10 @@ CMD_LEVEL_SETPOINT = '/tank_line/cmd/level_setpoint'
 CMD_START = '/tank_line/cmd/start'
 CMD_DRIVE = '/tank_line/cmd/drive'
 COMMAND_LOG = '/tank_line/command_log'
+FALLBACK = '/tank_line/fallback'
+CMD_ALARM = '/tank_line/cmd/alarm'
+ALARMS_ACTIVE = '/tank_line/alarms/active'
+ALARM_EVENTS = '/tank_line/alarms/events'
 DIAGNOSTICS = '/diagnostics'
 HEALTH = '/tank_line/health'
 PACE = '/tank_line/pace'
@@ -387,11 +391,31 @@ TOPICS: Tuple[Topic, ...] = (
           '-', 'Hand a redundant pair\'s valves to this member (e.g. src_tank_2 after it came '
           'back as standby): its partner stops driving, it takes over within takeover_s.',
           OPERATOR),
-    Topic(COMMAND_LOG, STRING, LATCHED_STREAM, 'supervisor', 'recorder, people, tools',
+    Topic(COMMAND_LOG, STRING, LATCHED_STREAM, 'supervisor, alarms',
+          'alarms, recorder, people, tools',
           'JSON {"topic", "accepted", "text", "last_t_s"}', 's',
-          'Every command the supervisor received, as it judged it: accepted ("text" says '
-          'what it does; it applies at the sample after "last_t_s", the last the supervisor '
-          'had, null before the first) or refused ("text" says why; nothing changed).'),
+          'Every command the supervisor (and the alarm node: alarm commands) received, as it '
+          'judged it: accepted ("text" says what it does; a supervisor command applies at the '
+          'sample after "last_t_s", the last it had, null before the first) or refused '
+          '("text" says why; nothing changed).'),
+    Topic(FALLBACK, STRING, LATCHED, 'supervisor', 'alarms, recorder, people',
+          'JSON {"t_s", "structure", "reason"}', 's',
+          'The supervisor fell back from the MPC: to "structure", from the sample "t_s" on, '
+          'and why.'),
+    Topic(CMD_ALARM, STRING, STREAM, 'people, scripts', 'alarms',
+          '"VERB ALARM [MINUTES] by NAME", e.g. "ack all by ana"', 'min',
+          'An alarm command (tank_alarms.commands): ack, shelve (MINUTES of line time), '
+          'unshelve, out_of_service, in_service; who sends it is logged.', OPERATOR),
+    Topic(ALARMS_ACTIVE, STRING, LATCHED, 'alarms', 'people, foxglove',
+          'JSON {"t_s", "alarms": [{"id", "kind", "tank", "priority", "state", '
+          '"since_t_min", "text"}]}', 's, min',
+          'The operator\'s alarm list: every alarm not normal, the most urgent first, as of '
+          'the sample "t_s" (null before the first): published on every change and every '
+          'sample judged.'),
+    Topic(ALARM_EVENTS, STRING, LATCHED_STREAM, 'alarms', 'recorder, people',
+          'JSON {"t_min", "id", "kind", "tank", "priority", "state", "text", "by"}', 'min',
+          'Every state change of an alarm (ISA-18.2 states: an annunciation is the entry into '
+          '"unacknowledged"), with who caused it ("by": an operator, or null).'),
     Topic(DIAGNOSTICS, DIAGNOSTIC_ARRAY, STREAM, 'every node', 'supervisor, people',
           'one status: name = node, level, message, values', '-',
           'Heartbeat and state of each node, on the wall clock at the period the line\'s pace '

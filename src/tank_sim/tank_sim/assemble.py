@@ -32,6 +32,9 @@ class RecordAssembler:
         self.leaks: Dict[int, List[float]] = {}
         self.events: List[Dict] = []
         self.diagnostics: Dict[str, Dict[int, float]] = {}
+        #: The alarm node's events (tank_alarms), and whether the run had an alarm node.
+        self.alarm_events: List[Dict] = []
+        self.alarm_system = False
 
     def index(self, t_s: float) -> int:
         return int(round(t_s / self.dt_s))
@@ -58,6 +61,10 @@ class RecordAssembler:
 
     def add_event(self, event: Dict) -> None:
         self.events.append(dict(event))
+
+    def add_alarm_event(self, event: Dict) -> None:
+        self.alarm_system = True
+        self.alarm_events.append(dict(event))
 
     def add_diagnostic(self, name: str, t_s: float, value: float) -> None:
         self.diagnostics.setdefault(name, {})[self.index(t_s)] = float(value)
@@ -108,4 +115,9 @@ class RecordAssembler:
         record.events = sorted(self.events, key=lambda e: (e['t_min'], e['tank']))
         record.diagnostics = {name: [values[k] for k in sorted(values) if k < steps]
                               for name, values in self.diagnostics.items()}
+        if self.alarm_system:
+            # The samples of the record only (the alarm node judges the final levels too).
+            end_min = steps * dt_min - 1e-9
+            record.alarms = sorted((e for e in self.alarm_events if e['t_min'] < end_min),
+                                   key=lambda e: e['t_min'])
         return record

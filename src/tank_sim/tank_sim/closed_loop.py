@@ -15,7 +15,10 @@ One sample ``k`` at ``t_k = k dt``, exactly as the distributed system does it ov
    (tank_src_controllers.protocol.SrcLine for the stations, tank_mpc.protocol.MpcProtocol
    for the MPC): the conditions' structure says which one drives;
 3. the plant integrates over ``[t_k, t_k + dt)`` and reports the delivered flows and events
-   (the plant node's own rule, tank_plant.plant_loop.PlantLoop).
+   (the plant node's own rule, tank_plant.plant_loop.PlantLoop);
+4. with ``alarms``, the alarm system judges the sample from what the alarm node receives
+   (the readings, the delivered flows, the conditions, the MPC's fallback:
+   tank_alarms.line_alarms.LineAlarms).
 
 Every structure runs here, the MPC included; :func:`simulate` returns a
 :class:`~tank_sim.record.RunRecord` with, besides the time series, the setpoints asked for
@@ -29,6 +32,7 @@ from tank_msgs_py.contract import DEFAULT_FALLBACK, Structure
 from tank_plant.model import LevelNoise, LineParams
 from tank_plant.plant_loop import PlantLoop
 from tank_plant.scenario import Conditions, Scenario
+from tank_alarms.line_alarms import LineAlarms
 from tank_src_controllers.protocol import SrcLine
 from tank_supervisor.supervision import Supervision
 
@@ -84,7 +88,8 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
              initial_levels: Optional[Sequence[float]] = None,
              initial_flows: Optional[Sequence[float]] = None, mpc_settings=None, mpc=None,
              fallback_structure: Optional[str] = DEFAULT_FALLBACK,
-             before_sample: Optional[Callable[[int, 'LineControl'], None]] = None) -> RunRecord:
+             before_sample: Optional[Callable[[int, 'LineControl'], None]] = None,
+             alarms: bool = False) -> RunRecord:
     """Run ``structure`` on ``scenario`` for ``duration_min`` minutes and record it.
 
     ``before_sample(k, control)`` is called before the controllers answer sample ``k``: a
@@ -96,7 +101,9 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
     supervisor does, a result that reports the MPC failed switches the structure to
     ``fallback_structure`` from the next sample on (None: no fallback, the MPC alone).
     The scenario's ``model_area_m2`` (if any) is the controllers' area, its ``noise_m`` and
-    ``seed`` the level sensors' noise.
+    ``seed`` the level sensors' noise. ``alarms``: run the alarm system too (the record's
+    ``alarms``: its events); off, the loop is the control alone (what the simulator's
+    benchmark measures).
     """
     structure = Structure.parse(structure)
     params = params.with_model_area(scenario.model_area_m2)
@@ -106,17 +113,26 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
     supervision = Supervision(params, scenario, structure, fallback_structure)
     control = LineControl(params.model_line(), dt_min, mpc, mpc_settings)
     record = RunRecord(structure, scenario.name, params.n_tanks, dt_min)
+    alarm_system = LineAlarms(params, dt_min * 60.0) if alarms else None
+    record.alarms = [] if alarms else None
     for k in range(int(round(duration_min / dt_min))):
         t = k * dt_min
         supervision.sample(k, dt_min)
         conditions, disturbances = supervision.conditions, supervision.disturbances
         reading = plant.reading()
+        if alarm_system is not None:
+            record.alarms += alarm_system.sample(reading.t_s, reading.measured_m,
+                                                 reading.applied_kg_min, conditions)
         if before_sample is not None:
             before_sample(k, control)
         setpoints, mpc_result = control.step(reading.t_s, reading.measured_m, conditions,
                                              reading.applied_kg_min)
-        if mpc_result is not None and mpc_result.failed:
-            supervision.fall_back()   # from the next sample on
+        if mpc_result is not None and mpc_result.failed and supervision.fall_back():
+            # From the next sample on, as the supervisor announces it.
+            if alarm_system is not None:
+                record.alarms += alarm_system.fallback(
+                    f'MPC failed: switching to {fallback_structure}',
+                    t_s=reading.t_s + dt_min * 60.0)
         result = plant.step(setpoints, disturbances)
         record.append(t, list(reading.true_m), plant.applied, plant.applied_maxima,
                       conditions.tpm_setpoint, conditions.level_setpoints,

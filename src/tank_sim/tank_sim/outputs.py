@@ -1,7 +1,9 @@
 """The outputs of a run directory, the same for the simulator, the system and bag analysis.
 
 ``DIR/timeseries.csv`` (the first run), ``DIR/timeseries_<structure>.csv`` (each further
-run), ``DIR/metrics.json`` (one object per structure) and ``DIR/plot.png`` (all overlaid).
+run), ``DIR/metrics.json`` (one object per structure), ``DIR/plot.png`` (all overlaid) and,
+for a run with its alarm system, ``DIR/alarms.json`` (``DIR/alarms_<structure>.json``:
+tank_alarms.kpi.alarms_report, the structure named in it).
 """
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import json
 from pathlib import Path
 from typing import Dict, List, Sequence
 
+from tank_alarms.kpi import alarms_report
 from tank_sim.metrics import compute_metrics
 from tank_sim.plots import plot_runs
 from tank_sim.record import RunRecord
@@ -30,6 +33,11 @@ def write_outputs(records: Sequence[RunRecord], out_dir: Path, plot: bool = True
                 record.conflicting_setpoint_samples
         if record.faults is not None:
             metrics[record.structure]['faults'] = record.faults
+        if record.alarms is not None:
+            report = dict(structure=str(record.structure),
+                          **alarms_report(record.alarms, len(record) * record.dt_min))
+            name = 'alarms.json' if j == 0 else f'alarms_{record.structure}.json'
+            (out_dir / name).write_text(json.dumps(report, indent=2) + '\n')
     (out_dir / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     if plot:
         plot_runs(records, out_dir / 'plot.png')
@@ -37,13 +45,22 @@ def write_outputs(records: Sequence[RunRecord], out_dir: Path, plot: bool = True
 
 
 def summary_lines(scenario_name: str, metrics: Dict[str, Dict], out_dir: Path,
-                  plot: bool = True) -> List[str]:
-    """What a run prints at its end: each structure's key metrics, and what was written."""
+                  plot: bool = True, records: Sequence[RunRecord] = ()) -> List[str]:
+    """What a run prints at its end: each structure's key metrics (and, of ``records`` with
+    an alarm system, its alarms), and what was written."""
     lines = []
+    alarms = {str(r.structure): r for r in records if r.alarms is not None}
     for name, m in metrics.items():
         dev = ', '.join(f'{d:.4f}' for d in m['max_abs_level_dev_m'])
         lines.append(f"{scenario_name:>18} {name:>13}: TPM moves after "
                      f"{m['tpm_response_min']} min, max |h - h_s| = [{dev}] m, throughput loss "
                      f"{m['throughput_loss_kg']:.0f} kg, overflows {len(m['overflow_events'])}")
-    written = 'timeseries.csv, metrics.json' + (', plot.png' if plot else '')
+        if name in alarms:
+            record = alarms[name]
+            report = alarms_report(record.alarms, len(record) * record.dt_min)
+            verdict = '; '.join(report['guideline']) or 'within the guideline'
+            lines.append(f"{'':>32}alarms: {report['annunciations']} annunciations, "
+                         f"peak {report['per_10min_peak']} per 10 min: {verdict}")
+    written = 'timeseries.csv, metrics.json' + (', alarms.json' if alarms else '') + (
+        ', plot.png' if plot else '')
     return lines + [f'wrote {written} in {out_dir}']

@@ -80,6 +80,9 @@ class RunRecord:
     #: each tank over the run [kg].
     setpoints: List[List[float]] = field(default_factory=list)
     mpc_results: List[Any] = field(default_factory=list)
+    #: The alarm events of the run (tank_alarms: every annunciation and state change; None:
+    #: the run had no alarm system).
+    alarms: Optional[List[Dict]] = None
     overflow_kg: List[float] = field(default_factory=list)
     #: Distributed runs only: the faults the start script saw (tank_sim.faults) and, per
     #: flow, the samples without a fresh setpoint (None: not known for this record).

@@ -6,6 +6,8 @@ taking message ``data`` (a list of floats or a string): rclpy is only in the nod
 """
 from __future__ import annotations
 
+import json
+
 from tank_msgs_py import codec, contract
 from tank_sim.assemble import RecordAssembler
 
@@ -18,7 +20,8 @@ RECORDED_TOPICS = (contract.CLOCK_TOPIC, contract.LEVELS, contract.TRUE_LEVELS,
                    contract.MPC_ESTIMATE,
                    contract.CMD_STRUCTURE, contract.CMD_FLOW_MAX, contract.CMD_TPM_SETPOINT,
                    contract.CMD_LEVEL_SETPOINT, contract.CMD_SENSOR, contract.CMD_DRIVE,
-                   contract.COMMAND_LOG, contract.PACE)
+                   contract.COMMAND_LOG, contract.FALLBACK, contract.CMD_ALARM,
+                   contract.ALARM_EVENTS, contract.ALARMS_ACTIVE, contract.PACE)
 
 
 def recorded_topics(n_tanks: int) -> list:
@@ -45,6 +48,13 @@ def feed(assembler: RecordAssembler, limits: codec.LineLimits, topic: str, data)
         assembler.add_conditions(t_s, c.flow_maxima, c.tpm_setpoint, c.level_setpoints)
     elif topic == contract.EVENTS:
         assembler.add_event(codec.unpack_event(data, limits))
+    elif topic == contract.ALARM_EVENTS:
+        event = json.loads(data)
+        if not isinstance(event, dict) or not {'t_min', 'id', 'state'} <= set(event):
+            raise codec.InvalidMessage(f'{topic}: not an alarm event: {data!r}')
+        assembler.add_alarm_event(event)
+    elif topic == contract.ALARMS_ACTIVE:
+        assembler.alarm_system = True
     elif topic == contract.MPC_DIAGNOSTICS:
         values = list(data)
         if len(values) == len(contract.MPC_DIAGNOSTIC_FIELDS):

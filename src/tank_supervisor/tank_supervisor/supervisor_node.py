@@ -120,6 +120,8 @@ class SupervisorNode(Node):
                                                    topic_qos(contract.STRUCTURE))
         self.pub_command_log = self.create_publisher(String, contract.COMMAND_LOG,
                                                      topic_qos(contract.COMMAND_LOG))
+        self.pub_fallback = self.create_publisher(String, contract.FALLBACK,
+                                                  topic_qos(contract.FALLBACK))
         sub = self.create_subscription
         sub(Float64MultiArray, contract.LEVELS, self.on_levels, topic_qos(contract.LEVELS))
         message_types = {contract.STRING: String, contract.FLOAT64: Float64,
@@ -183,6 +185,10 @@ class SupervisorNode(Node):
         """Queue the switch from the MPC to the fallback structure (once)."""
         if self.supervision.fall_back():
             self.get_logger().error(f'{why}: switching to {self.supervision.fallback}')
+            applies = 0.0 if self.last_t_s is None else self.last_t_s + self.dt_s
+            self.pub_fallback.publish(String(data=json.dumps(
+                {'t_s': applies, 'structure': str(self.supervision.fallback),
+                 'reason': why})))
 
     # --- health -----------------------------------------------------------------------
 

@@ -1,0 +1,114 @@
+"""The line's alarms on the shipped scenarios, in process (tank_sim.closed_loop with alarms).
+
+Must hold (issue 21), per structure ``src_tracking`` and ``mpc`` on every shipped scenario:
+no alarm flood, no chattering or stale alarm, and the priority mix within the guideline
+(tank_alarms.kpi.within_guideline). Then, with physics as the truth:
+
+* **overflow**: ``pi_outlet`` on the q3 plug fills tank 3 at the constant net inflow the plug
+  leaves it (4500 - 3500 kg/min over rho A = 1000 kg/m^3 * 16 pi m^2: 1.99 cm/min) until it
+  overflows. The predicted time to full is then exact, so ``overflow_predicted`` must come
+  when 15 min (its limit) remain, within its on delay, before the overflow event;
+* **sensor faults**: the stuck transmitter (tank 2 reads 0 m from 30 to 90 min) and the frozen
+  one (tank 1 holds its reading from 5 to 65 min) raise the transmitter alarm of that tank and
+  nothing else about it: its level alarms are suppressed by design while its reading is bad.
+  A frozen reading is found only once the level moves (tank_plant.level_observer); where the
+  line holds tank 1's level still (the MPC moves q0 and q1 together), no alarm is right, and
+  the truth says so: the true level stayed within the frozen threshold of the held reading.
+"""
+from concurrent.futures import ProcessPoolExecutor
+import math
+import multiprocessing
+
+import pytest
+
+from tank_alarms.kpi import alarm_kpis, annunciations, within_guideline
+from tank_alarms.table import BY_KIND, OVERFLOW_PREDICTED
+from tank_plant.level_observer import FROZEN_THRESHOLD_M
+from tank_plant.model import LineParams
+from tank_plant.scenario import available_scenarios, load_scenario
+from tank_sim.closed_loop import simulate
+
+PARAMS = LineParams()
+SCENARIOS = available_scenarios()
+
+
+def run(structure, scenario):
+    return simulate(PARAMS, structure, load_scenario(scenario, PARAMS), alarms=True)
+
+
+def guideline_of(record):
+    return within_guideline(alarm_kpis(record.alarms, len(record) * record.dt_min))
+
+
+@pytest.mark.parametrize('scenario', SCENARIOS)
+def test_src_tracking_alarms_stay_within_the_guideline(scenario):
+    record = run('src_tracking', scenario)
+    assert guideline_of(record) == [], [(e['t_min'], e['id'], e['state'])
+                                        for e in annunciations(record.alarms)]
+
+
+@pytest.fixture(scope='module')
+def mpc_runs():
+    """Every scenario on the MPC (~10 s each): two at a time, in spawned workers."""
+    context = multiprocessing.get_context('spawn')
+    with ProcessPoolExecutor(max_workers=2, mp_context=context) as pool:
+        records = pool.map(run, ['mpc'] * len(SCENARIOS), SCENARIOS)
+        return dict(zip(SCENARIOS, records))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('scenario', SCENARIOS)
+def test_mpc_alarms_stay_within_the_guideline(scenario, mpc_runs):
+    record = mpc_runs[scenario]
+    assert guideline_of(record) == [], [(e['t_min'], e['id'], e['state'])
+                                        for e in annunciations(record.alarms)]
+
+
+def test_overflow_is_predicted_its_limit_ahead_on_pi_outlet():
+    record = run('pi_outlet', 'q3_plug')
+    overflows = [e for e in record.events if e['kind'] == 'overflow' and e['tank'] == 3]
+    assert overflows, 'pi_outlet on the q3 plug overflows tank 3 (the truth of this test)'
+    predicted = [e for e in annunciations(record.alarms) if e['id'] == 'overflow_predicted:3']
+    assert len(predicted) == 1, record.alarms
+    lead_min = overflows[0]['t_min'] - predicted[0]['t_min']
+    row = BY_KIND[OVERFLOW_PREDICTED]
+    delay_min = (row.on_delay_samples + 1) * record.dt_min
+    print(f'overflow_predicted:3 at {predicted[0]["t_min"]:.2f} min, the overflow at '
+          f'{overflows[0]["t_min"]:.2f} min: {lead_min:.2f} min ahead')
+    assert row.limit - delay_min - 1e-6 <= lead_min <= row.limit + 1e-6, lead_min
+    # The rate it read is the physics': the plug's 1000 kg/min over the tank's area.
+    rate_cm_min = 100.0 * 1000.0 / (PARAMS.rho_kg_m3 * PARAMS.areas_m2[2])
+    assert f'{rate_cm_min:+.2f} cm/min' in predicted[0]['text'], predicted[0]['text']
+
+
+def about_tank(record, tank):
+    return sorted({e['id'] for e in annunciations(record.alarms) if e['tank'] == tank})
+
+
+#: The MPC's runs take ~10 s each: in the full suite only.
+STRUCTURES = ['src_tracking', pytest.param('mpc', marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize('structure', STRUCTURES)
+def test_a_stuck_transmitter_raises_exactly_its_alarm(structure):
+    record = run(structure, 'q3_plug_sensor_stuck')
+    assert about_tank(record, 2) == ['transmitter_bad:2'], record.alarms
+    assert about_tank(record, 1) == about_tank(record, 3) == []
+    bad = [e for e in record.alarms if e['id'] == 'transmitter_bad:2']
+    assert 30.0 <= bad[0]['t_min'] <= 30.0 + 3 * record.dt_min, bad
+
+
+@pytest.mark.parametrize('structure', STRUCTURES)
+def test_a_frozen_transmitter_raises_exactly_its_alarm_once_the_level_moves(structure):
+    record = run(structure, 'throughput_up_sensor_frozen')
+    assert about_tank(record, 2) == about_tank(record, 3) == []
+    found = about_tank(record, 1)
+    if found:
+        assert found == ['transmitter_bad:1'], record.alarms
+        return
+    # Not found: then there was nothing to find, the true level stood by the held reading.
+    k0, k1 = (int(round(t / record.dt_min)) for t in (5.0, 65.0))
+    held = record.measured_levels[k0 + 1][0]
+    moved = max(abs(row[0] - held) for row in record.levels[k0 + 1:k1])
+    assert moved <= FROZEN_THRESHOLD_M, f'tank 1 moved {moved:.4f} m unseen'
+    assert not math.isnan(held)
