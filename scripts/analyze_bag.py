@@ -18,7 +18,7 @@ import sys
 from tank_msgs_py import codec, contract
 from tank_plant.model import LineParams
 from tank_sim.assemble import RecordAssembler
-from tank_sim.outputs import summary_lines, write_outputs
+from tank_sim.outputs import report_run
 from tank_sim.recording import feed
 
 USED = (contract.LEVELS, contract.TRUE_LEVELS, contract.DISTURBANCES, contract.APPLIED_FLOWS,
@@ -89,9 +89,7 @@ def main(argv=None):
     except (BagError, codec.InvalidMessage) as exc:
         print(f'analyze_bag.py: {exc}', file=sys.stderr)
         return 1
-    metrics = write_outputs(records, args.out, plot=not args.no_plot)
-    print('\n'.join(summary_lines(records[0].scenario, metrics, args.out, not args.no_plot,
-                                  records)))
+    report_run(records, records[0].scenario, args.out, plot=not args.no_plot)
     return 0
 
 

@@ -30,7 +30,7 @@ from tank_launch.deployment import DeploymentError, discovery_environment, load_
 from tank_launch.hosts import join_graph, RunFailed, serve
 from tank_launch.line import line_run
 from tank_launch.stop import STOP
-from tank_sim.outputs import write_outputs
+from tank_sim.outputs import report_run
 
 
 def main(argv=None):
@@ -101,9 +101,9 @@ def main(argv=None):
     if record is None or STOP.requested:
         print('run_host.py: interrupted, nodes stopped', file=sys.stderr)
         return 130
-    write_outputs([record], args.out, plot=not args.no_plot)
-    print(f'run_host: {line.steps} samples of {line.structure} on {line.scenario.name}; '
-          f'wrote timeseries.csv, metrics.json in {args.out}', flush=True)
+    print(f'run_host: {line.steps} samples of {line.structure} on {line.scenario.name}',
+          flush=True)
+    report_run([record], line.scenario.name, args.out, plot=not args.no_plot)
     return 0
 
 

@@ -33,7 +33,7 @@ from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
 from tank_sim import disturbance_options
 from tank_sim.closed_loop import DEFAULT_DURATION_MIN
-from tank_sim.outputs import summary_lines, write_outputs
+from tank_sim.outputs import report_run
 
 
 def key_value(text):
@@ -145,9 +145,7 @@ def main(argv=None):
         # Ctrl-C or SIGTERM: the run's finally stopped the nodes.
         print('run_system.py: interrupted, nodes stopped', file=sys.stderr)
         return 130
-    metrics = write_outputs(records, args.out, plot=not args.no_plot)
-    print('\n'.join(summary_lines(scenario.name, metrics, args.out, not args.no_plot,
-                                  records)))
+    report_run(records, scenario.name, args.out, plot=not args.no_plot)
     return 0
 
 

@@ -17,7 +17,7 @@ from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, ScenarioError
 from tank_sim import disturbance_options
 from tank_sim.closed_loop import DEFAULT_DT_MIN, DEFAULT_DURATION_MIN, simulate
-from tank_sim.outputs import summary_lines, write_outputs
+from tank_sim.outputs import report_run
 
 
 def structure_list(text):
@@ -61,9 +61,7 @@ def main(argv=None):
         print(f'{scenario.name}: {disturbance_options.describe(scenario)}')
     records = [simulate(params, s, scenario, duration, args.dt / 60.0, alarms=True)
                for s in [args.structure] + [c for c in args.compare if c != args.structure]]
-    metrics = write_outputs(records, args.out, plot=not args.no_plot)
-    print('\n'.join(summary_lines(scenario.name, metrics, args.out, not args.no_plot,
-                                  records)))
+    report_run(records, scenario.name, args.out, plot=not args.no_plot)
     return 0
 
 

@@ -49,7 +49,7 @@ def steps(alarm, values, t0_s=0.0, suppressed=()):
     return states, events
 
 
-def level_hh():     # latching, no on delay, 2 samples off delay, deadband 0.1 (fraction)
+def level_hh():     # latching, no on delay, 2 samples off delay, deadband 0.02 (fraction)
     return Alarm(BY_KIND[LEVEL_HH], 1, 1)
 
 

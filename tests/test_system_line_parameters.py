@@ -102,7 +102,8 @@ def test_a_parameter_file_gives_each_node_what_the_start_script_gives_it(structu
     sections = yaml.safe_load(path.read_text())
     common = sections.pop('/**')['ros__parameters']
     specs = specs_for(structure, LineParams(n_tanks=3), realtime=True, speed=60.0)
-    assert set(sections) == set(specs), f'{path.name}: nodes {sorted(sections)}'
+    # The alarm node takes the line's keys alone (the /** section): no section of its own.
+    assert set(sections) == set(specs) - {'alarms'}, f'{path.name}: nodes {sorted(sections)}'
     tables = node_tables()
     for node, section in sections.items():
         table = next(t for prefix, t in tables.items() if node.startswith(prefix))

@@ -33,6 +33,9 @@ from tank_supervisor.health import LineHealth, unmatched_endpoints
 #: that import rclpy and discover each other on 2 cores: 60-90 s on the CI machine).
 READY_TIMEOUT_S = 60.0
 READY_S_PER_NODE = 3.0
+#: Before the start, discovery that has made no progress this long [s], held up by a few nodes,
+#: restarts those nodes once (below READY_TIMEOUT_S: they then have the rest to match).
+DISCOVERY_RESTART_S = 20.0
 #: Wall seconds for the plant's heartbeat after the last sample to reach this process.
 END_REPORT_S = 60.0
 
@@ -192,9 +195,28 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
         # matched each publisher of its topic among them, and every publisher each
         # subscription, as the node's own participant sees it. Discovery that misses a pair
         # (a participant range too small) stops here with the pairs, not at the first sample.
+        seen, stuck_since, restarted = None, time.monotonic(), set()
         while unmatched := unmatched_endpoints(
-                dict(endpoints, run_system=matched_endpoints(node))):
+                dict(endpoints, run_system=matched_endpoints(node))) + [
+                    f'{n}: no report of its endpoints' for n in node_names if n not in endpoints]:
             watch()
+            # Discovery that makes no progress for DISCOVERY_RESTART_S, held up by a few
+            # nodes' own views (seen once in CI: a station's publisher matched none of its 2
+            # subscriptions for 60 s while every other endpoint had matched): those nodes are
+            # started afresh, once each; a new participant discovers anew.
+            if unmatched != seen:
+                seen, stuck_since = unmatched, time.monotonic()
+            stuck = {line.split(' ', 1)[0].rstrip(':') for line in unmatched} \
+                & {n for n in node_names if n in group} - restarted
+            if 0 < len(stuck) <= 3 and time.monotonic() - stuck_since > DISCOVERY_RESTART_S:
+                for name in sorted(stuck):
+                    print(f'warning: {name} has not matched its peers after '
+                          f'{DISCOVERY_RESTART_S:g} s: starting it afresh', file=sys.stderr,
+                          flush=True)
+                    group[name].restart()
+                    endpoints.pop(name, None)
+                    restarted.add(name)
+                stuck_since = time.monotonic()
             if time.monotonic() > deadline:
                 more = f'\n  ... and {len(unmatched) - 10} more' if len(unmatched) > 10 else ''
                 raise RunFailed(f'endpoints not matched within {ready_s:g} s:\n  '

@@ -32,7 +32,6 @@ from tank_msgs_py.contract import DEFAULT_FALLBACK, Structure
 from tank_plant.model import LevelNoise, LineParams
 from tank_plant.plant_loop import PlantLoop
 from tank_plant.scenario import Conditions, Scenario
-from tank_alarms.line_alarms import LineAlarms
 from tank_src_controllers.protocol import SrcLine
 from tank_supervisor.supervision import Supervision
 
@@ -113,7 +112,10 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
     supervision = Supervision(params, scenario, structure, fallback_structure)
     control = LineControl(params.model_line(), dt_min, mpc, mpc_settings)
     record = RunRecord(structure, scenario.name, params.n_tanks, dt_min)
-    alarm_system = LineAlarms(params, dt_min * 60.0) if alarms else None
+    alarm_system = None
+    if alarms:
+        from tank_alarms.line_alarms import LineAlarms   # the control loop needs none of it
+        alarm_system = LineAlarms(params, dt_min * 60.0)
     record.alarms = [] if alarms else None
     for k in range(int(round(duration_min / dt_min))):
         t = k * dt_min

@@ -44,6 +44,14 @@ def write_outputs(records: Sequence[RunRecord], out_dir: Path, plot: bool = True
     return metrics
 
 
+def report_run(records: Sequence[RunRecord], scenario_name: str, out_dir: Path,
+               plot: bool = True) -> None:
+    """Write the outputs of ``records`` into ``out_dir`` and print the summary (the end of
+    simulate.py, run_system.py and analyze_bag.py)."""
+    metrics = write_outputs(records, out_dir, plot=plot)
+    print('\n'.join(summary_lines(scenario_name, metrics, out_dir, plot, records)))
+
+
 def summary_lines(scenario_name: str, metrics: Dict[str, Dict], out_dir: Path,
                   plot: bool = True, records: Sequence[RunRecord] = ()) -> List[str]:
     """What a run prints at its end: each structure's key metrics (and, of ``records`` with
@@ -59,7 +67,8 @@ def summary_lines(scenario_name: str, metrics: Dict[str, Dict], out_dir: Path,
             record = alarms[name]
             report = alarms_report(record.alarms, len(record) * record.dt_min)
             verdict = '; '.join(report['guideline']) or 'within the guideline'
-            lines.append(f"{'':>32}alarms: {report['annunciations']} annunciations, "
+            count = report['annunciations']
+            lines.append(f"{'':>32}alarms: {count} annunciation{'' if count == 1 else 's'}, "
                          f"peak {report['per_10min_peak']} per 10 min: {verdict}")
     written = 'timeseries.csv, metrics.json' + (', alarms.json' if alarms else '') + (
         ', plot.png' if plot else '')
