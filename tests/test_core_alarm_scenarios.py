@@ -6,8 +6,10 @@ no alarm flood, no chattering or stale alarm, and the priority mix within the gu
 
 * **overflow**: ``pi_outlet`` on the q3 plug fills tank 3 at the constant net inflow the plug
   leaves it (4500 - 3500 kg/min over rho A = 1000 kg/m^3 * 16 pi m^2: 1.99 cm/min) until it
-  overflows. The predicted time to full is then exact, so ``overflow_predicted`` must come
-  when 15 min (its limit) remain, within its on delay, before the overflow event;
+  overflows. The predicted time to full is then the true one (within a sample), so
+  ``overflow_predicted`` must come its limit (15 min) less its on delay, and up to a sample
+  more, before the overflow event (tank_alarms.doc.overflow_case: the numbers docs/alarms.md
+  states);
 * **sensor faults**: the stuck transmitter (tank 2 reads 0 m from 30 to 90 min) and the frozen
   one (tank 1 holds its reading from 5 to 65 min) raise the transmitter alarm of that tank and
   nothing else about it: its level alarms are suppressed by design while its reading is bad.
@@ -18,11 +20,14 @@ no alarm flood, no chattering or stale alarm, and the priority mix within the gu
 from concurrent.futures import ProcessPoolExecutor
 import math
 import multiprocessing
+import re
 
 import pytest
 
+from tank_alarms.doc import (DT_MIN, overflow_case, OVERFLOW_SCENARIO, OVERFLOW_STRUCTURE,
+                             OVERFLOW_TANK)
 from tank_alarms.kpi import alarm_kpis, annunciations, within_guideline
-from tank_alarms.table import BY_KIND, OVERFLOW_PREDICTED
+from tank_alarms.table import alarm_id, OVERFLOW_PREDICTED
 from tank_plant.level_observer import FROZEN_THRESHOLD_M
 from tank_plant.model import LineParams
 from tank_plant.scenario import available_scenarios, load_scenario
@@ -65,20 +70,28 @@ def test_mpc_alarms_stay_within_the_guideline(scenario, mpc_runs):
 
 
 def test_overflow_is_predicted_its_limit_ahead_on_pi_outlet():
-    record = run('pi_outlet', 'q3_plug')
-    overflows = [e for e in record.events if e['kind'] == 'overflow' and e['tank'] == 3]
+    record = run(OVERFLOW_STRUCTURE, OVERFLOW_SCENARIO)
+    assert record.dt_min == pytest.approx(DT_MIN)      # the sample time docs/alarms.md has
+    tank = OVERFLOW_TANK
+    overflows = [e for e in record.events if e['kind'] == 'overflow' and e['tank'] == tank]
     assert overflows, 'pi_outlet on the q3 plug overflows tank 3 (the truth of this test)'
-    predicted = [e for e in annunciations(record.alarms) if e['id'] == 'overflow_predicted:3']
+    predicted = [e for e in annunciations(record.alarms)
+                 if e['id'] == alarm_id(OVERFLOW_PREDICTED, tank)]
     assert len(predicted) == 1, record.alarms
     lead_min = overflows[0]['t_min'] - predicted[0]['t_min']
-    row = BY_KIND[OVERFLOW_PREDICTED]
-    delay_min = (row.on_delay_samples + 1) * record.dt_min
-    print(f'overflow_predicted:3 at {predicted[0]["t_min"]:.2f} min, the overflow at '
+    case = overflow_case(PARAMS, record.dt_min)
+    print(f'overflow_predicted:{tank} at {predicted[0]["t_min"]:.2f} min, the overflow at '
           f'{overflows[0]["t_min"]:.2f} min: {lead_min:.2f} min ahead')
-    assert row.limit - delay_min - 1e-6 <= lead_min <= row.limit + 1e-6, lead_min
-    # The rate it read is the physics': the plug's 1000 kg/min over the tank's area.
-    rate_cm_min = 100.0 * 1000.0 / (PARAMS.rho_kg_m3 * PARAMS.areas_m2[2])
+    earliest, latest = case.lead_min
+    assert earliest - 1e-6 <= lead_min <= latest + 1e-6, (lead_min, case)
+    # The rate it read is the physics': the plug's 1000 kg/min over the tank's area ...
+    assert case.inflow_kg_min == pytest.approx(1000.0)
+    rate_cm_min = 100.0 * case.inflow_kg_min / (PARAMS.rho_kg_m3 * PARAMS.areas_m2[tank - 1])
+    assert rate_cm_min == pytest.approx(case.rate_cm_min)
     assert f'{rate_cm_min:+.2f} cm/min' in predicted[0]['text'], predicted[0]['text']
+    # ... and its time to full the true one, within a sample.
+    said_min = float(re.search(r'full in ([0-9.]+) min', predicted[0]['text']).group(1))
+    assert abs(said_min - lead_min) <= record.dt_min, (said_min, lead_min)
 
 
 def about_tank(record, tank):

@@ -7,19 +7,23 @@ scenarios are in tests/test_core_alarm_scenarios.py.
 """
 import copy
 import json
+from pathlib import Path
 
 import pytest
 
 from tank_alarms.commands import CommandRefused, MAX_SHELVE_MIN, parse_alarm_command
+from tank_alarms.doc import markdown
 from tank_alarms.kpi import alarm_kpis, alarms_report, within_guideline
-from tank_alarms.line_alarms import bottleneck, LineAlarms, tank_of_node
+from tank_alarms.line_alarms import announced_fallback, bottleneck, LineAlarms, tank_of_node
 from tank_alarms.machine import Alarm
+from tank_alarms.samples import AlarmInbox, CONDITIONS_WAIT_SAMPLES, judge_ready
 from tank_alarms.table import (ACKNOWLEDGED, ALARM_TABLE, BY_KIND, DEVIATION, KINDS, LATCHED,
                                LEVEL_HH, NORMAL, OUT_OF_SERVICE, PRIORITIES,
                                RTN_UNACKNOWLEDGED, SHELVED, STATES, SUPPRESSED,
                                TRANSMITTER_BAD, UNACKNOWLEDGED)
-from tank_msgs_py import contract
+from tank_msgs_py import codec, contract
 from tank_msgs_py.conditions import Conditions
+from tank_msgs_py.sync import APPLIED, CONDITIONS, LEVELS
 from tank_plant.model import LineParams
 
 DT_S = 10.0
@@ -263,6 +267,76 @@ def test_nodes_count_as_lost_only_after_they_were_up():
     assert tank_of_node('src_tank_2_standby') == 2 and tank_of_node('plant') is None
 
 
+def test_the_alarm_nodes_heartbeat_warns_while_a_high_alarm_waits():
+    alarms = line_with_a_high_level()
+    level, message, values = alarms.status()
+    assert (level, values['listed'], values['unacknowledged']) == (contract.WARN, 3, 3), message
+    alarms.command('ack level_hh:3 by ana')
+    level, message, values = alarms.status()
+    assert (level, values['listed'], values['unacknowledged']) == (contract.OK, 3, 2), message
+
+
+def test_refused_commands_are_alarms_but_not_the_alarm_nodes_own_verdicts():
+    alarms = LineAlarms(PARAMS, DT_S)
+    assert alarms.command_verdict(contract.CMD_LEAK, True, 'leak 2 at 50 kg/min') == []
+    assert alarms.command_verdict(contract.CMD_ALARM, False, 'no alarm x') == []
+    events = alarms.command_verdict(contract.CMD_LEAK, False, 'tank 7 outside 1..3')
+    assert [(e['id'], e['state']) for e in events] == [('command_refused', UNACKNOWLEDGED)]
+    assert events[0]['text'] == f'command on {contract.CMD_LEAK} refused: tank 7 outside 1..3'
+
+
+def test_a_fallback_announcement_is_stamped_with_the_sample_it_applies_from():
+    text = json.dumps({'t_s': 120, 'structure': 'src_tracking', 'reason': 'MPC lost'})
+    assert announced_fallback(text) == (120.0, 'MPC lost: switching to src_tracking')
+    for t_s in (None, -10.0, float('nan'), '120'):
+        bad = json.dumps({'t_s': t_s, 'structure': 'src_tracking', 'reason': 'MPC lost'})
+        with pytest.raises(codec.InvalidMessage, match='is not a stamp'):
+            announced_fallback(bad)
+    with pytest.raises(codec.InvalidMessage, match='expected a JSON object'):
+        announced_fallback('{"t_s": 120}')
+
+
+def test_every_sample_is_judged_in_order_and_overdue_conditions_lose_the_supervisor():
+    alarms, inbox = LineAlarms(PARAMS, DT_S), AlarmInbox(DT_S)
+    conditions = Conditions.nominal(PARAMS, contract.Structure.SRC_TRACKING)
+    levels, flows = PARAMS.nominal_levels(), PARAMS.nominal_flows()
+
+    def add(k, *parts):
+        for part in parts:
+            inbox.add(part, k * DT_S, {LEVELS: levels, APPLIED: flows,
+                                       CONDITIONS: conditions}[part])
+
+    assert judge_ready(alarms, inbox) == (0, [])
+    add(0, CONDITIONS, APPLIED)
+    assert judge_ready(alarms, inbox) == (0, [])           # its levels not in yet
+    add(0, LEVELS)
+    assert judge_ready(alarms, inbox) == (1, []) and alarms.last_t_s == 0.0
+    add(0, LEVELS)                                          # judged already: dropped
+    # Sample 1's flows never come (a restarted plant): passed over once sample 2 is complete.
+    add(1, LEVELS, CONDITIONS)
+    assert judge_ready(alarms, inbox) == (0, [])
+    add(2, APPLIED, LEVELS, CONDITIONS)
+    assert judge_ready(alarms, inbox) == (1, []) and alarms.last_t_s == 2 * DT_S
+    # Sample 3's conditions never come: judged with those in force once
+    # CONDITIONS_WAIT_SAMPLES later samples have their plant parts; the supervisor is lost.
+    add(3, LEVELS, APPLIED)
+    for k in range(4, 4 + CONDITIONS_WAIT_SAMPLES):
+        assert judge_ready(alarms, inbox) == (0, [])
+        add(k, LEVELS, APPLIED)
+    judged, events = judge_ready(alarms, inbox)
+    assert (judged, inbox.supervisor_lost) == (1, True)
+    assert [(e['id'], e['state'], e['t_min']) for e in events] == [
+        ('node_lost:supervisor', UNACKNOWLEDGED, 3 * DT_S / 60.0)]
+    assert 'no conditions' in events[0]['text']
+    # Its conditions again: the rest is judged, the supervisor back.
+    for k in range(4, 4 + CONDITIONS_WAIT_SAMPLES):
+        add(k, CONDITIONS)
+    judged, events = judge_ready(alarms, inbox)
+    assert (judged, inbox.supervisor_lost) == (CONDITIONS_WAIT_SAMPLES, False)
+    assert [(e['id'], e['state']) for e in events] == [
+        ('node_lost:supervisor', RTN_UNACKNOWLEDGED)]
+
+
 def test_the_bottleneck_is_the_flow_of_least_capacity():
     nominal = Conditions.nominal(PARAMS)
     assert bottleneck(nominal) == 0                     # the TPM setpoint, 4500 kg/min
@@ -313,9 +387,6 @@ def test_the_report_has_the_alarms_and_the_kpis_side_by_side():
 
 
 def test_the_alarm_doc_is_the_table():
-    from pathlib import Path
-
-    from tank_alarms.doc import markdown
     doc = Path(__file__).resolve().parent.parent / 'docs' / 'alarms.md'
     assert doc.read_text() == markdown(), 'regenerate: python -m tank_alarms.doc --write ' \
         'docs/alarms.md'

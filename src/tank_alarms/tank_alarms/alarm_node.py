@@ -17,7 +17,6 @@ ignored; a refused command changes nothing.
 from __future__ import annotations
 
 import json
-import math
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -35,14 +34,12 @@ from tank_msgs_py.sync import APPLIED, CONDITIONS, LEVELS
 from tank_plant.model import LineParams
 
 from tank_alarms.commands import CommandRefused
-from tank_alarms.line_alarms import LineAlarms
-from tank_alarms.samples import AlarmInbox
-from tank_alarms.table import HIGH, UNACKNOWLEDGED
+from tank_alarms.line_alarms import announced_fallback, LineAlarms
+from tank_alarms.samples import AlarmInbox, judge_ready
 
 PARAMETERS = LINE_PARAMETERS + (STATE_FILE,)
-#: What the alarm node reads of a command log entry and of a fallback (contract layouts).
+#: What the alarm node reads of a command log entry (the contract's layout).
 COMMAND_LOG_KEYS = ('topic', 'accepted', 'text')
-FALLBACK_KEYS = ('t_s', 'structure', 'reason')
 
 
 class AlarmNode(Node):
@@ -75,12 +72,16 @@ class AlarmNode(Node):
             subscribe_validated(self, Float64MultiArray, topic, unpack,
                                 lambda stamped, part=part: self.inbox.add(part, *stamped),
                                 self.judge_samples)
+        subscribe_validated(self, String, contract.COMMAND_LOG,
+                            lambda d: codec.unpack_json(d, contract.COMMAND_LOG,
+                                                        COMMAND_LOG_KEYS),
+                            self.on_command_log)
+        subscribe_validated(self, String, contract.FALLBACK, announced_fallback,
+                            self.on_fallback)
         sub = self.create_subscription
         sub(DiagnosticArray, contract.HEALTH, self.on_health, topic_qos(contract.HEALTH))
-        sub(String, contract.COMMAND_LOG, self.on_command_log, topic_qos(contract.COMMAND_LOG))
-        sub(String, contract.FALLBACK, self.on_fallback, topic_qos(contract.FALLBACK))
         sub(String, contract.CMD_ALARM, self.on_alarm_command, topic_qos(contract.CMD_ALARM))
-        self.heartbeat = Heartbeat(self, self.beat)
+        self.heartbeat = Heartbeat(self, self.alarms.status)
         self.publish([], listed=True)
         self.get_logger().info(f'alarms: {len(self.alarms.alarms)} alarms on a line of '
                                f'{self.params.n_tanks} tanks')
@@ -88,13 +89,7 @@ class AlarmNode(Node):
     # --- per sample -------------------------------------------------------------------
 
     def judge_samples(self) -> None:
-        events, judged = [], False
-        for t_s, readings, applied, conditions in self.inbox.ready():
-            judged = True
-            events += self.alarms.sample(t_s, readings, applied, conditions)
-            events += self.alarms.health({contract.SUPERVISOR_NODE: contract.STALE if
-                                          self.inbox.supervisor_lost else contract.OK},
-                                         {contract.SUPERVISOR_NODE: 'no conditions'})
+        judged, events = judge_ready(self.alarms, self.inbox)
         if judged:
             # The list as of the newest sample judged (its t_s), changed or not.
             self.publish(events, listed=True)
@@ -115,30 +110,14 @@ class AlarmNode(Node):
             levels[status.name], messages[status.name] = level, status.message
         self.publish(self.alarms.health(levels, messages))
 
-    def _json(self, msg: String, topic: str, keys) -> dict:
-        try:
-            return codec.unpack_json(msg.data, topic, keys)
-        except codec.InvalidMessage as exc:
-            self.get_logger().error(f'ignored: {exc}')
-            return {}
+    def on_command_log(self, entry: dict) -> None:
+        self.publish(self.alarms.command_verdict(str(entry['topic']), bool(entry['accepted']),
+                                                 str(entry['text'])))
 
-    def on_command_log(self, msg: String) -> None:
-        entry = self._json(msg, contract.COMMAND_LOG, COMMAND_LOG_KEYS)
-        if entry and entry['topic'] != contract.CMD_ALARM:
-            self.publish(self.alarms.command_verdict(str(entry['topic']),
-                                                     bool(entry['accepted']),
-                                                     str(entry['text'])))
-
-    def on_fallback(self, msg: String) -> None:
-        entry = self._json(msg, contract.FALLBACK, FALLBACK_KEYS)
-        t_s = entry.get('t_s')
-        if entry and not (isinstance(t_s, (int, float)) and math.isfinite(t_s) and t_s >= 0):
-            self.get_logger().error(f'ignored {contract.FALLBACK}: t_s {t_s!r} is not a stamp')
-            return
-        if entry:
-            # Stamped with the sample the fallback applies from, as the simulator has it.
-            self.publish(self.alarms.fallback(
-                f"{entry['reason']}: switching to {entry['structure']}", t_s=float(t_s)))
+    def on_fallback(self, announced) -> None:
+        # Stamped with the sample the fallback applies from, as the simulator has it.
+        t_s, text = announced
+        self.publish(self.alarms.fallback(text, t_s=t_s))
 
     def on_alarm_command(self, msg: String) -> None:
         try:
@@ -170,15 +149,6 @@ class AlarmNode(Node):
         if events or listed:
             self.pub_active.publish(String(data=json.dumps(
                 {'t_s': self.alarms.last_t_s, 'alarms': self.alarms.active()})))
-
-    def beat(self):
-        listed = self.alarms.active()
-        waiting = [a for a in listed if a['state'] == UNACKNOWLEDGED]
-        values = {'listed': len(listed), 'unacknowledged': len(waiting),
-                  'last_t_s': self.alarms.last_t_s}
-        if any(a['priority'] == HIGH for a in waiting):
-            return contract.WARN, f'{len(waiting)} unacknowledged, a high one among them', values
-        return contract.OK, f'{len(listed)} listed, {len(waiting)} unacknowledged', values
 
 
 def main(args=None):

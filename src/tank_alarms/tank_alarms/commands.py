@@ -1,16 +1,8 @@
 """The operator's alarm commands, as text on ``contract.CMD_ALARM`` (pure, no rclpy).
 
 One command per message, the verb, what it acts on and who sends it (every change is logged
-with its sender)::
-
-    ack ALARM by NAME                 acknowledge (and reset a latched alarm)
-    ack all by NAME                   acknowledge every alarm that waits for it
-    shelve ALARM MINUTES by NAME      set it aside for MINUTES of the line's time (at most 480)
-    unshelve ALARM by NAME
-    out_of_service ALARM by NAME      remove it for maintenance
-    in_service ALARM by NAME          return it
-
-``ALARM`` is an alarm's id (``level_hh:2``, ``transmitter_bad:1``, ``tpm_moved``,
+with its sender): the forms of :data:`USAGE` (docs/alarms.md lists them). ``ALARM`` is an
+alarm's id (``level_hh:2``, ``transmitter_bad:1``, ``tpm_moved``,
 ``node_lost:src_tank_2``: the ids on the active alarms topic). For example::
 
     ros2 topic pub --once /tank_line/cmd/alarm std_msgs/msg/String "{data: 'ack all by ana'}"
@@ -31,6 +23,16 @@ VERBS = (ACK, SHELVE, UNSHELVE, OUT_OF_SERVICE, IN_SERVICE)
 ALL = 'all'
 #: The longest shelving one command may ask for [min] (a shift).
 MAX_SHELVE_MIN = 480.0
+#: Each command's form and what it does.
+USAGE = (
+    ('ack ALARM by NAME', 'acknowledge (and reset a latched alarm)'),
+    ('ack all by NAME', 'acknowledge every alarm that waits for it'),
+    ('shelve ALARM MINUTES by NAME',
+     f"set it aside for MINUTES of the line's time (at most {MAX_SHELVE_MIN:g})"),
+    ('unshelve ALARM by NAME', ''),
+    ('out_of_service ALARM by NAME', 'remove it for maintenance'),
+    ('in_service ALARM by NAME', 'return it'),
+)
 _NAME = re.compile(r'^[A-Za-z0-9_.\-@]{1,64}$')
 
 

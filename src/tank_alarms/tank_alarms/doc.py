@@ -8,10 +8,51 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 import sys
-import textwrap
+from typing import NamedTuple, Tuple
+
+from tank_msgs_py import contract
+from tank_msgs_py.conditions import Conditions
+from tank_msgs_py.param_table import find, LINE_PARAMETERS
+from tank_plant.model import LineParams, TANK_HEIGHT_M
+from tank_plant.scenario import load_scenario
 
 from tank_alarms import commands, kpi
-from tank_alarms.table import ALARM_TABLE, HH_FRACTION, LEVEL_DEADBAND, LL_FRACTION
+from tank_alarms.table import (ALARM_TABLE, BY_KIND, HH_FRACTION, LEVEL_DEADBAND, LL_FRACTION,
+                               OVERFLOW_PREDICTED)
+
+#: The line's sample time [min] (the dt_s parameter's default).
+DT_MIN = find(LINE_PARAMETERS, 'dt_s').default / 60.0
+#: The overflow the doc tells of and tests/test_core_alarm_scenarios.py asserts: pi_outlet on
+#: the q3 plug lets tank 3 overflow.
+OVERFLOW_STRUCTURE, OVERFLOW_SCENARIO, OVERFLOW_TANK = 'pi_outlet', 'q3_plug', 3
+
+
+class OverflowCase(NamedTuple):
+    inflow_kg_min: float
+    rate_cm_min: float
+    #: How long before the overflow ``overflow_predicted`` annunciates, earliest and latest.
+    lead_min: Tuple[float, float]
+
+
+def overflow_case(params: LineParams, dt_min: float) -> OverflowCase:
+    """The physics of the overflow: the plug holds tank 3's outflow at its maximum while the
+    inflow passes the TPM setpoint, a constant net inflow; at a constant rate the predicted
+    time to full is the true one, so ``overflow_predicted`` annunciates when its limit
+    remains, less its on delay and the part of a sample before the sample that crosses it."""
+    conditions = Conditions.nominal(params)
+    for event in load_scenario(OVERFLOW_SCENARIO, params).events:
+        conditions = conditions.apply(event)
+    inflow = conditions.tpm_setpoint - conditions.flow_maxima[OVERFLOW_TANK]
+    capacity_kg_per_m = params.capacities_kg_per_m[OVERFLOW_TANK - 1]
+    row = BY_KIND[OVERFLOW_PREDICTED]
+    return OverflowCase(inflow, 100.0 * inflow / capacity_kg_per_m,
+                        (row.limit - (row.on_delay_samples + 1) * dt_min,
+                         row.limit - row.on_delay_samples * dt_min))
+
+
+_OVERFLOW = overflow_case(LineParams(), DT_MIN)
+_PREDICTED = BY_KIND[OVERFLOW_PREDICTED]
+_SCENARIO = OVERFLOW_SCENARIO.replace('_', ' ')
 
 INTRO = f"""# Alarms: the line's alarm system (ISA-18.2, EEMUA 191)
 
@@ -28,11 +69,11 @@ the same samples (`tests/test_system_alarms.py`).
 
 ## What an operator gets
 
-* `/tank_line/alarms/active` (latched, JSON): the alarm list, every alarm not `normal`, the
+* `{contract.ALARMS_ACTIVE}` (latched, JSON): the alarm list, every alarm not `normal`, the
   most urgent first, as of the newest sample;
-* `/tank_line/alarms/events` (recorded in bags, JSON): every state change, with who made it;
-* `/tank_line/cmd/alarm`: the commands (below); the verdict on each is on
-  `/tank_line/command_log`, and every change is in the node's log with its sender;
+* `{contract.ALARM_EVENTS}` (recorded in bags, JSON): every state change, with who made it;
+* `{contract.CMD_ALARM}`: the commands (below); the verdict on each is on
+  `{contract.COMMAND_LOG}`, and every change is in the node's log with its sender;
 * in Foxglove, the *Alarms* tab (`docs/foxglove_layout.json`): the list, the events, and
   Publish panels to acknowledge all or send any command;
 * `DIR/alarms.json` of `simulate.py`, `run_system.py` and `analyze_bag.py`: the events and the
@@ -58,7 +99,8 @@ transmitter alarm says so. So a transmitter that fails at 4 mA (0 m) raises
 ## The alarm table
 
 Level limits are fractions of the tank's height (HH {HH_FRACTION:g} and LL {LL_FRACTION:g}
-of it: 7.2 m and 0.8 m on the line's 8 m tanks), with a deadband of {LEVEL_DEADBAND:g}.
+of it: {HH_FRACTION * TANK_HEIGHT_M:g} m and {LL_FRACTION * TANK_HEIGHT_M:g} m on the \
+line's {TANK_HEIGHT_M:g} m tanks), with a deadband of {LEVEL_DEADBAND:g}.
 The predicted alarms compute the time to full (or empty) from the level estimate and the net
 flow the valves deliver less the estimated unmeasured outflow: `(height - h) / rate`.
 `tpm_moved` is an event: the bottleneck (the flow of lowest capacity, the TPM setpoint for
@@ -69,23 +111,24 @@ q0) moved.
 |---|---|---|---|---|---|---|---|---|---|---|
 """
 
-_USAGE, _IDS = commands.__doc__.split('::', 1)[1].split('For example')[0].split('``ALARM``')
+_USAGE = '\n'.join(f'{form:<34}{what}'.rstrip() for form, what in commands.USAGE)
 COMMANDS = f"""
 ## Commands
 
 ```text
-{textwrap.dedent(_USAGE).strip(chr(10))}
+{_USAGE}
 ```
 
-`ALARM` {' '.join(_IDS.replace('``', '`').split())}
+`ALARM` is an alarm's id (`level_hh:2`, `transmitter_bad:1`, `tpm_moved`, \
+`node_lost:src_tank_2`: the ids on the active alarms topic).
 
 For example:
 
 ```bash
-ros2 topic pub --once /tank_line/cmd/alarm std_msgs/msg/String "{{data: 'ack all by ana'}}"
-ros2 topic pub --once /tank_line/cmd/alarm std_msgs/msg/String \\
+ros2 topic pub --once {contract.CMD_ALARM} std_msgs/msg/String "{{data: 'ack all by ana'}}"
+ros2 topic pub --once {contract.CMD_ALARM} std_msgs/msg/String \\
     "{{data: 'shelve tpm_moved 30 by ana'}}"
-ros2 topic echo /tank_line/alarms/active
+ros2 topic echo {contract.ALARMS_ACTIVE}
 ```
 
 A command that does not parse, names no alarm of the line, or asks what the alarm's state does
@@ -114,10 +157,15 @@ by}}`; beside it:
 * `guideline`: what the run breaks, in words (`[]`: nothing).
 
 On every shipped scenario, `src_tracking` and `mpc` stay within the guideline
-(`tests/test_core_alarm_scenarios.py`); `pi_outlet`, which lets tank 3 overflow on the q3 plug,
-annunciates H, HH and then `overflow_predicted` 14.5 min before the overflow (its 15 min limit
-less its on delay: at the constant rate the plug leaves, 1000 kg/min into the tank or
-1.99 cm/min, the predicted time to full is the true one).
+(`tests/test_core_alarm_scenarios.py`); `{OVERFLOW_STRUCTURE}`, which lets tank {OVERFLOW_TANK} \
+overflow on the {_SCENARIO},
+annunciates H, HH and then `{OVERFLOW_PREDICTED}` {_OVERFLOW.lead_min[0]:.2f} to \
+{_OVERFLOW.lead_min[1]:.2f} min before the overflow (its
+{_PREDICTED.limit:g} min limit less its on delay of {_PREDICTED.on_delay_samples} samples, and \
+up to a sample more: the first sample
+beyond the limit comes up to a sample after it is reached). At the constant rate the plug leaves,
+{_OVERFLOW.inflow_kg_min:g} kg/min into the tank or {_OVERFLOW.rate_cm_min:.2f} cm/min, the \
+predicted time to full is the true one, within a sample.
 """
 
 

@@ -20,42 +20,52 @@ and the conditions), for each tank:
 For the line, ``tpm_moved``: the bottleneck (the flow of lowest capacity, the TPM setpoint
 standing for q0; the first of equals) is not where it was last announced. Between samples:
 the line's health (:meth:`health`), the supervisor's verdicts on commands
-(:meth:`command_verdict`) and its fallback from the MPC (:meth:`fallback`). Operator
-commands: :meth:`command` (tank_alarms.commands).
+(:meth:`command_verdict`) and its fallback from the MPC (:meth:`fallback`,
+:func:`announced_fallback`). Operator commands: :meth:`command` (tank_alarms.commands). The
+alarm node's heartbeat: :meth:`status`.
 """
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
-from tank_msgs_py import redundancy
-from tank_msgs_py.contract import LEVEL_NAMES, OK, SENSOR_OK, WARN
+from tank_msgs_py import codec, redundancy
+from tank_msgs_py.contract import CMD_ALARM, FALLBACK, LEVEL_NAMES, OK, SENSOR_OK, WARN
 from tank_plant.level_observer import TankObserver
 from tank_plant.model import LineParams
 
 from tank_alarms.commands import (ACK, ALL, AlarmCommand, CommandRefused, IN_SERVICE,
                                   OUT_OF_SERVICE, parse_alarm_command, SHELVE, UNSHELVE)
 from tank_alarms.machine import Alarm
-from tank_alarms.table import (ALARM_TABLE, BY_KIND, COMMAND_REFUSED, DEVIATION,
-                               DRY_PREDICTED, HIGH, LATCHED, LEVEL_H, LEVEL_HH, LEVEL_L,
-                               LEVEL_LL, LINE, LOW, MEDIUM, MPC_FALLBACK, NODE_LOST, NORMAL,
-                               OVERFLOW_PREDICTED, RTN_UNACKNOWLEDGED, TANK,
-                               TPM_MOVED, TRANSMITTER_BAD, UNACKNOWLEDGED)
+from tank_alarms.table import (ACKNOWLEDGEABLE, ALARM_TABLE, alarm_id, BY_KIND,
+                               COMMAND_REFUSED, DEVIATION, DRY_PREDICTED, HIGH, LEVEL_H,
+                               LEVEL_HH, LEVEL_L, LEVEL_LL, LINE, LOW, MEDIUM, MPC_FALLBACK,
+                               NODE_LOST, NORMAL, OVERFLOW_PREDICTED, TANK, TPM_MOVED,
+                               TRANSMITTER_BAD, UNACKNOWLEDGED)
 
 _PRIORITY_ORDER = {HIGH: 0, MEDIUM: 1, LOW: 2}
-_ACKNOWLEDGEABLE = (UNACKNOWLEDGED, RTN_UNACKNOWLEDGED, LATCHED)
+
+
+def capacities(conditions) -> List[float]:
+    """Each flow's capacity, q_0..q_N: its maximum (for q0 the TPM setpoint too)."""
+    return ([min(conditions.flow_maxima[0], conditions.tpm_setpoint)]
+            + list(conditions.flow_maxima[1:]))
 
 
 def bottleneck(conditions) -> int:
-    """The index j of the flow q_j of lowest capacity (q0: its maximum and the TPM setpoint)."""
-    capacities = [min(conditions.flow_maxima[0], conditions.tpm_setpoint)]
-    capacities += list(conditions.flow_maxima[1:])
-    return capacities.index(min(capacities))
+    """The index j of the flow q_j of lowest capacity (the first of equals)."""
+    each = capacities(conditions)
+    return each.index(min(each))
 
 
-def capacity_of(conditions, j: int) -> float:
-    return (min(conditions.flow_maxima[0], conditions.tpm_setpoint) if j == 0
-            else conditions.flow_maxima[j])
+def announced_fallback(text: str) -> Tuple[float, str]:
+    """The stamp [s] (the sample it applies from) and the alarm text of the supervisor's
+    fallback announcement on contract.FALLBACK; codec.InvalidMessage if it is none."""
+    entry = codec.unpack_json(text, FALLBACK, ('t_s', 'structure', 'reason'))
+    t_s = entry['t_s']
+    if not (isinstance(t_s, (int, float)) and math.isfinite(t_s) and t_s >= 0):
+        raise codec.InvalidMessage(f'{FALLBACK}: t_s {t_s!r} is not a stamp')
+    return float(t_s), f"{entry['reason']}: switching to {entry['structure']}"
 
 
 def tank_of_node(name: str) -> Optional[int]:
@@ -101,7 +111,14 @@ class LineAlarms:
         return alarm
 
     def _tank_alarm(self, kind: str, tank: int) -> Alarm:
-        return self.alarms[f'{kind}:{tank}']
+        return self.alarms[alarm_id(kind, tank)]
+
+    def _node_alarm(self, node: str) -> Alarm:
+        """Node ``node``'s alarm, added when first heard of."""
+        alarm = self.alarms.get(alarm_id(NODE_LOST, node))
+        if alarm is None:
+            alarm = self._add(Alarm(BY_KIND[NODE_LOST], node, tank_of_node(node)))
+        return alarm
 
     # --- per sample -------------------------------------------------------------------
 
@@ -160,7 +177,7 @@ class LineAlarms:
         was = self.bottleneck
         events = alarm.update(t_s, where != was,
                               f'the TPM moved: the bottleneck is q{where} '
-                              f'({capacity_of(conditions, where):g} kg/min), was q{was}')
+                              f'({capacities(conditions)[where]:g} kg/min), was q{was}')
         if alarm.active:
             self.bottleneck = where
         return events
@@ -181,9 +198,7 @@ class LineAlarms:
             up = level in (OK, WARN)
             if up:
                 self._seen_up.add(name)
-            alarm = self.alarms.get(f'{NODE_LOST}:{name}')
-            if alarm is None:
-                alarm = self._add(Alarm(BY_KIND[NODE_LOST], name, tank_of_node(name)))
+            alarm = self._node_alarm(name)
             why = (messages or {}).get(name) or LEVEL_NAMES[level]
             events += alarm.update(t_s, not up and name in self._seen_up,
                                    f'node {name} lost ({why})')
@@ -195,8 +210,9 @@ class LineAlarms:
 
     def command_verdict(self, topic: str, accepted: bool, text: str,
                         t_s: Optional[float] = None) -> List[dict]:
-        """The supervisor's verdict on a command: a refused one is an alarm (an event)."""
-        if accepted:
+        """A verdict on the command log: a command the supervisor refused is an alarm (an
+        event); the alarm node's own verdicts on alarm commands (``topic`` CMD_ALARM) are not."""
+        if accepted or topic == CMD_ALARM:
             return []
         return self._pulse(COMMAND_REFUSED, self._stamp() if t_s is None else t_s,
                            f'command on {topic} refused: {text}')
@@ -213,7 +229,7 @@ class LineAlarms:
         t_s = self._stamp() if t_s is None else t_s
         command = parse_alarm_command(text)
         if command.alarm == ALL:
-            targets = [a for a in self.alarms.values() if a.state in _ACKNOWLEDGEABLE]
+            targets = [a for a in self.alarms.values() if a.state in ACKNOWLEDGEABLE]
             if not targets:
                 raise CommandRefused(f'{text!r}: no alarm waits for an acknowledgement')
             return [e for a in targets for e in a.acknowledge(t_s, command.by)]
@@ -234,6 +250,17 @@ class LineAlarms:
                  'state': a.state, 'since_t_min': (a.since_t_s or 0.0) / 60.0,
                  'text': a.text} for a in listed]
 
+    def status(self) -> Tuple[int, str, dict]:
+        """The alarm node's heartbeat: (level, message, values); WARN while a high-priority
+        alarm waits for its acknowledgement."""
+        listed = self.active()
+        waiting = [a for a in listed if a['state'] == UNACKNOWLEDGED]
+        values = {'listed': len(listed), 'unacknowledged': len(waiting),
+                  'last_t_s': self.last_t_s}
+        if any(a['priority'] == HIGH for a in waiting):
+            return WARN, f'{len(waiting)} unacknowledged, a high one among them', values
+        return OK, f'{len(listed)} listed, {len(waiting)} unacknowledged', values
+
     # --- checkpoint -------------------------------------------------------------------
 
     def state(self) -> dict:
@@ -246,9 +273,8 @@ class LineAlarms:
     def restore(self, saved: dict) -> None:
         for name, alarm_state in saved['alarms'].items():
             alarm = self.alarms.get(name)
-            if alarm is None and name.startswith(f'{NODE_LOST}:'):
-                node = name.split(':', 1)[1]
-                alarm = self._add(Alarm(BY_KIND[NODE_LOST], node, tank_of_node(node)))
+            if alarm is None and name.startswith(alarm_id(NODE_LOST, '')):
+                alarm = self._node_alarm(name.split(':', 1)[1])
             if alarm is not None:
                 alarm.restore(alarm_state)
         for observer, observer_state in zip(self.observers, saved['observers']):

@@ -29,9 +29,9 @@ from __future__ import annotations
 
 from typing import List, Optional
 
-from tank_alarms.table import (ABOVE, ACKNOWLEDGED, AlarmDef, alarm_id, BELOW, LATCHED, NORMAL,
-                               OUT_OF_SERVICE, RTN_UNACKNOWLEDGED, SHELVED, SUPPRESSED,
-                               UNACKNOWLEDGED)
+from tank_alarms.table import (ABOVE, ACKNOWLEDGEABLE, ACKNOWLEDGED, AlarmDef, alarm_id,
+                               BELOW, LATCHED, NORMAL, OUT_OF_SERVICE, RTN_UNACKNOWLEDGED,
+                               SHELVED, SUPPRESSED, UNACKNOWLEDGED)
 
 
 class Alarm:
@@ -158,7 +158,7 @@ class Alarm:
 
     def acknowledge(self, t_s: float, by: str) -> List[dict]:
         """Acknowledge (and reset, if latched); ValueError if there is nothing to."""
-        if self.state not in (UNACKNOWLEDGED, RTN_UNACKNOWLEDGED, LATCHED):
+        if self.state not in ACKNOWLEDGEABLE:
             raise ValueError(f'{self.id} is {self.state}: nothing to acknowledge')
         self.acked, self.latched = True, False
         return self._changes(t_s, f'acknowledged by {by}', by)

@@ -9,13 +9,15 @@ makes: a sample whose conditions have not come by the time ``CONDITIONS_WAIT_SAM
 samples have their levels and flows is judged with the conditions in force (the newest
 judged), and the supervisor counts as lost until its conditions come again. A sample whose
 levels or flows never come (lost with a restarted plant) is passed over once a later sample is
-complete.
+complete. :func:`judge_ready` judges the samples ready, and the supervisor's loss, with the
+line's alarms (tank_alarms.line_alarms).
 """
 from __future__ import annotations
 
-from typing import Any, Dict, Iterator, Optional, Tuple
+from typing import Any, Dict, Iterator, List, Optional, Tuple
 
 from tank_msgs_py.codec import stamp_key
+from tank_msgs_py.contract import OK, STALE, SUPERVISOR_NODE
 from tank_msgs_py.sync import APPLIED, CONDITIONS, LEVELS
 
 #: Samples with their plant parts in that a missing conditions message waits for.
@@ -80,3 +82,16 @@ class AlarmInbox:
 
     def restore(self, saved: dict) -> None:
         self.last_k = saved['last_k']
+
+
+def judge_ready(alarms, inbox: AlarmInbox) -> Tuple[int, List[dict]]:
+    """Judge each sample ``inbox`` has ready with ``alarms`` (a LineAlarms), then the
+    supervisor's health: STALE while its conditions are overdue (``node_lost:supervisor``).
+    How many samples were judged, and the alarms' state changes (events)."""
+    judged, events = 0, []
+    for t_s, readings, applied, conditions in inbox.ready():
+        judged += 1
+        events += alarms.sample(t_s, readings, applied, conditions)
+        events += alarms.health({SUPERVISOR_NODE: STALE if inbox.supervisor_lost else OK},
+                                {SUPERVISOR_NODE: 'no conditions'})
+    return judged, events

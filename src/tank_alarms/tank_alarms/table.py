@@ -18,6 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Dict, Optional, Tuple
 
+from tank_msgs_py.contract import COMMAND_LOG, HEALTH
+
 LOW, MEDIUM, HIGH = 'low', 'medium', 'high'
 PRIORITIES = (LOW, MEDIUM, HIGH)
 
@@ -32,6 +34,8 @@ SUPPRESSED = 'suppressed'
 OUT_OF_SERVICE = 'out_of_service'
 STATES = (NORMAL, UNACKNOWLEDGED, ACKNOWLEDGED, RTN_UNACKNOWLEDGED, LATCHED, SHELVED,
           SUPPRESSED, OUT_OF_SERVICE)
+#: The states an acknowledgement acts on (a latched alarm's is its reset).
+ACKNOWLEDGEABLE = (UNACKNOWLEDGED, RTN_UNACKNOWLEDGED, LATCHED)
 
 #: The alarm kinds (alarms.json ``kind``).
 LEVEL_HH, LEVEL_H, LEVEL_L, LEVEL_LL = 'level_hh', 'level_h', 'level_l', 'level_ll'
@@ -135,7 +139,7 @@ ALARM_TABLE: Tuple[AlarmDef, ...] = (
              'the line\'s throughput is set elsewhere than before',
              'confirm the new bottleneck; plan its removal (a plug) or accept the capacity'),
     AlarmDef(NODE_LOST, NODE, CONDITION, MEDIUM, None, 0.0, '-', 0, 0, False,
-             'the line\'s health (/tank_line/health): a node stale or in error, or the '
+             f'the line\'s health ({HEALTH}): a node stale or in error, or the '
              'supervisor\'s conditions missing while samples go on',
              'a control function runs on its substitute (a standby, held demands or '
              'conditions) or not at all',
@@ -145,7 +149,7 @@ ALARM_TABLE: Tuple[AlarmDef, ...] = (
              'the line runs on SRC: bigger level swings, slower bottleneck moves',
              'find why the MPC failed (its status, its host); switch back when fixed'),
     AlarmDef(COMMAND_REFUSED, LINE, EVENT, LOW, None, 0.0, '-', 0, 0, False,
-             'the supervisor\'s verdict on each command (/tank_line/command_log)',
+             f'the supervisor\'s verdict on each command ({COMMAND_LOG})',
              'a command someone sent did nothing',
              'read the reason on the command log and send it again, corrected'),
 )
