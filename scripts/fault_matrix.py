@@ -49,7 +49,11 @@ NODES = ('src_tank_1', 'src_tank_2', 'src_tank_3', 'supervisor', 'mpc', 'plant',
 FAULTS = ('kill', 'stop')
 #: Two at once: a station with the supervisor, a station with the plant.
 PAIRS = ('src_tank_2+supervisor', 'src_tank_3+plant')
-CASES = tuple(f'{node}:{fault}' for node in NODES + PAIRS for fault in FAULTS)
+#: The container of ``run_system.py --compose`` (tank_launch.line.LINE_CONTAINER), one fault
+#: domain: every node but the plant. Its rows kill or hang the container process.
+CONTAINER = 'line_container'
+CONTAINED = ('supervisor', 'alarms', 'src_tank_1', 'src_tank_2', 'src_tank_3')
+CASES = tuple(f'{node}:{fault}' for node in NODES + PAIRS + (CONTAINER,) for fault in FAULTS)
 #: Samples after a node's return in which its first moves are looked at.
 RESUME_WINDOW = 3
 
@@ -62,6 +66,16 @@ events:
 
 def structure_of(node):
     return 'mpc' if 'mpc' in node.split('+') else 'src_tracking'
+
+
+def processes_of(node):
+    """The processes a case signals: its nodes' own, or the container."""
+    return node.split('+')
+
+
+def nodes_of(node):
+    """The nodes a case faults: a container's are all it holds."""
+    return list(CONTAINED) if node == CONTAINER else node.split('+')
 
 
 class Watcher:
@@ -123,7 +137,8 @@ def run_case(node, fault, work, domain_id):
     cmd = [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', structure_of(node),
            '--scenario', str(scenario), '--duration', str(DURATION_MIN), '--realtime',
            '--speed', str(SPEED), '--out', str(out), '--record', str(out / 'bag'),
-           '--no-plot', '--domain-id', str(domain_id)]
+           '--no-plot', '--domain-id', str(domain_id)] + (
+               ['--compose'] if node == CONTAINER and fault else [])
     # A status file of an earlier run here names processes that are gone.
     (out / 'processes.json').unlink(missing_ok=True)
     timing = {}
@@ -133,7 +148,7 @@ def run_case(node, fault, work, domain_id):
     try:
         proc.start()
         if fault:
-            handles = [open_node(out, n) for n in node.split('+')]
+            handles = [open_node(out, n) for n in processes_of(node)]
             if not watcher.wait_until(FAULT_T_MIN * 60.0, 120.0, proc):
                 raise RuntimeError(f'{name}: the run did not reach {FAULT_T_MIN:g} min')
             timing['fault_t_s'] = watcher.t_s
@@ -204,11 +219,11 @@ def measure(node, fault, out, timing, reference):
     fault_k = int(round(timing['fault_t_s'] / DT_S))
     # Faults seen after the injection, on the wall clock that run_system and this script
     # share (its view of the newest sample can lag this watcher's by a sample under load).
-    faults = [f for f in metrics['faults'] if f['node'] in node.split('+')
+    faults = [f for f in metrics['faults'] if f['node'] in nodes_of(node)
               and f['detected_monotonic_s'] is not None
               and f['detected_monotonic_s'] >= timing['fault_monotonic_s']]
     # Each faulty node's first fault after the injection; a row takes the slowest of them.
-    firsts = [next((f for f in faults if f['node'] == n), None) for n in node.split('+')]
+    firsts = [next((f for f in faults if f['node'] == n), None) for n in nodes_of(node)]
     row = {'case': f'{node}:{fault}', 'node': node, 'fault': fault, 'samples': steps,
            'faults': faults}
     dt_min = DT_S / 60.0
@@ -266,9 +281,11 @@ def markdown(rows, load):
         f'(x{SPEED:g}, {DT_S:g} s samples, {DURATION_MIN:g} simulated min, recorded to a bag):',
         f'at {FAULT_T_MIN:g} min the node is killed (SIGKILL; run_system respawns it) or hung',
         f'(SIGSTOP for {STOP_SAMPLES} samples of wall time, then SIGCONT); a q3 plug follows at',
-        f'{PLUG_T_MIN:g} min; the last rows fault two nodes at once. The MPC rows run structure',
-        '`mpc` (the supervisor falls back to `src_tracking`), the others `src_tracking`;',
-        'each is compared with a fault-free run of the same structure.',
+        f'{PLUG_T_MIN:g} min; the pair rows fault two nodes at once, and the `{CONTAINER}` rows',
+        'the container of `run_system.py --compose` (every node but the plant in one process:',
+        'its death or hang is each of its nodes\'). The MPC rows run structure `mpc` (the',
+        'supervisor falls back to `src_tracking`), the others `src_tracking`; each is compared',
+        'with a fault-free run of the same structure (processes of their own).',
         '',
         '* **detected**: wall time from the fault to the health\'s first report of the node,',
         f'  in sample periods ({1000.0 * DT_S / SPEED:.0f} ms each) and in ms (heartbeat 0.05 s,',

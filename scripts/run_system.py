@@ -81,6 +81,9 @@ def main(argv=None):
     parser.add_argument('--standby', action='store_true',
                         help='start a hot standby of every station (and of the MPC): '
                              '<name>_standby, role:=standby; it takes over in real time')
+    parser.add_argument('--compose', action='store_true',
+                        help='run every node but the plant in one container process (the '
+                             'standbys in a second): tank_launch.composition')
     parser.add_argument('--no-plot', action='store_true')
     disturbance_options.add_arguments(parser)
     args = parser.parse_args(argv)

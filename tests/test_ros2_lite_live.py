@@ -100,11 +100,19 @@ def test_echo_backlog_shows_the_retained_samples_oldest_first(retained_levels):
 # ---------------------------------------------------------------- parameters
 
 
-@pytest.fixture
-def plant(tmp_path):
-    """A real-time plant started with the src_bias parameter file (speed 60 there)."""
-    proc = node_process('plant', 'tank_plant', 'plant_node', {}, tmp_path,
-                        extra=['--params-file', config_file('src_bias')])
+#: The container of the composed nodes (tank_launch.composition), as ros2 run starts it.
+CONTAINER = 'line_container'
+
+
+@pytest.fixture(params=['separate', 'composed'])
+def plant(request, tmp_path):
+    """A real-time plant started with the src_bias parameter file (speed 60 there): a
+    process of its own, or held by a container (the same node and parameters)."""
+    common = ['--params-file', config_file('src_bias')]
+    proc = node_process('plant', 'tank_plant', 'plant_node', {}, tmp_path, extra=common) \
+        if request.param == 'separate' else node_process(
+            CONTAINER, 'tank_launch', 'line_container', {}, tmp_path,
+            extra=['-p', 'nodes:=[plant]'] + common)
     with proc:
         started(proc, r'plant: 3 tanks')
         yield proc
@@ -264,23 +272,34 @@ def _endpoint_nodes(info_text: str) -> tuple[list[str], list[str]]:
             sorted(re.findall(r'^Node name: (.+)$', subscriptions_part, re.M)))
 
 
-@pytest.fixture(scope='module')
-def line(tmp_path_factory):
-    """Plant, supervisor and three stations in real time (x60), from the src_bias file."""
+@pytest.fixture(scope='module', params=['separate', 'composed'])
+def line(request, tmp_path_factory):
+    """Plant, supervisor and three stations in real time (x60), from the src_bias file: each
+    in a process of its own, or (composed) the supervisor and the stations in one container.
+    The nodes it runs are its value (the composed line's container is a node too)."""
     log_dir = tmp_path_factory.mktemp('line')
     common = ['--params-file', config_file('src_bias')]
-    procs = [node_process('plant', 'tank_plant', 'plant_node', {}, log_dir, extra=common),
-             node_process('supervisor', 'tank_supervisor', 'supervisor_node', {}, log_dir,
-                          extra=common)]
-    procs += [node_process(name, 'tank_src_controllers', 'src_node', {}, log_dir,
-                           extra=['-r', f'__node:={name}'] + common) for name in STATIONS]
+    procs = [node_process('plant', 'tank_plant', 'plant_node', {}, log_dir, extra=common)]
+    patterns = [r'plant: 3 tanks']
+    nodes = list(LINE_NODES)
+    if request.param == 'composed':
+        held = ['supervisor'] + STATIONS
+        procs.append(node_process(CONTAINER, 'tank_launch', 'line_container', {}, log_dir,
+                                  extra=['-p', f"nodes:=[{', '.join(held)}]"] + common))
+        patterns.append(rf"holds {', '.join(held)}")
+        nodes.append(CONTAINER)
+    else:
+        procs.append(node_process('supervisor', 'tank_supervisor', 'supervisor_node', {},
+                                  log_dir, extra=common))
+        procs += [node_process(name, 'tank_src_controllers', 'src_node', {}, log_dir,
+                               extra=['-r', f'__node:={name}'] + common) for name in STATIONS]
+        patterns += [r'supervisor: structure'] + [rf'station of tank {i}/3' for i in (1, 2, 3)]
     try:
         for proc in procs:
             proc.start()
-        for proc, pattern in zip(procs, [r'plant: 3 tanks', r'supervisor: structure'] +
-                                 [rf'station of tank {i}/3' for i in (1, 2, 3)]):
+        for proc, pattern in zip(procs, patterns):
             started(proc, pattern)
-        yield procs
+        yield nodes
     finally:
         stop_all(procs)
 
@@ -288,7 +307,7 @@ def line(tmp_path_factory):
 def test_node_list_shows_every_running_node(line):
     result = ros2('node', 'list')
     assert result.returncode == 0, result.stderr
-    assert result.stdout.splitlines() == sorted('/' + name for name in LINE_NODES)
+    assert result.stdout.splitlines() == sorted('/' + name for name in line)
 
 
 # One topic per kind of publisher in the contract (each call takes the ~2 s of settling
@@ -347,6 +366,7 @@ def test_param_list_of_every_node_heads_each_with_its_name(line):
     expected = []
     for name in sorted(LINE_NODES):
         expected += [f'/{name}:', '  n_tanks'] + (['  tau_c_min'] if name in STATIONS else [])
+    # A container's own node declares only what it holds (nodes), so the filter shows none.
     assert result.stdout.splitlines() == expected
 
 

@@ -34,6 +34,13 @@ REFUSED = [
      "'bogus' is not one of"),
     ('supervisor_scenario', 'tank_supervisor', 'supervisor_node',
      {'scenario': 'no_such_scenario'}, "unknown scenario 'no_such_scenario'"),
+    # A container (tank_launch.composition): what it cannot hold, and a node it holds refused.
+    ('container_unknown', 'tank_launch', 'line_container', {'nodes': '[src_tank_1, pump]'},
+     "'pump' is no node name of the line"),
+    ('container_twice', 'tank_launch', 'line_container', {'nodes': '[plant, plant]'},
+     'listed twice: plant'),
+    ('container_station', 'tank_launch', 'line_container',
+     {'nodes': '[supervisor, src_tank_5]', 'n_tanks': 3}, 'tank 5 outside 1..3'),
 ]
 REFUSED_IDS = [c[0] for c in REFUSED]
 

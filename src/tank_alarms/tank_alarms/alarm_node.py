@@ -44,8 +44,8 @@ COMMAND_LOG_KEYS = ('topic', 'accepted', 'text')
 
 class AlarmNode(Node):
 
-    def __init__(self):
-        super().__init__(contract.ALARMS_NODE)
+    def __init__(self, node_name: str = contract.ALARMS_NODE, **node_options):
+        super().__init__(node_name, **node_options)
         p = declare_parameters(self, PARAMETERS, {})
         self.params = LineParams.from_parameters(p)
         self.limits = codec.LineLimits.of(self.params)

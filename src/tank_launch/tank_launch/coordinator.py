@@ -78,6 +78,10 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     # The coordinator watches the line as the supervisor does (same pure LineHealth), every
     # node of every host, so a lost supervisor is seen too; faults go to metrics.json.
     node_names = [n.name for n in deployment.nodes if n.watched]
+    # A process's loss is the loss of every node it holds (a container's several).
+    held = {}
+    for spec in deployment.host(host_name).nodes:
+        held.setdefault(deployment.process_of(spec.name), []).append(spec.name)
     health = LineHealth(node_names + ([RECORDER] if opts.record else []), params.n_tanks, dt_s)
     faults = FaultLog(watched_by_health=health.expected)
     newest = {'t_s': 0.0, 'structure': str(structure)}
@@ -165,11 +169,12 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
             raise
         now = time.monotonic()
         for event in poll_group(group, structure):
-            if event.kind == LOST:
-                # Fault times are on time.monotonic(), one clock for all processes here.
-                faults.lost(event.name, newest['t_s'], now)
-            elif event.kind == RESTARTED:
-                faults.restarted(event.name, newest['t_s'])
+            for name in held.get(event.name, [event.name]):
+                if event.kind == LOST:
+                    # Fault times are on time.monotonic(), one clock for all processes here.
+                    faults.lost(name, newest['t_s'], now)
+                elif event.kind == RESTARTED:
+                    faults.restarted(name, newest['t_s'])
         if started:
             lost = set(health.lost(now, health.expected))
             for name in health.expected:
@@ -206,15 +211,17 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
             # started afresh, once each; a new participant discovers anew.
             if unmatched != seen:
                 seen, stuck_since = unmatched, time.monotonic()
-            stuck = {line.split(' ', 1)[0].rstrip(':') for line in unmatched} \
-                & {n for n in node_names if n in group} - restarted
+            stuck = {deployment.process_of(n) for n in
+                     {line.split(' ', 1)[0].rstrip(':') for line in unmatched}
+                     & set(node_names)} & {p.name for p in group} - restarted
             if 0 < len(stuck) <= 3 and time.monotonic() - stuck_since > DISCOVERY_RESTART_S:
                 for name in sorted(stuck):
                     print(f'warning: {name} has not matched its peers after '
                           f'{DISCOVERY_RESTART_S:g} s: starting it afresh', file=sys.stderr,
                           flush=True)
                     group[name].restart()
-                    endpoints.pop(name, None)
+                    for node_name in held.get(name, [name]):
+                        endpoints.pop(node_name, None)
                     restarted.add(name)
                 stuck_since = time.monotonic()
             if time.monotonic() > deadline:

@@ -37,11 +37,16 @@ Schema (keys not listed are errors, so a typo is not silently ignored)::
             ros_args: []            # optional extra ``--ros-args`` words
             watched: true           # false: a tool (e.g. a bridge), respawned like the
                                     # nodes but not in the start gate or the line's health
+            container: stations     # optional: run in this host's container process of
+                                    # that name with the other nodes naming it (one executor,
+                                    # one fault domain: tank_launch.composition)
 
 Exactly one host is the coordinator: the only host, or the one marked ``coordinator: true``
 (required when there are several). Parameter values are YAML scalars or lists of scalars.
+A container's name is its process's and its own node's: it must differ from every node name;
+its nodes must be composable (tank_launch.composition.COMPOSABLE) and take no ``ros_args``.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import ipaddress
 import math
 import os
@@ -53,6 +58,8 @@ import yaml
 from ros2_lite.api.ament import (FASTDDS_PROFILES_FILE, package_share_directory, ros_args,
                                  ros_environment)
 
+from tank_launch.composition import (composable, CONTAINER_EXECUTABLE, CONTAINER_PACKAGE,
+                                     container_arguments)
 from tank_launch.respawn import RespawnPolicy
 
 LOCALHOST, SUBNET, OFF = 'localhost', 'subnet', 'off'
@@ -110,6 +117,8 @@ class NodeSpec:
     ros_args: tuple[str, ...] = ()
     #: Part of the line: the coordinator's start gate waits for it, its health watches it.
     watched: bool = True
+    #: The container process it runs in (None: a process of its own).
+    container: str | None = None
 
     def arguments(self) -> list[str]:
         """``--ros-args -p ... -r __node:=NAME ...``: what follows the executable's path."""
@@ -126,11 +135,13 @@ class Host:
 
 @dataclass(frozen=True)
 class ProcessSpec:
-    """A process to start: its name (the node's), argv and environment."""
+    """A process to start: its name (its node's or container's), argv and environment, and
+    the nodes of the line it holds (a container's several, a node's own one)."""
 
     name: str
     cmd: list
     env: dict
+    nodes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -178,10 +189,26 @@ class Deployment:
         if self.discovery.server_host == host.name:
             processes.append(ProcessSpec(SERVER_PROCESS, server_command(
                 self.discovery, server_executable), server_environment(env)))
+        containers = {}
         for node in host.nodes:
-            processes.append(ProcessSpec(node.name, list(resolve(node.package, node.executable))
-                                         + node.arguments(), env))
+            if node.container is None:
+                processes.append(ProcessSpec(node.name, list(resolve(
+                    node.package, node.executable)) + node.arguments(), env, (node.name,)))
+            elif node.container not in containers:
+                containers[node.container] = len(processes)
+                processes.append(None)      # the container goes where its first node was
+        for container, index in containers.items():
+            held = [n for n in host.nodes if n.container == container]
+            processes[index] = ProcessSpec(
+                container, list(resolve(CONTAINER_PACKAGE, CONTAINER_EXECUTABLE))
+                + container_arguments(container, held, ros_args), env,
+                tuple(n.name for n in held))
         return processes
+
+    def process_of(self, node_name: str) -> str:
+        """The name of the process that runs node ``node_name`` (its container's or its own)."""
+        node = self.node(node_name)
+        return node.container or node.name
 
 
 def _fail(where: str, message: str):
@@ -290,19 +317,30 @@ def _respawn(value) -> RespawnPolicy:
 
 def _node(value, where: str, common: dict) -> NodeSpec:
     value = _mapping(value, where, {'name', 'package', 'executable', 'parameters', 'ros_args',
-                                    'watched'}, {'name', 'package', 'executable'})
+                                    'watched', 'container'}, {'name', 'package', 'executable'})
     extra = value.get('ros_args') or []
     if not isinstance(extra, list) or not all(isinstance(a, str) for a in extra):
         _fail(f'{where}.ros_args', 'expected a list of strings')
     watched = value.get('watched', True)
     if not isinstance(watched, bool):
         _fail(f'{where}.watched', f'expected true or false, got {watched!r}')
-    return NodeSpec(name=_string(value['name'], f'{where}.name', _NODE_NAME),
+    spec = NodeSpec(name=_string(value['name'], f'{where}.name', _NODE_NAME),
                     package=_string(value['package'], f'{where}.package', _NODE_NAME),
                     executable=_string(value['executable'], f'{where}.executable'),
                     parameters=dict(common, **_parameters(value.get('parameters'),
                                                           f'{where}.parameters')),
                     ros_args=tuple(extra), watched=watched)
+    container = value.get('container')
+    if container is None:
+        return spec
+    container = _string(container, f'{where}.container', _NODE_NAME)
+    if not composable(spec.package, spec.executable):
+        _fail(f'{where}.container', f'{spec.package}/{spec.executable} cannot run in a '
+                                    'container (tank_launch.composition.COMPOSABLE)')
+    if extra:
+        _fail(f'{where}.ros_args', 'a node in a container takes no ros_args (they would '
+                                   'apply to every node of the process)')
+    return replace(spec, container=container)
 
 
 def parse_deployment(data, name: str = 'deployment') -> Deployment:
@@ -316,7 +354,7 @@ def parse_deployment(data, name: str = 'deployment') -> Deployment:
     common = _parameters(data.get('parameters'), 'parameters')
     if not isinstance(data['hosts'], list) or not data['hosts']:
         _fail('hosts', 'expected a non-empty list of hosts')
-    hosts, node_names = [], set()
+    hosts, node_names, hosts_of_containers = [], set(), {}
     for i, raw in enumerate(data['hosts']):
         where = f'hosts[{i}]'
         raw = _mapping(raw, where, {'name', 'address', 'coordinator', 'nodes'},
@@ -332,12 +370,22 @@ def parse_deployment(data, name: str = 'deployment') -> Deployment:
             if node.name in node_names:
                 _fail(f'{where}.nodes[{j}].name', f"node '{node.name}' appears twice")
             node_names.add(node.name)
+        containers = {n.container for n in nodes if n.container is not None}
+        hosts_of_containers.update({c: host_name for c in containers})
         coordinator = raw.get('coordinator', False)
         if not isinstance(coordinator, bool):
             _fail(f'{where}.coordinator', f'expected true or false, got {coordinator!r}')
         address = raw.get('address')
         hosts.append(Host(host_name, nodes, None if address is None else
                           _address(address, f'{where}.address'), coordinator))
+    for container, host_name in hosts_of_containers.items():
+        if container in node_names:
+            _fail('hosts', f"container '{container}' (on {host_name}) has a node's name")
+    other = [c for c in hosts_of_containers if sum(
+        c in {n.container for n in h.nodes} for h in hosts) > 1]
+    if other:
+        _fail('hosts', f"container(s) {', '.join(sorted(other))} on several hosts: a "
+                       'container is one process of one host')
     marked = [h for h in hosts if h.coordinator]
     if len(marked) > 1:
         _fail('hosts', f"several coordinators ({', '.join(h.name for h in marked)}): mark one")

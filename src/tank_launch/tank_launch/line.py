@@ -9,7 +9,7 @@ back from any deployment (a file of ``scripts/run_host.py`` too). The parameter 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from tank_launch.deployment import (Deployment, DeploymentError, Discovery, Host, NodeSpec)
 from tank_launch.respawn import NO_RESPAWN, RespawnPolicy
@@ -70,6 +70,8 @@ def line_deployment(structure, args, params, scenario_path, dt_s, domain_id,
     nodes = tuple(NodeSpec(name, package, executable, parameters)
                   for name, package, executable, parameters in
                   node_specs(structure, args, params, scenario_path, dt_s, scenario))
+    if getattr(args, 'compose', False):
+        nodes = composed(nodes)
     if getattr(args, 'live', None) is not None:
         # The live view: one more node, respawned like the others, outside the line's health.
         nodes += (NodeSpec('foxglove_bridge', 'tank_foxglove', 'foxglove_bridge',
@@ -80,6 +82,24 @@ def line_deployment(structure, args, params, scenario_path, dt_s, domain_id,
     return Deployment(hosts=(Host('localhost', nodes, coordinator=True),),
                       discovery=Discovery(domain_id=domain_id), respawn=policy,
                       name=f'run_system_{structure}')
+
+
+#: The containers of ``run_system.py --compose``: every node but the plant in one, the
+#: standbys in another (a container is one fault domain: a standby must not share its
+#: primary's).
+LINE_CONTAINER, STANDBY_CONTAINER = 'line_container', 'standby_container'
+
+
+def composed(nodes) -> tuple:
+    """``nodes`` with every node but the plant in LINE_CONTAINER, standbys in
+    STANDBY_CONTAINER (``run_system.py --compose``)."""
+    def container(node):
+        if node.executable == 'plant_node':
+            return None
+        if node.parameters.get('role') == redundancy.STANDBY:
+            return STANDBY_CONTAINER
+        return LINE_CONTAINER
+    return tuple(replace(n, container=container(n)) for n in nodes)
 
 
 @dataclass(frozen=True)

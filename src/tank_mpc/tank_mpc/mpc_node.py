@@ -92,8 +92,8 @@ def rss_mb() -> float:
 
 class MpcNode(Node):
 
-    def __init__(self, node_name: str = 'mpc'):
-        super().__init__(node_name)
+    def __init__(self, node_name: str = 'mpc', **node_options):
+        super().__init__(node_name, **node_options)
         p = declare_parameters(self, PARAMETERS, {
             name: (lambda value, name=name: self.retune(name, value))
             for name in LineMpc.RETUNABLE})

@@ -27,6 +27,7 @@ from tank_msgs_py.pace import FROM_PACE
 
 #: ROS parameter type names for array parameters whose default is empty.
 DOUBLE_ARRAY = 'double_array'
+STRING_ARRAY = 'string_array'
 
 
 @dataclass(frozen=True)

@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import sys
-from typing import Callable
+from typing import Callable, Iterable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.logging import get_logger
 from rclpy.node import Node
 
 from tank_msgs_py.ros_params import ParameterError
@@ -23,20 +24,37 @@ def run_node(make_node: Callable[[], Node], args=None, program: str = 'node') ->
     Refused parameters end the node with status 2 and the reason on stderr; a
     :class:`NodeExit` from a callback with its status and message (logged as fatal).
     """
+    return run_nodes(lambda: [make_node()], args, program)
+
+
+def run_nodes(make_nodes: Callable[[], Iterable[Node]], args=None,
+              program: str = 'node') -> int:
+    """:func:`run_node` for several nodes on one executor in one process (a container).
+
+    The process is one fault domain: refused parameters of any node end it with status 2
+    before anything spins, and a :class:`NodeExit` from any node's callback ends it (every
+    node stops). ``make_nodes`` returns an iterable of nodes; a generator yields each as it
+    is made, so the nodes made before a refusal are cleaned up too.
+    """
     rclpy.init(args=args)
-    node = None
+    nodes: list = []
     status = 0
     try:
         try:
-            node = make_node()
+            for node in make_nodes():
+                nodes.append(node)
         except (ParameterError, ValueError) as exc:
             print(f'{program}: {exc}', file=sys.stderr)
             return 2
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except NodeExit as exc:
-        node.get_logger().fatal(str(exc))
+        logger = nodes[0].get_logger() if len(nodes) == 1 else get_logger(program)
+        logger.fatal(str(exc))
         status = exc.status
     except Exception:
         # A SIGTERM can shut the context down while the executor builds its wait set; that
@@ -44,7 +62,7 @@ def run_node(make_node: Callable[[], Node], args=None, program: str = 'node') ->
         if rclpy.ok():
             raise
     finally:
-        if node is not None:
+        for node in nodes:
             heartbeat = getattr(node, 'heartbeat', None)    # its thread must not outlive node
             if heartbeat is not None:
                 heartbeat.stop()

@@ -23,7 +23,8 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from tank_msgs_py.param_table import check_value, DOUBLE_ARRAY, fixed_reason, Param
+from tank_msgs_py.param_table import (check_value, DOUBLE_ARRAY, fixed_reason, Param,
+                                      STRING_ARRAY)
 
 #: What a node does with an accepted change of a changeable row (raise ValueError to refuse).
 Applier = Callable[[Any], None]
@@ -34,7 +35,9 @@ class ParameterError(RuntimeError):
 
 
 _ARRAY_TYPES = {DOUBLE_ARRAY: (ParameterType.PARAMETER_DOUBLE_ARRAY,
-                               Parameter.Type.DOUBLE_ARRAY)}
+                               Parameter.Type.DOUBLE_ARRAY),
+                STRING_ARRAY: (ParameterType.PARAMETER_STRING_ARRAY,
+                               Parameter.Type.STRING_ARRAY)}
 
 
 def descriptor(p: Param) -> ParameterDescriptor:

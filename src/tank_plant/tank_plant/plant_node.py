@@ -83,8 +83,8 @@ class LockstepTimeout(NodeExit):
 
 class PlantNode(Node):
 
-    def __init__(self):
-        super().__init__('plant')
+    def __init__(self, node_name: str = 'plant', **node_options):
+        super().__init__(node_name, **node_options)
         p = declare_parameters(self, PARAMETERS, {
             'speed': self.set_speed, 'command_timeout_samples': self.set_command_timeout,
             'duration_min': self.set_duration})

@@ -79,8 +79,8 @@ PARAMETERS = LINE_PARAMETERS + (
 
 class SrcNode(Node):
 
-    def __init__(self, node_name: str = 'src_station'):
-        super().__init__(node_name)
+    def __init__(self, node_name: str = 'src_station', **node_options):
+        super().__init__(node_name, **node_options)
         p = declare_parameters(self, PARAMETERS, {
             'tau_c_min': self.retune,
             'pv_source': lambda v: self.protocol.station.set_pv_source(v),

@@ -81,8 +81,8 @@ PARAMETERS = LINE_PARAMETERS + (
 
 class SupervisorNode(Node):
 
-    def __init__(self):
-        super().__init__('supervisor')
+    def __init__(self, node_name: str = 'supervisor', **node_options):
+        super().__init__(node_name, **node_options)
         p = declare_parameters(self, PARAMETERS, {
             'fallback_structure': lambda v: setattr(self.supervision, 'fallback',
                                                     Structure.parse(v, src_only=True)),
