@@ -31,3 +31,24 @@ def test_no_node_spells_a_topic_name():
         offenders += [f'{path}:{n}' for n, line in enumerate(path.read_text().splitlines(), 1)
                       if pattern.search(line)]
     assert not offenders, f'topic names spelled outside the contract: {offenders}'
+
+
+def test_station_tank_inverts_station_name():
+    for tank in (1, 9, 50):
+        assert contract.station_tank(contract.station_name(tank)) == tank
+    for name in ('src_tank_0', 'src_tank_', 'src_tank_2_standby', 'src_tank_x', 'plant'):
+        assert contract.station_tank(name) is None, name
+
+
+def test_command_log_and_fallback_pack_what_their_readers_unpack():
+    import json
+    from tank_msgs_py import codec
+    entry = json.loads(codec.pack_command_log(contract.CMD_ALARM, 1, 'ack all', None))
+    assert entry == {'topic': contract.CMD_ALARM, 'accepted': True, 'text': 'ack all',
+                     'last_t_s': None}
+    announced = codec.unpack_json(codec.pack_fallback(60, contract.Structure.SRC_TRACKING,
+                                                      'MPC lost'),
+                                  contract.FALLBACK, codec.FALLBACK_KEYS)
+    assert announced == {'t_s': 60.0, 'structure': 'src_tracking', 'reason': 'MPC lost'}
+    assert codec.fallback_text('MPC lost', 'src_tracking') == \
+        'MPC lost: switching to src_tracking'

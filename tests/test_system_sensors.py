@@ -61,6 +61,7 @@ def test_stations_name_the_failed_transmitter_on_diagnostics(tmp_path):
     from ros2_lite.api.domain import unique_domain_id
     from tank_msgs_py import contract
     from tank_msgs_py.ros_qos import topic_qos
+    from tank_msgs_py.ros_diagnostics import status_level
 
     context = Context()
     rclpy.init(context=context, domain_id=unique_domain_id())
@@ -71,7 +72,7 @@ def test_stations_name_the_failed_transmitter_on_diagnostics(tmp_path):
 
     def on_diagnostics(msg):
         for status in msg.status:
-            level = status.level[0] if isinstance(status.level, bytes) else int(status.level)
+            level = status_level(status)
             values = {kv.key: kv.value for kv in status.values}
             seen.append((status.name, level, status.message, values.get('reading_mode')))
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS, on_diagnostics,

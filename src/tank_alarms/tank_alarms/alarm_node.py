@@ -25,7 +25,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from tank_msgs_py import checkpoint, codec, contract
 from tank_msgs_py.param_table import LINE_PARAMETERS, STATE_FILE
-from tank_msgs_py.ros_diagnostics import Heartbeat
+from tank_msgs_py.ros_diagnostics import Heartbeat, status_level
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters
@@ -102,7 +102,7 @@ class AlarmNode(Node):
     def on_health(self, msg: DiagnosticArray) -> None:
         levels, messages = {}, {}
         for status in msg.status:
-            level = status.level[0] if isinstance(status.level, bytes) else int(status.level)
+            level = status_level(status)
             if not 0 <= level < len(contract.LEVEL_NAMES):
                 self.get_logger().error(f'ignored {contract.HEALTH}: level {level} of '
                                         f'{status.name!r} is none of OK..STALE')
@@ -133,9 +133,8 @@ class AlarmNode(Node):
     # --- out --------------------------------------------------------------------------
 
     def verdict(self, accepted: bool, text: str) -> None:
-        self.pub_verdicts.publish(String(data=json.dumps(
-            {'topic': contract.CMD_ALARM, 'accepted': accepted, 'text': text,
-             'last_t_s': self.alarms.last_t_s})))
+        self.pub_verdicts.publish(String(data=codec.pack_command_log(
+            contract.CMD_ALARM, accepted, text, self.alarms.last_t_s)))
 
     def publish(self, events, listed: bool = False) -> None:
         """Each event on the events topic and in the log, then the alarm list (latched) if

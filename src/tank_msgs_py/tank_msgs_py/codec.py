@@ -398,6 +398,29 @@ def _labelled(labels: Sequence[str], prefix: str) -> str:
 _NODE_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]{0,254}')
 
 
+#: What a command log entry holds (contract.COMMAND_LOG): the command's topic, the verdict,
+#: what was done or why not, and the newest sample of the one who judged it.
+COMMAND_LOG_KEYS = ('topic', 'accepted', 'text', 'last_t_s')
+#: What the supervisor's fallback announcement holds (contract.FALLBACK): the sample it
+#: applies from [s], the structure it falls back to, and why.
+FALLBACK_KEYS = ('t_s', 'structure', 'reason')
+
+
+def pack_command_log(topic: str, accepted: bool, text: str, last_t_s) -> str:
+    """A command log entry (COMMAND_LOG_KEYS) as the JSON text of its String message."""
+    return json.dumps(dict(zip(COMMAND_LOG_KEYS, (topic, bool(accepted), text, last_t_s))))
+
+
+def pack_fallback(t_s: float, structure, reason: str) -> str:
+    """The fallback announcement (FALLBACK_KEYS) as the JSON text of its String message."""
+    return json.dumps(dict(zip(FALLBACK_KEYS, (float(t_s), str(structure), reason))))
+
+
+def fallback_text(reason: str, structure) -> str:
+    """What a fallback says, in the supervisor's log and in its alarm (node or simulator)."""
+    return f'{reason}: switching to {structure}'
+
+
 def unpack_json(text: str, what: str, keys: Sequence[str]) -> dict:
     """A JSON object with at least ``keys`` (the String topics that carry JSON: the command
     log, the fallback)."""

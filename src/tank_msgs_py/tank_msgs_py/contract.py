@@ -146,6 +146,15 @@ def station_name(tank: int) -> str:
     return f'src_tank_{tank}'
 
 
+_STATION_NAME = re.compile(r'src_tank_([1-9][0-9]*)')
+
+
+def station_tank(name: str) -> Optional[int]:
+    """The tank whose station :func:`station_name` names ``name``, None for another name."""
+    match = _STATION_NAME.fullmatch(name)
+    return None if match is None else int(match.group(1))
+
+
 def owned_flows(tank: Optional[int], n_tanks: int) -> range:
     """The flows a controller sets, as indices of q_0..q_N: station ``tank`` its outlet q_i,
     station 1 also the TPM q_0 (its inlet); the MPC (``tank`` None) every flow. Its

@@ -40,6 +40,11 @@ from tank_msgs_py.ros_qos import topic_qos
 State = Tuple[int, str, Dict[str, str]]
 
 
+def status_level(status: DiagnosticStatus) -> int:
+    """The level of a received status as an int (rclpy gives a byte field as bytes)."""
+    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
+
+
 def status_msg(name: str, level: int, message: str, values: Dict[str, str]
                ) -> DiagnosticStatus:
     return DiagnosticStatus(level=bytes([level]), name=name, message=message,

@@ -25,7 +25,6 @@ applied flows) and stays there until commanded back. It publishes the line's hea
 """
 from __future__ import annotations
 
-import json
 import sys
 
 import time
@@ -40,7 +39,7 @@ from tank_msgs_py.contract import (MPC_NODE, PLANT_NODE, setpoint_owner, station
                                    Structure)
 from tank_msgs_py import checkpoint, redundancy
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param, STATE_FILE
-from tank_msgs_py.ros_diagnostics import Heartbeat, status_msg
+from tank_msgs_py.ros_diagnostics import Heartbeat, status_level, status_msg
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
@@ -174,8 +173,8 @@ class SupervisorNode(Node):
 
     def log_command(self, topic: str, accepted: bool, text: str) -> None:
         """The verdict on a command, on the command log (contract.COMMAND_LOG)."""
-        self.pub_command_log.publish(String(data=json.dumps(
-            {'topic': topic, 'accepted': accepted, 'text': text, 'last_t_s': self.last_t_s})))
+        self.pub_command_log.publish(String(data=codec.pack_command_log(
+            topic, accepted, text, self.last_t_s)))
 
     def on_mpc_status(self, msg: String) -> None:
         if msg.data.startswith('failed'):
@@ -184,19 +183,17 @@ class SupervisorNode(Node):
     def fall_back(self, why: str) -> None:
         """Queue the switch from the MPC to the fallback structure (once)."""
         if self.supervision.fall_back():
-            self.get_logger().error(f'{why}: switching to {self.supervision.fallback}')
+            self.get_logger().error(codec.fallback_text(why, self.supervision.fallback))
             applies = 0.0 if self.last_t_s is None else self.last_t_s + self.dt_s
-            self.pub_fallback.publish(String(data=json.dumps(
-                {'t_s': applies, 'structure': str(self.supervision.fallback),
-                 'reason': why})))
+            self.pub_fallback.publish(String(data=codec.pack_fallback(
+                applies, self.supervision.fallback, why)))
 
     # --- health -----------------------------------------------------------------------
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
         now = time.monotonic()
         for status in msg.status:
-            level = status.level[0] if isinstance(status.level, bytes) else int(status.level)
-            self.health.heard(status.name, now, level, status.message,
+            self.health.heard(status.name, now, status_level(status), status.message,
                               {kv.key: kv.value for kv in status.values})
 
     def on_setpoints(self, msg: Float64MultiArray) -> None:
