@@ -53,7 +53,15 @@ PAIRS = ('src_tank_2+supervisor', 'src_tank_3+plant')
 #: domain: every node but the plant. Its rows kill or hang the container process.
 CONTAINER = 'line_container'
 CONTAINED = ('supervisor', 'alarms', 'src_tank_1', 'src_tank_2', 'src_tank_3')
-CASES = tuple(f'{node}:{fault}' for node in NODES + PAIRS + (CONTAINER,) for fault in FAULTS)
+#: The line against a PLC (docs/plant_io.md): the PLC simulator killed and restarted from its
+#: state file, hung, or cut off the network for CUT_SAMPLES samples (network namespaces, root).
+PLC = 'plc'
+PLC_FAULTS = ('kill', 'stop', 'cut')
+CUT_SAMPLES = 10
+#: The PLC's watchdog in its rows [wall s]: 3 samples, so that a cut engages its safe state.
+PLC_WATCHDOG_S = 3 * DT_S / SPEED
+CASES = tuple(f'{node}:{fault}' for node in NODES + PAIRS + (CONTAINER,) for fault in FAULTS) \
+    + tuple(f'{PLC}:{fault}' for fault in PLC_FAULTS)
 #: Samples after a node's return in which its first moves are looked at.
 RESUME_WINDOW = 3
 
@@ -66,6 +74,70 @@ events:
 
 def structure_of(node):
     return 'mpc' if 'mpc' in node.split('+') else 'src_tracking'
+
+
+def reference_of(node):
+    """Which fault-free run a case is compared with: the same structure, same plant."""
+    return PLC if node == PLC else structure_of(node)
+
+
+class PlcNetwork:
+    """The PLC in a network namespace of its own, joined to this one by a veth pair; a cut
+    drops every packet between them (a blackhole route on each side: the links stay up and
+    no error reaches either end, as when a cable or a switch between them fails)."""
+
+    OUTER, INNER = '10.232.0.1', '10.232.0.2'
+
+    def __init__(self):
+        self.ns = f'tlplc{os.getpid()}'
+        self.link = f'{self.ns}o'
+        self._ip('netns', 'add', self.ns)
+        try:
+            self._ip('link', 'add', self.link, 'type', 'veth', 'peer', 'name', 'eth0', 'netns',
+                     self.ns)
+            self._ip('addr', 'add', f'{self.OUTER}/30', 'dev', self.link)
+            self._ip('link', 'set', self.link, 'up')
+            self._ip('-n', self.ns, 'addr', 'add', f'{self.INNER}/30', 'dev', 'eth0')
+            self._ip('-n', self.ns, 'link', 'set', 'eth0', 'up')
+            self._ip('-n', self.ns, 'link', 'set', 'lo', 'up')
+        except BaseException:
+            self.close()
+            raise
+
+    @staticmethod
+    def _ip(*args, check=True):
+        import subprocess
+        result = subprocess.run(['ip', *args], capture_output=True, text=True, timeout=30)
+        if check and result.returncode != 0:
+            raise RuntimeError(f"ip {' '.join(args)}: {result.stderr.strip()}")
+
+    def prefix(self):
+        return ['ip', 'netns', 'exec', self.ns]
+
+    def cut(self, verb='add'):
+        self._ip('route', verb, 'blackhole', f'{self.INNER}/32')
+        self._ip('-n', self.ns, 'route', verb, 'blackhole', f'{self.OUTER}/32')
+
+    def heal(self):
+        self.cut('del')
+
+    def close(self):
+        self._ip('link', 'del', self.link, check=False)
+        self._ip('netns', 'del', self.ns, check=False)
+
+
+def start_plc(work, name, scenario, network, domain_id):
+    """The PLC simulator of a PLC row (or its reference), trusting the run's plant node."""
+    from tank_launch.plc_sim import PlcSim
+    host = ['--host', PlcNetwork.INNER] if network else []
+    state = work / f'{name}_plc' / 'state.json'
+    state.unlink(missing_ok=True)       # a PLC of an earlier run here: not this one's tanks
+    plc = PlcSim(work / f'{name}_plc', '--speed', SPEED, '--scenario', scenario,
+                 '--wait-for-client', '--watchdog-s', PLC_WATCHDOG_S, '--state', state,
+                 *host, env=ros_env(domain_id),
+                 prefix=network.prefix() if network else ())
+    plc.trust_plant(work / name / 'plant_pki')
+    return plc.start()
 
 
 def processes_of(node):
@@ -129,7 +201,7 @@ def open_node(out, name, timeout_s=60.0):
 def run_case(node, fault, work, domain_id):
     """Run one case (fault None: the reference); return its output directory and timings."""
     from tank_launch.processes import ManagedProcess
-    name = f'{node}_{fault}' if fault else f'reference_{structure_of(node)}'
+    name = f'{node}_{fault}' if fault else f'reference_{reference_of(node)}'
     out = work / name
     work.mkdir(parents=True, exist_ok=True)
     scenario = work / 'fault_plug.yaml'
@@ -142,12 +214,22 @@ def run_case(node, fault, work, domain_id):
     # A status file of an earlier run here names processes that are gone.
     (out / 'processes.json').unlink(missing_ok=True)
     timing = {}
+    environ = ros_env(domain_id)
+    network = plc = None
+    if node == PLC:
+        from tank_launch.plc_sim import OPERATOR_ENV
+        network = PlcNetwork() if fault == 'cut' else None
+        plc = start_plc(work, name, scenario, network, domain_id)
+        cmd += ['--plant', plc.endpoint, '--plant-pki', str(out / 'plant_pki')]
+        environ.update(OPERATOR_ENV)
     watcher = Watcher(domain_id)
-    proc = ManagedProcess(name, cmd, ros_env(domain_id), work / f'{name}.console.txt')
+    proc = ManagedProcess(name, cmd, environ, work / f'{name}.console.txt')
     handles = []
     try:
         proc.start()
-        if fault:
+        if fault and node == PLC:
+            plc_fault(fault, plc, network, watcher, proc, timing, name)
+        elif fault:
             handles = [open_node(out, n) for n in processes_of(node)]
             if not watcher.wait_until(FAULT_T_MIN * 60.0, 120.0, proc):
                 raise RuntimeError(f'{name}: the run did not reach {FAULT_T_MIN:g} min')
@@ -175,9 +257,40 @@ def run_case(node, fault, work, domain_id):
             handle.close()
         watcher.close()
         proc.stop()
+        if plc is not None:
+            plc.stop()
+        if network is not None:
+            network.close()
     if code != 0:
         raise RuntimeError(f'{name}: run_system exited with {code}:\n{proc.output()[-3000:]}')
     return out, timing
+
+
+def plc_fault(fault, plc, network, watcher, proc, timing, name):
+    """At FAULT_T_MIN: kill the PLC and restart it STOP_SAMPLES samples later (from its
+    state file), hang it as long, or cut its network for CUT_SAMPLES samples."""
+    if not watcher.wait_until(FAULT_T_MIN * 60.0, 120.0, proc):
+        raise RuntimeError(f'{name}: the run did not reach {FAULT_T_MIN:g} min')
+    timing['fault_t_s'] = watcher.t_s
+    timing['fault_monotonic_s'] = time.monotonic()
+    samples = CUT_SAMPLES if fault == 'cut' else STOP_SAMPLES
+    if fault == 'kill':
+        plc.process.send_signal(signal.SIGKILL)
+    elif fault == 'stop':
+        plc.process.send_signal(signal.SIGSTOP)
+    else:
+        network.cut()
+    try:
+        end = time.monotonic() + samples * DT_S / SPEED
+        while time.monotonic() < end:
+            watcher.executor.spin_once(timeout_sec=0.01)
+    finally:
+        if fault == 'kill':
+            plc.start()
+        elif fault == 'stop':
+            plc.process.send_signal(signal.SIGCONT)
+        else:
+            network.heal()
 
 
 def bag_messages(bag, topic):
@@ -287,6 +400,14 @@ def markdown(rows, load):
         'supervisor falls back to `src_tracking`), the others `src_tracking`; each is compared',
         'with a fault-free run of the same structure (processes of their own).',
         '',
+        f'The `{PLC}` rows run the line against the PLC simulator over OPC UA',
+        '(`run_system.py --plant`, docs/plant_io.md), compared with a fault-free run against',
+        f'it: the PLC killed and restarted {STOP_SAMPLES} samples later from its state file',
+        f'(`kill`), hung for {STOP_SAMPLES} samples (`stop`), or its network cut for',
+        f'{CUT_SAMPLES} samples (`cut`: a network namespace, every packet between it and the',
+        f'line dropped). Its watchdog is {PLC_WATCHDOG_S:g} s (3 samples): a cut engages its',
+        'safe state (every valve closed) until the line writes again.',
+        '',
         '* **detected**: wall time from the fault to the health\'s first report of the node,',
         f'  in sample periods ({1000.0 * DT_S / SPEED:.0f} ms each) and in ms (heartbeat 0.05 s,',
         '  stale after 0.2 s; or two samples unanswered);',
@@ -335,11 +456,11 @@ def main(argv=None):
         references = {}
         rows = []
         for node, fault in cases:
-            structure = structure_of(node)
-            if structure not in references:
-                references[structure], _ = run_case(node, None, work, domain_id)
+            reference = reference_of(node)
+            if reference not in references:
+                references[reference], _ = run_case(node, None, work, domain_id)
             out, timing = run_case(node, fault, work, domain_id)
-            row = measure(node, fault, out, timing, references[structure])
+            row = measure(node, fault, out, timing, references[reference])
             rows.append(row)
             print(f"{row['case']:>18}: detected {row['detected_samples']} samples "
                   f"({row['detection_ms']} ms), stale {row['stale_setpoint_samples']}, "

@@ -30,6 +30,8 @@ from tank_launch.line import line_deployment, line_run
 from tank_launch.stop import STOP
 from tank_msgs_py.contract import Structure, STRUCTURES
 from tank_plant.model import LineParams
+from tank_plant.plc_client import CLIENT_NAME, CLIENT_URI
+from tank_plant.plc_pki import ensure_own_certificate
 from tank_plant.scenario import load_scenario, resolve_scenario, ScenarioError
 from tank_sim import disturbance_options
 from tank_sim.closed_loop import DEFAULT_DURATION_MIN
@@ -84,6 +86,13 @@ def main(argv=None):
     parser.add_argument('--compose', action='store_true',
                         help='run every node but the plant in one container process (the '
                              'standbys in a second): tank_launch.composition')
+    parser.add_argument('--plant', default=None, metavar='opc.tcp://HOST:PORT',
+                        help='run against a PLC over OPC UA (docs/plant_io.md; real time at '
+                        '--speed, the PLC\'s): the plant node is its I/O')
+    parser.add_argument('--plant-pki', type=Path, default=None, metavar='DIR',
+                        help='with --plant: the plant node\'s certificate in DIR/own/ (made '
+                        'on first start; the PLC must trust DIR/own/cert.der); credentials '
+                        'from TANK_PLC_USER and TANK_PLC_PASSWORD')
     parser.add_argument('--no-plot', action='store_true')
     disturbance_options.add_arguments(parser)
     args = parser.parse_args(argv)
@@ -97,6 +106,18 @@ def main(argv=None):
         parser.error(str(exc))
     if args.tanks < 1:
         parser.error('--tanks must be at least 1')
+    if args.plant:
+        if not args.plant.startswith('opc.tcp://'):
+            parser.error('--plant needs an endpoint opc.tcp://HOST:PORT')
+        if len(structures) > 1:
+            parser.error('--plant runs one structure: a PLC is one plant, the runs of '
+                         '--compare would follow one another on it')
+        args.realtime = True
+        args.plant_pki = (args.plant_pki or args.out / 'plc_client_pki').resolve()
+        # Made now, so it can be trusted on the PLC before the first attempt.
+        cert, _key = ensure_own_certificate(args.plant_pki, CLIENT_URI, CLIENT_NAME)
+        print(f'run_system: the plant node\'s certificate is {cert} (the PLC must trust '
+              f'it: copy it to its trusted/ folder, docs/plant_io.md)', flush=True)
     params = LineParams(n_tanks=args.tanks)
     try:
         scenario = disturbance_options.apply(args, load_scenario(args.scenario, params))

@@ -33,16 +33,16 @@ def run_script(name, *args, timeout_s=600, check=True):
     return result
 
 
-def start_system(tmp_path, structure, duration_min, *extra, speed=60.0):
+def start_system(tmp_path, structure, duration_min, *extra, speed=60.0, environ=None):
     """run_system.py in real time on q3_plug, console to tmp_path/console.txt: (process,
-    output directory, console file)."""
+    output directory, console file). ``environ``: variables added to the test's."""
     out = tmp_path / 'run'
     console = open(tmp_path / 'console.txt', 'w')
     proc = subprocess.Popen(
         [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', structure,
          '--scenario', 'q3_plug', '--duration', str(duration_min), '--realtime', '--speed',
          str(speed), '--out', str(out), '--no-plot', '--domain-id', str(unique_domain_id()),
-         *extra], env=env(), stdout=console, stderr=subprocess.STDOUT)
+         *extra], env={**env(), **(environ or {})}, stdout=console, stderr=subprocess.STDOUT)
     return proc, out, console
 
 

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = sorted(p.parent for p in (ROOT / 'src').glob('*/package.xml'))
 #: An imported module and the rosdep key a package.xml names for it.
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'yaml': 'python3-yaml',
-               'matplotlib': 'python3-matplotlib'}
+               'matplotlib': 'python3-matplotlib', 'cryptography': 'python3-cryptography'}
 #: Imports from PyPI alone (requirements.txt): no rosdep key to declare. ros2_lite is a
 #: package of this repository that colcon skips (COLCON_IGNORE): on a full ROS install the
 #: real ros2cli and rosbag2 take its place.

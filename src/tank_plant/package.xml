@@ -3,7 +3,7 @@
 <package format="3">
   <name>tank_plant</name>
   <version>0.1.0</version>
-  <description>Tanks-in-series plant model (pure) and the plant node.</description>
+  <description>Tanks-in-series plant model (pure), the plant node, and the PLC simulator and OPC UA I/O.</description>
   <maintainer email="tank-line@example.com">Tank line team</maintainer>
   <license>Apache-2.0</license>
 
@@ -14,6 +14,9 @@
   <exec_depend>tank_msgs_py</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- The PLC certificates (tank_plant.plc_pki). OPC UA itself is asyncua, from PyPI only
+       (requirements.txt): no rosdep key. -->
+  <exec_depend>python3-cryptography</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

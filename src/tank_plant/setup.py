@@ -4,7 +4,7 @@ from glob import glob
 from setuptools import find_packages, setup
 
 PACKAGE = 'tank_plant'
-EXECUTABLES = ['plant_node']
+EXECUTABLES = ['plant_node', 'plc_sim']
 
 setup(
     name=PACKAGE,
@@ -32,6 +32,7 @@ setup(
     entry_points={
         'console_scripts': [
             'plant_node = tank_plant.plant_node:main',
+            'plc_sim = tank_plant.plc_server:main',
         ],
     },
 )

@@ -28,6 +28,11 @@ from tank_sim.faults import FaultLog
 from tank_sim.recording import feed, RecorderDrain
 from tank_supervisor.health import LineHealth, unmatched_endpoints
 
+#: The PLC's name in metrics.json's faults, and the plant heartbeat's key for its link.
+PLC, PLC_LINK = 'plc', 'plc_link'
+#: The link state that is a fault (tank_plant.plc_io.LOST).
+LINK_LOST = 'lost'
+
 #: Wall seconds for the nodes of a host to be up (beating) and matched: at least
 #: READY_TIMEOUT_S, and READY_S_PER_NODE per node it starts (a 50-tank line is 53 processes
 #: that import rclpy and discover each other on 2 cores: 60-90 s on the CI machine).
@@ -73,7 +78,6 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
 
     structure, params, dt_s, steps = line.structure, line.params, line.dt_s, line.steps
     limits = codec.LineLimits.of(params)
-    assembler = RecordAssembler(params.n_tanks, dt_s)
     env = discovery_environment(deployment.discovery)
     # The coordinator watches the line as the supervisor does (same pure LineHealth), every
     # node of every host, so a lost supervisor is seen too; faults go to metrics.json.
@@ -83,7 +87,13 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     for spec in deployment.host(host_name).nodes:
         held.setdefault(deployment.process_of(spec.name), []).append(spec.name)
     health = LineHealth(node_names + ([RECORDER] if opts.record else []), params.n_tanks, dt_s)
-    faults = FaultLog(watched_by_health=health.expected)
+    # Against a PLC (the plant's backend opcua) the PLC is a member of the line whose loss
+    # is a fault too: the plant's heartbeat says how its link is (tank_plant.plc_io).
+    plc_plant = [n.name for n in deployment.nodes_by_executable('plant_node')
+                 if n.parameters.get('backend') == 'opcua']
+    faults = FaultLog(watched_by_health=list(health.expected) + ([PLC] if plc_plant else []))
+    # A PLC's clock runs on while its link is down: the samples it passed are gaps.
+    assembler = RecordAssembler(params.n_tanks, dt_s, gaps=bool(plc_plant))
     newest = {'t_s': 0.0, 'structure': str(structure)}
 
     node = Node('run_system_recorder')
@@ -177,8 +187,15 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
                     faults.restarted(name, newest['t_s'])
         if started:
             lost = set(health.lost(now, health.expected))
+            plc_down = plant_report.get(PLC_LINK) == LINK_LOST
             for name in health.expected:
-                faults.health(name, ERROR if name in lost else OK, newest['t_s'], now)
+                down = name in lost
+                if name in plc_plant and plc_down and \
+                        health.state(name, now).level != STALE:
+                    down = False    # the plant node beats: its PLC is what is lost
+                faults.health(name, ERROR if down else OK, newest['t_s'], now)
+            if plc_plant and PLC_LINK in plant_report:
+                faults.health(PLC, ERROR if plc_down else OK, newest['t_s'], now)
 
     started = False
     group = None
@@ -316,6 +333,10 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
         print(f'warning: exit codes at stop: {failed}', file=sys.stderr)
     record = assembler.build(structure, line.scenario.name, steps)
     record.faults = faults.as_list()
+    gaps = assembler.gap_samples(steps)
+    if gaps:
+        print(f'  {structure}: {len(gaps)} samples the PLC\'s clock passed while its link was '
+              f'down are not in the record ({gaps[0]}..{gaps[-1]})', flush=True)
     record.stale_setpoint_samples = json.loads(plant_report['stale_setpoint_samples'])
     record.conflicting_setpoint_samples = json.loads(
         plant_report['conflicting_setpoint_samples'])

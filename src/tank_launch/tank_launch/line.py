@@ -34,6 +34,10 @@ def node_specs(structure, args, params, scenario_path, dt_s, scenario=None):
                  lockstep_timeout_s=args.lockstep_timeout)
     if scenario is not None and scenario.noise_m:
         plant.update(noise_m=scenario.noise_m, seed=scenario.seed)
+    if getattr(args, 'plant', None):
+        # A PLC is the plant (docs/plant_io.md): the plant node is its I/O, in real time.
+        plant.update(backend='opcua', endpoint=args.plant, pki_dir=str(args.plant_pki),
+                     mode='realtime')
     supervisor = dict(common, structure=structure, scenario=str(scenario_path),
                       with_mpc=structure is Structure.MPC,
                       fallback_on_lost_mpc=bool(args.realtime))

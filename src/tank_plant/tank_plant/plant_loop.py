@@ -34,6 +34,8 @@ class Reading(NamedTuple):
     applied_kg_min: Tuple[float, ...]
     #: The maxima those flows were delivered under [kg/min].
     applied_maxima_kg_min: Tuple[float, ...]
+    #: contract.READING_* per reading (None: good unless NaN, the model's transmitters).
+    qualities: Optional[Tuple[int, ...]] = None
 
 
 class PlantLoop:

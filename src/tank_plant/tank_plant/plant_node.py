@@ -20,19 +20,30 @@ When it steps is the pure :class:`tank_plant.step_gate.StepGate`'s decision:
 * ``realtime``: it advances every ``dt_s / speed`` wall seconds. A sample's answers normally
   arrive well before the tick; a late one is waited for until the next tick at most, then
   the plant steps with the newest conditions and the last setpoints (the pace holds).
+
+``backend`` says what the tanks are: ``sim`` (the default), the model above; ``opcua``, a
+PLC at ``endpoint`` (docs/plant_io.md): each sample the node reads the PLC's levels, their
+status codes and the delivered flows, publishes them as it publishes the model's, and writes
+the setpoints; samples and stamps follow the PLC's own clock (its SimTime: the line runs in
+real time at the PLC's pace). The rules are tank_plant.plc_io's, the session
+tank_plant.plc_client's; a lost link is an ERROR on /diagnostics within two samples, the
+stations hold as for a dead plant, and the link reconnects with backoff. The PLC plays the
+physical disturbances itself: the supervisor's plant-only topic is not forwarded to it.
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
+from typing import Optional
 
 from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Empty, Float64MultiArray, String
+import yaml
 
-from tank_msgs_py import codec, contract
-from tank_msgs_py import checkpoint
+from tank_msgs_py import checkpoint, codec, contract
 from tank_msgs_py.param_table import DOUBLE_ARRAY, LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import NodeExit, run_node
@@ -40,13 +51,21 @@ from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters, ParameterError
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LevelNoise, LineParams
-from tank_plant.plant_loop import PlantLoop
+from tank_plant.plant_loop import PlantLoop, Reading
+from tank_plant.plc_client import CONNECTED, FAILED, PlcLink
+from tank_plant.plc_io import ACTIVE, LinkWatch, PLC_SAFE, plc_poll_s, PlcRead, PlcSampler
 from tank_plant.scenario import Disturbances
 from tank_plant.sensors import SensorFault
 from tank_plant.step_gate import LOCKSTEP, MODES, REALTIME, Step, StepGate, Timeout
+from tank_plant.tag_map import load_tag_map, TagMapError
 
 EXIT_LOCKSTEP_TIMEOUT = 3
 _STARTED = 'it only says how the plant starts'
+_WIRED = 'the PLC session is set up with it'
+SIM, OPCUA = 'sim', 'opcua'
+BACKENDS = (SIM, OPCUA)
+#: Credentials of the PLC session, when no credentials_file is given.
+USER_VARIABLE, PASSWORD_VARIABLE = 'TANK_PLC_USER', 'TANK_PLC_PASSWORD'
 
 PARAMETERS = LINE_PARAMETERS + (
     Param('initial_levels_m', [], 'Initial levels [m] (empty: nominal 4 m)', (0.0, 1e3),
@@ -74,6 +93,17 @@ PARAMETERS = LINE_PARAMETERS + (
           'levels)', (0.0, 10.0), read_only=True),
     Param('seed', 0, 'Seed of the level measurement noise', (0, 2 ** 31 - 1), read_only=True),
     STATE_FILE,
+    Param('backend', SIM, 'What the tanks are: the model (sim) or a PLC over OPC UA (opcua, '
+          'docs/plant_io.md)', choices=BACKENDS, read_only=True, why_fixed=_STARTED),
+    Param('endpoint', '', 'opcua: the PLC\'s endpoint, opc.tcp://HOST:PORT', read_only=True,
+          why_fixed=_WIRED),
+    Param('pki_dir', '', 'opcua: the node\'s certificate and key in DIR/own/ (made on first '
+          'start; the PLC must trust DIR/own/cert.der)', read_only=True, why_fixed=_WIRED),
+    Param('tag_map', '', 'opcua: the tag map, line signal to NodeId (empty: the PLC '
+          'simulator\'s, config/plc_tags.yaml)', read_only=True, why_fixed=_WIRED),
+    Param('credentials_file', '', 'opcua: YAML {user: NAME, password: SECRET} (empty: '
+          'TANK_PLC_USER and TANK_PLC_PASSWORD from the environment)', read_only=True,
+          why_fixed=_WIRED),
 )
 
 
@@ -98,8 +128,11 @@ class PlantNode(Node):
         #: The per-sample rule: readings, then a step with the sample's disturbances (pure).
         self.loop = PlantLoop(self.params, self.dt_s, LevelNoise(p['noise_m'], p['seed']),
                               p['initial_levels_m'] or None, flows)
-        self.mode = p['mode']
+        self.backend = p['backend']
+        # Against a PLC the line runs on the PLC's clock: real time at its pace.
+        self.mode = REALTIME if self.backend == OPCUA else p['mode']
         self.duration_min = p['duration_min']
+        self.plc_maxima = tuple(self.loop.applied_maxima)
         self.gate = StepGate(self.params.n_flows, self.mode, list(self.loop.applied),
                              p['lockstep_timeout_s'], p['command_timeout_samples'],
                              p['fail_flows_kg_min'])
@@ -107,7 +140,8 @@ class PlantNode(Node):
         self.started = False
         self.finished = False
         self.state_file = p['state_file']
-        saved = checkpoint.load(self.state_file)
+        # Against a PLC the tanks' state is the PLC's own (it keeps it across its restart).
+        saved = checkpoint.load(self.state_file) if self.backend == SIM else None
         if saved is not None:
             # The tanks are the physical process: a restarted plant continues from the state
             # it last published, it does not jump back to nominal.
@@ -162,15 +196,58 @@ class PlantNode(Node):
         self.pub_pace = self.create_publisher(Float64MultiArray, contract.PACE,
                                               topic_qos(contract.PACE))
         self.publish_pace(p['speed'])
+        self.plc = None
+        if self.backend == OPCUA:
+            self.connect_plc(p)
         self.heartbeat = Heartbeat(self, self.state)
         if p['autostart']:
             self.start()
+
+    def connect_plc(self, p) -> None:
+        """The OPC UA backend: the session's thread, and a timer that takes its reads."""
+        if not p['endpoint'].startswith('opc.tcp://'):
+            raise ParameterError(f"backend opcua needs endpoint:=opc.tcp://HOST:PORT, got "
+                                 f"{p['endpoint']!r}")
+        if not p['pki_dir']:
+            raise ParameterError('backend opcua needs pki_dir:=DIR (the node\'s certificate '
+                                 'and key in DIR/own/, made on first start)')
+        user, password = plc_credentials(p['credentials_file'], os.environ)
+        self.plc_sampler = PlcSampler(self.dt_s)
+        self.plc_watch = LinkWatch(self.period_s)
+        self.plc_mode = None
+        self.plc_poll_s = plc_poll_s(self.period_s)
+        try:
+            self.plc = PlcLink(p['endpoint'], load_tag_map(p['tag_map']), self.params.n_tanks,
+                               p['pki_dir'], user, password, self.plc_poll_s)
+        except (TagMapError, OSError) as exc:
+            raise ParameterError(str(exc)) from None
+        self.plc_timer = self.create_timer(self.plc_poll_s, self.on_plc_poll,
+                                           clock=self.wall_clock)
+        self.get_logger().info(f'plant: I/O of a PLC at {p["endpoint"]} (OPC UA, '
+                               f'Basic256Sha256 SignAndEncrypt, user {user or "anonymous"})')
+        self.plc.start()
+
+    def destroy_node(self):
+        if self.plc is not None:
+            self.plc.stop()
+        return super().destroy_node()
 
     def state(self):
         """Heartbeat: WARN while a flow runs on an old setpoint, ERROR past the timeout."""
         step = self.last_step
         values = {'t_s': self.t_s, 'stale_setpoint_samples': list(self.gate.stale_samples),
                   'conflicting_setpoint_samples': list(self.gate.conflicting_samples)}
+        if self.plc is not None:
+            watch = self.plc_watch
+            values.update(plc_link=watch.state, plc_mode=str(self.plc_mode),
+                          plc_losses=watch.losses, plc_skipped_samples=self.plc_sampler.skipped)
+            if watch.state != ACTIVE:
+                # Never connected yet: the line waits for it; connected once and lost: a
+                # fault, as a dead node is (docs/plant_io.md).
+                return (contract.ERROR if watch.losses else contract.WARN,
+                        f'PLC {watch.state}: {watch.reason}', values)
+            if self.plc_mode == PLC_SAFE:
+                return contract.WARN, 'PLC in its safe state (watchdog)', values
         if step is not None and step.timed_out_flows:
             return contract.ERROR, f'command timeout on q{list(step.timed_out_flows)}', values
         if step is not None and step.late_flows:
@@ -179,11 +256,14 @@ class PlantNode(Node):
 
     @property
     def t_s(self) -> float:
-        return self.loop.t_s
+        return self.k * self.dt_s
 
     @property
     def k(self) -> int:
-        return self.loop.k
+        """The sample published last (the model's next to publish: the same index)."""
+        if self.plc is None:
+            return self.loop.k
+        return self.plc_sampler.k or 0
 
     @property
     def dt_min(self) -> float:
@@ -192,6 +272,8 @@ class PlantNode(Node):
     def start(self) -> None:
         if not self.started:
             self.started = True
+            if self.plc is not None:
+                return      # the PLC's clock makes the samples (on_plc_poll)
             if self.mode == REALTIME:
                 # Created at the start, so the first step comes one period after sample 0.
                 self.realtime_timer = self.create_timer(self.period_s, self.on_realtime_tick,
@@ -200,6 +282,8 @@ class PlantNode(Node):
 
     def set_speed(self, speed: float) -> None:
         """Parameter ``speed`` changed: the next sample comes one new period after the last."""
+        if self.plc is not None:
+            raise ValueError('the PLC\'s clock sets the pace (its own speed)')
         if self.mode != REALTIME:
             raise ValueError('the plant runs in lockstep, as fast as the answers come; speed '
                              'paces real time only')
@@ -235,15 +319,17 @@ class PlantNode(Node):
         """Parameter ``command_timeout_samples`` changed: counted from the next sample on."""
         self.gate.command_timeout_samples = int(samples)
 
-    def publish_sample(self) -> None:
-        t_s = self.t_s
+    def publish_sample(self, reading: Optional[Reading] = None) -> None:
+        """Sample k: the model's reading (or the PLC's, ``reading``) on the line's topics."""
+        reading = reading or self.loop.reading()
+        t_s = reading.t_s
         clock = Clock()
         clock.clock.sec = int(t_s)
         clock.clock.nanosec = int(round((t_s - int(t_s)) * 1e9))
         self.pub_clock.publish(clock)
         n = self.params.n_tanks
-        reading = self.loop.reading()
-        self.pub_levels.publish(array_msg(codec.pack_readings(t_s, reading.measured_m),
+        self.pub_levels.publish(array_msg(codec.pack_readings(t_s, reading.measured_m,
+                                                              reading.qualities),
                                           contract.levels_fields(n)))
         self.pub_true_levels.publish(array_msg(codec.pack_levels(t_s, reading.true_m),
                                                contract.true_levels_fields(n)))
@@ -251,7 +337,7 @@ class PlantNode(Node):
                                            contract.flows_fields(n)))
         self.pub_maxima.publish(array_msg(codec.pack_flows(t_s, reading.applied_maxima_kg_min),
                                           contract.maxima_fields(n)))
-        if self.state_file:
+        if self.state_file and self.plc is None:
             checkpoint.save(self.state_file, dict(
                 self.loop.state(), last_setpoints=self.gate.last_setpoints,
                 stale_samples=self.gate.stale_samples,
@@ -308,6 +394,12 @@ class PlantNode(Node):
 
     def advance(self, decision: Step) -> None:
         d = decision.disturbances
+        if self.plc is not None:
+            # The PLC integrates; the scenario's maxima are what the recording shows.
+            if d is not None:
+                self.plc_maxima = tuple(d.flow_maxima)
+            self.plc.write(decision.setpoints)
+            return
         disturbances = None if d is None else Disturbances(
             tuple(d.flow_maxima), tuple(d.leaks_kg_min),
             tuple(SensorFault(m, v) for m, v in d.sensor_faults))
@@ -317,6 +409,89 @@ class PlantNode(Node):
             self.get_logger().warning(f'plant event: {text}')
             self.pub_events.publish(String(data=text))
         self.publish_sample()
+
+    # --- the OPC UA backend -----------------------------------------------------------------
+
+    def on_plc_poll(self) -> None:
+        """The link's news: its events, and the newest read (a sample when one is due)."""
+        for kind, text in self.plc.take_events():
+            self.on_plc_event(kind, text)
+        taken = self.plc.take_read()
+        if taken is None:
+            if self.plc_watch.check(time.monotonic()):
+                self.get_logger().error(f'plant: PLC lost: {self.plc_watch.reason}')
+            return
+        wall_s, read = taken
+        if self.plc_watch.read(wall_s) and self.plc_watch.losses:
+            # Back after a loss: the setpoints held before it, at once (bumpless; a PLC
+            # that rebooted waits in its safe state for them).
+            self.plc.write(self.gate.last_setpoints)
+            self.get_logger().warning(f'plant: PLC back at t = {read.sim_time_s:g} s (the '
+                                      f'samples its clock passed meanwhile are skipped)')
+        if read.mode != self.plc_mode:
+            # (rclpy fixes a log call's severity: one call per severity.)
+            if read.mode == PLC_SAFE:
+                self.get_logger().warning(f'plant: the PLC is in its safe state at t = '
+                                          f'{read.sim_time_s:g} s')
+            elif self.plc_mode == PLC_SAFE:
+                self.get_logger().info(f'plant: the PLC is in mode {read.mode} at t = '
+                                       f'{read.sim_time_s:g} s')
+            self.plc_mode = read.mode
+        if self.started and not self.finished:
+            # Before the start the PLC runs on its own (as a plant does before its control
+            # is switched on): the line's first sample is the one due at the start.
+            k = self.plc_sampler.due(read.sim_time_s)
+            if k is not None:
+                self.plc_sample(k, read)
+
+    def on_plc_event(self, kind: str, text: str) -> None:
+        if kind == FAILED:
+            if self.plc_watch.failed(text):
+                self.get_logger().error(f'plant: PLC lost: {text}')
+            else:
+                self.get_logger().warning(f'plant: PLC not reachable: {text}',
+                                          throttle_duration_sec=5.0)
+        elif kind == CONNECTED:
+            self.get_logger().info(f'plant: PLC {text}')
+            speed = self.plc.info.get('speed')
+            if isinstance(speed, (int, float)) and speed > 0:
+                self.period_s = self.dt_s / float(speed)
+                self.plc_watch.sample_period_s = self.period_s
+                self.publish_pace(float(speed))
+                self.plc_timer.timer_period_ns = int(plc_poll_s(self.period_s) * 1e9)
+                self.plc.poll_s = plc_poll_s(self.period_s)
+        else:
+            self.get_logger().error(f'plant: {text}', throttle_duration_sec=1.0)
+
+    def plc_sample(self, k: int, read: PlcRead) -> None:
+        """Sample k is due on the PLC's clock: the previous one's step first (forced with
+        the newest setpoints if its answers are not all in: the pace holds), then publish."""
+        forced = self.gate.t_s is not None
+        if forced:
+            self.gate.tick()
+            self.try_step()
+        self.plc_sampler.k = k
+        self.publish_sample(Reading(k * self.dt_s, read.levels_m, read.known_levels_m,
+                                    read.delivered_kg_min, self.plc_maxima, read.qualities))
+        if not forced:
+            # A forced step's tick is already this sample's (tank_plant.step_gate).
+            self.gate.tick()
+
+
+def plc_credentials(path: str, environ) -> tuple:
+    """(user, password) of the PLC session: from ``path`` (YAML {user, password}) or the
+    environment (never from argv, where every process of the machine can read them)."""
+    if not path:
+        return environ.get(USER_VARIABLE) or None, environ.get(PASSWORD_VARIABLE)
+    try:
+        with open(path) as stream:
+            data = yaml.safe_load(stream)
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParameterError(f'credentials_file {path}: {exc}') from None
+    if not isinstance(data, dict) or not isinstance(data.get('user'), str) or \
+            not isinstance(data.get('password'), str):
+        raise ParameterError(f'credentials_file {path}: needs user: NAME and password: SECRET')
+    return data['user'], data['password']
 
 
 def main(args=None):

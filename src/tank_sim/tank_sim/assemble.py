@@ -10,6 +10,11 @@ without true levels or disturbances (recorded before they existed) takes the lev
 as the truth and no leaks. The
 sample index is ``k = round(t_s / dt_s)`` and ``t_min = k dt_min``, the same floats as the
 in-process simulator's, so records compare exactly.
+
+``gaps``: a line against a PLC skips the samples the PLC's clock passed while the link was
+down (tank_plant.plc_io.PlcSampler): no message of theirs ever comes. With ``gaps`` a row
+that is not complete once the levels of a sample two later are in is left out of the record
+(its t_min say which are missing); without, every row up to the end is waited for.
 """
 from __future__ import annotations
 
@@ -21,9 +26,12 @@ from tank_sim.record import RunRecord
 class RecordAssembler:
     """Collects levels, applied flows, conditions and events by sample index."""
 
-    def __init__(self, n_tanks: int, dt_s: float):
+    def __init__(self, n_tanks: int, dt_s: float, gaps: bool = False):
         self.n_tanks = n_tanks
         self.dt_s = dt_s
+        self.gaps = gaps
+        #: The newest sample whose levels are in (gaps: what came before it is settled).
+        self._newest = -1
         self.levels: Dict[int, List[float]] = {}
         self.applied: Dict[int, List[float]] = {}
         self.maxima: Dict[int, List[float]] = {}
@@ -40,7 +48,9 @@ class RecordAssembler:
         return int(round(t_s / self.dt_s))
 
     def add_levels(self, t_s: float, levels: Sequence[float]) -> None:
-        self.levels[self.index(t_s)] = list(levels)
+        k = self.index(t_s)
+        self.levels[k] = list(levels)
+        self._newest = max(self._newest, k)
 
     def add_applied(self, t_s: float, flows: Sequence[float]) -> None:
         self.applied[self.index(t_s)] = list(flows)
@@ -80,8 +90,16 @@ class RecordAssembler:
             parts += (('disturbances', self.leaks, k),)
         return parts
 
-    def _row_complete(self, k: int) -> bool:
+    def _row_in(self, k: int) -> bool:
         return all(key in table for _name, table, key in self._row_parts(k))
+
+    def _row_complete(self, k: int) -> bool:
+        """Row k is settled: all in, or (gaps) a gap that nothing will fill any more."""
+        return self._row_in(k) or (self.gaps and self._newest >= k + 2)
+
+    def gap_samples(self, steps: int) -> List[int]:
+        """The samples below ``steps`` left out of the record (gaps only)."""
+        return [k for k in range(steps) if not self._row_in(k)] if self.gaps else []
 
     def last_complete_sample(self) -> int:
         """Largest k such that rows 0..k-1 and the levels at k are all in (0 if none)."""
@@ -95,6 +113,8 @@ class RecordAssembler:
 
     def missing(self, steps: int) -> str:
         for k in range(steps):
+            if self._row_complete(k):
+                continue
             for name, table, key in self._row_parts(k):
                 if key not in table:
                     return f'{name} of sample {key}'
@@ -107,6 +127,8 @@ class RecordAssembler:
         dt_min = self.dt_s / 60.0
         record = RunRecord(structure, scenario, self.n_tanks, dt_min)
         for k in range(steps):
+            if self.gaps and not self._row_in(k):
+                continue
             _conditions_maxima, tpm, setpoints = self.conditions[k]
             record.append(k * dt_min, self.true_levels.get(k, self.levels[k]),
                           self.applied[k + 1], self.maxima[k + 1], tpm, setpoints,

@@ -191,7 +191,8 @@ def compute_metrics(record: RunRecord) -> Dict:
         'scenario': record.scenario,
         'n_tanks': n,
         'dt_min': dt,
-        'duration_min': len(record) * dt,
+        # The last row's end (a record with gaps, of a line against a PLC, has fewer rows).
+        'duration_min': (round(record.t_min[-1] / dt) + 1) * dt if len(record) else 0.0,
         'max_abs_level_dev_m': max_dev,
         'iae_level_m_min': iae,
         'tpm_response_min': tpm_response_min(record),

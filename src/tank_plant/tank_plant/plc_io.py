@@ -1,0 +1,176 @@
+"""The plant node's I/O with a PLC, as rules (pure, no asyncua, no rclpy).
+
+The plant node's OPC UA backend (tank_plant.plc_client does the session) is a hardware
+interface in ros2_control's sense: each sample it *reads* the PLC (levels with their status
+codes, delivered flows, the PLC's clock) and *writes* the setpoints. What is pure is here:
+
+* :func:`quality_of`: an OPC UA status code's severity as the reading's quality
+  (contract.READING_*): Good, Uncertain, Bad (a Bad reading carries no level: NaN);
+* :class:`PlcSampler`: when a sample is due. The PLC runs on its own clock (``SimTime``);
+  sample ``k`` is due once SimTime reaches ``k dt``, and it is stamped ``k dt``: /clock, the
+  supervisor's scenario and the stations follow the PLC. Samples the line did not see (the
+  link was down) are skipped, not replayed;
+* :class:`LinkWatch`: the link's state (``connecting``, ``active``, ``lost``): a read that
+  fails, or no fresh read for :data:`STALE_SAMPLES` sample periods of wall time, is a lost
+  link, reported by the plant's heartbeat within two samples (issue 18), as a dead node is;
+* :class:`Backoff`: the reconnect attempts' delays (doubling, capped).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Optional, Sequence, Tuple
+
+from tank_msgs_py import contract
+
+#: OPC UA StatusCode severity (the top two bits, IEC 62541-4 7.39).
+_SEVERITY_SHIFT = 30
+#: A link with no fresh read for this many sample periods (wall time) is lost.
+STALE_SAMPLES = 1.5
+#: Connection states (ros2_control's hardware lifecycle, as the diagnostics name them).
+CONNECTING, ACTIVE, LOST = 'connecting', 'active', 'lost'
+#: The PLC's mode while its watchdog holds the safe state (its Status.Mode).
+PLC_RUN, PLC_SAFE = 'run', 'safe'
+
+
+def plc_poll_s(sample_period_s: float) -> float:
+    """How often the PLC is read [wall s]: ten times a sample, 5 ms to 0.5 s."""
+    return min(0.5, max(0.005, sample_period_s / 10.0))
+
+
+def quality_of(status_code: int) -> int:
+    """contract.READING_GOOD / _UNCERTAIN / _BAD for an OPC UA status code's value."""
+    severity = (int(status_code) >> _SEVERITY_SHIFT) & 0b11
+    if severity == 0:
+        return contract.READING_GOOD
+    if severity == 1:
+        return contract.READING_UNCERTAIN
+    return contract.READING_BAD
+
+
+@dataclass(frozen=True)
+class PlcRead:
+    """One read of the PLC: every value of one of its scans."""
+
+    sim_time_s: float
+    levels_m: Tuple[float, ...]
+    #: contract.READING_* per tank (a Bad reading's level is NaN).
+    qualities: Tuple[int, ...]
+    delivered_kg_min: Tuple[float, ...]
+    #: The PLC's true levels (simulators only), else None.
+    true_levels_m: Optional[Tuple[float, ...]] = None
+    #: The PLC's own mode ('run', 'safe'), if mapped.
+    mode: Optional[str] = None
+
+    @classmethod
+    def of(cls, sim_time_s: float, levels: Sequence[Tuple[float, int]],
+           delivered_kg_min: Sequence[float], true_levels_m: Optional[Sequence[float]] = None,
+           mode: Optional[str] = None) -> 'PlcRead':
+        """From (value, status code) per tank: a Bad reading, or a value that is no number,
+        is NaN with quality Bad."""
+        values, qualities = [], []
+        for value, status in levels:
+            quality = quality_of(status)
+            number = _number(value)
+            if quality == contract.READING_BAD or number is None:
+                values.append(math.nan)
+                qualities.append(contract.READING_BAD)
+            else:
+                values.append(number)
+                qualities.append(quality)
+        flows = tuple(math.nan if _number(q) is None else float(q) for q in delivered_kg_min)
+        truth = None if true_levels_m is None else tuple(
+            math.nan if _number(h) is None else float(h) for h in true_levels_m)
+        return cls(float(sim_time_s), tuple(values), tuple(qualities), flows, truth, mode)
+
+    @property
+    def known_levels_m(self) -> Tuple[float, ...]:
+        """The true levels where the PLC gives them, else the readings."""
+        return self.true_levels_m if self.true_levels_m is not None else self.levels_m
+
+
+def _number(value) -> Optional[float]:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+class PlcSampler:
+    """Which sample a read of the PLC makes due (module docstring)."""
+
+    def __init__(self, dt_s: float):
+        self.dt_s = float(dt_s)
+        #: The last sample published (None: none yet).
+        self.k: Optional[int] = None
+        #: Samples the line skipped (the PLC's clock passed them while the link was down).
+        self.skipped = 0
+
+    def due(self, sim_time_s: float) -> Optional[int]:
+        """The sample to publish for a read at ``sim_time_s`` (None: the last one still)."""
+        k = int(math.floor(sim_time_s / self.dt_s + 1e-9))
+        if self.k is not None and k <= self.k:
+            return None
+        if self.k is not None:
+            self.skipped += k - self.k - 1
+        self.k = k
+        return k
+
+    def stamp_s(self, k: int) -> float:
+        return k * self.dt_s
+
+
+class LinkWatch:
+    """The link's state from its reads (wall time [s], e.g. time.monotonic())."""
+
+    def __init__(self, sample_period_s: float):
+        self.state = CONNECTING
+        self.reason = 'not connected yet'
+        self.sample_period_s = float(sample_period_s)
+        self._last_read_s: Optional[float] = None
+        #: Times it was lost (and reconnected).
+        self.losses = 0
+
+    @property
+    def stale_after_s(self) -> float:
+        return STALE_SAMPLES * self.sample_period_s
+
+    def read(self, now_s: float) -> bool:
+        """A fresh read arrived; whether the link came (back) up with it."""
+        self._last_read_s = now_s
+        came_up = self.state != ACTIVE
+        self.state, self.reason = ACTIVE, 'connected'
+        return came_up
+
+    def failed(self, reason: str) -> bool:
+        """The session failed (refused, closed, timed out); whether that lost the link."""
+        was_active = self.state == ACTIVE
+        if was_active:
+            self.losses += 1
+        self.state = LOST if was_active or self.state == LOST else CONNECTING
+        self.reason = reason
+        return was_active
+
+    def check(self, now_s: float) -> bool:
+        """No fresh read for :attr:`stale_after_s`: the link is lost; whether it just was."""
+        if self.state == ACTIVE and self._last_read_s is not None and \
+                now_s - self._last_read_s > self.stale_after_s:
+            return self.failed(f'no answer from the PLC for {now_s - self._last_read_s:.2f} s '
+                               f'({STALE_SAMPLES:g} samples)')
+        return False
+
+
+class Backoff:
+    """Reconnect delays [s]: ``first``, doubling up to ``cap``; :meth:`reset` on success."""
+
+    def __init__(self, first_s: float = 0.1, cap_s: float = 2.0):
+        self.first_s, self.cap_s = float(first_s), float(cap_s)
+        self.attempts = 0
+
+    def next_delay_s(self) -> float:
+        delay = min(self.cap_s, self.first_s * 2.0 ** self.attempts)
+        self.attempts += 1
+        return delay
+
+    def reset(self) -> None:
+        self.attempts = 0
