@@ -58,6 +58,13 @@ CONTAINED = ('supervisor', 'alarms', 'src_tank_1', 'src_tank_2', 'src_tank_3')
 PLC = 'plc'
 PLC_FAULTS = ('kill', 'stop', 'cut')
 CUT_SAMPLES = 10
+#: The PLC rows run longer [simulated min]. The PLC's clock runs free, so the plug acts at
+#: its exact SimTime, inside a sample period: the first sample that sees it delivers a
+#: part of it (a scan's flow), and the TPM's first move differs from run to run (seen:
+#: 3445 to 4276 kg/min for 3500 kg/min); the PI then takes some minutes to bring the line
+#: to the plug's capacity (seen: 3637 kg/min 4 min after the plug, a 2.2 min time constant).
+#: These rows are judged 16 min after the plug.
+PLC_DURATION_MIN = 24.0
 #: The PLC's watchdog in its rows [wall s]: 3 samples, so that a cut engages its safe state.
 PLC_WATCHDOG_S = 3 * DT_S / SPEED
 CASES = tuple(f'{node}:{fault}' for node in NODES + PAIRS + (CONTAINER,) for fault in FAULTS) \
@@ -74,6 +81,16 @@ events:
 
 def structure_of(node):
     return 'mpc' if 'mpc' in node.split('+') else 'src_tracking'
+
+
+def duration_of(node):
+    """A case's run [simulated min]: the PLC rows longer (PLC_DURATION_MIN)."""
+    return PLC_DURATION_MIN if node == PLC else DURATION_MIN
+
+
+def steps_of(node):
+    """A case's samples."""
+    return int(round(duration_of(node) * 60.0 / DT_S))
 
 
 def reference_of(node):
@@ -207,7 +224,7 @@ def run_case(node, fault, work, domain_id):
     scenario = work / 'fault_plug.yaml'
     scenario.write_text(SCENARIO)
     cmd = [sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', structure_of(node),
-           '--scenario', str(scenario), '--duration', str(DURATION_MIN), '--realtime',
+           '--scenario', str(scenario), '--duration', str(duration_of(node)), '--realtime',
            '--speed', str(SPEED), '--out', str(out), '--record', str(out / 'bag'),
            '--no-plot', '--domain-id', str(domain_id)] + (
                ['--compose'] if node == CONTAINER and fault else [])
@@ -251,7 +268,7 @@ def run_case(node, fault, work, domain_id):
                 finally:
                     for handle in handles:
                         handle.send_signal(signal.SIGCONT)
-        code = proc.wait(DURATION_MIN * 60.0 / SPEED + 180.0)
+        code = proc.wait(duration_of(node) * 60.0 / SPEED + 180.0)
     finally:
         for handle in handles:
             handle.close()
@@ -320,15 +337,41 @@ def bag_structures(bag, n_tanks=3):
     return out
 
 
+def by_sample(record, steps):
+    """(levels, flows, present) per sample index 0..steps-1: the rows of samples a PLC's
+    clock passed while its link was down are not in the record, NaN here."""
+    levels = np.full((steps, record.n_tanks), np.nan)
+    flows = np.full((steps, record.n_tanks + 1), np.nan)
+    for t_min, h, q in zip(record.t_min, record.levels, record.flows):
+        k = int(round(t_min * 60.0 / DT_S))
+        if k < steps:
+            levels[k], flows[k] = h, q
+    return levels, flows, ~np.isnan(levels[:, 0])
+
+
+def flow_moves(flows):
+    """Per sample, the largest flow move from the sample before it that the line had (the
+    two ends of a gap are neighbours); 0 where there is none."""
+    moves = np.zeros(len(flows))
+    previous = None
+    for k, row in enumerate(flows):
+        if np.isnan(row[0]):
+            continue
+        if previous is not None:
+            moves[k] = np.abs(row - previous).max()
+        previous = row
+    return moves
+
+
 def measure(node, fault, out, timing, reference):
     """The matrix row of one case, from its outputs and the reference run's."""
     from tank_sim.record import RunRecord
     metrics = json.loads((out / 'metrics.json').read_text())[structure_of(node)]
     record = RunRecord.read_csv(out / 'timeseries.csv')
     ref = RunRecord.read_csv(reference / 'timeseries.csv')
-    steps = len(record)
-    levels, ref_levels = np.array(record.levels), np.array(ref.levels)
-    flows, ref_flows = np.array(record.flows), np.array(ref.flows)
+    steps = steps_of(node)
+    levels, flows, present = by_sample(record, steps)
+    ref_levels, ref_flows, _ = by_sample(ref, steps)
     fault_k = int(round(timing['fault_t_s'] / DT_S))
     # Faults seen after the injection, on the wall clock that run_system and this script
     # share (its view of the newest sample can lag this watcher's by a sample under load).
@@ -338,7 +381,7 @@ def measure(node, fault, out, timing, reference):
     # Each faulty node's first fault after the injection; a row takes the slowest of them.
     firsts = [next((f for f in faults if f['node'] == n), None) for n in nodes_of(node)]
     row = {'case': f'{node}:{fault}', 'node': node, 'fault': fault, 'samples': steps,
-           'faults': faults}
+           'faults': faults, 'skipped_samples': int(steps - present.sum())}
     dt_min = DT_S / 60.0
     if all(f is not None and f['detected_t_min'] is not None for f in firsts):
         row['detection_ms'] = max(1000.0 * (f['detected_monotonic_s']
@@ -349,25 +392,25 @@ def measure(node, fault, out, timing, reference):
         row['detected_samples'] = None
         row['detection_ms'] = None
     row['stale_setpoint_samples'] = metrics['stale_setpoint_samples']
-    row['max_level_dev_vs_fault_free_m'] = float(np.abs(levels - ref_levels).max())
+    row['max_level_dev_vs_fault_free_m'] = float(np.nanmax(np.abs(levels - ref_levels)))
     recovered = None
     if all(f is not None and f['recovered_t_min'] is not None for f in firsts):
         recovered = max(f['recovered_t_min'] for f in firsts)
     if recovered is not None:
         k = int(round(recovered / dt_min))
         window = slice(max(k - 1, 1), min(k + RESUME_WINDOW, steps))
-        jumps = np.abs(np.diff(flows, axis=0))[window.start - 1:window.stop - 1]
-        ref_jumps = np.abs(np.diff(ref_flows, axis=0))[window.start - 1:window.stop - 1]
-        row['resume_flow_jump_kg_min'] = float(jumps.max()) if jumps.size else 0.0
-        row['resume_flow_jump_fault_free_kg_min'] = float(ref_jumps.max()) if ref_jumps.size \
-            else 0.0
+        row['resume_flow_jump_kg_min'] = float(flow_moves(flows)[window].max(initial=0.0))
+        row['resume_flow_jump_fault_free_kg_min'] = float(
+            flow_moves(ref_flows)[window].max(initial=0.0))
         row['recovered_samples'] = k - fault_k
     else:
         row['resume_flow_jump_kg_min'] = None
         row['resume_flow_jump_fault_free_kg_min'] = None
         row['recovered_samples'] = None
+    # Of the samples the line had (a PLC's skipped ones it never had).
     recorded = bag_levels_samples(out / 'bag')
-    row['bag_missing_samples'] = len([k for k in range(steps) if k not in recorded])
+    row['bag_missing_samples'] = len([k for k in range(steps)
+                                      if present[k] and k not in recorded])
     if structure_of(node) == 'mpc':
         # The supervisor's fallback: samples from the fault to the first conditions of
         # another structure, and whether the line ever went back to the MPC after it.
@@ -379,7 +422,7 @@ def measure(node, fault, out, timing, reference):
         row['back_to_mpc'] = switched is not None and any(
             s == 'mpc' for k, s in structures.items() if k > switched)
     row['tpm_response_min'] = metrics['tpm_response_min']
-    row['final_flows_kg_min'] = [float(q) for q in flows[-1]]
+    row['final_flows_kg_min'] = [float(q) for q in record.flows[-1]]
     row['overflow_events'] = metrics['overflow_events']
     return row
 
@@ -405,8 +448,12 @@ def markdown(rows, load):
         f'it: the PLC killed and restarted {STOP_SAMPLES} samples later from its state file',
         f'(`kill`), hung for {STOP_SAMPLES} samples (`stop`), or its network cut for',
         f'{CUT_SAMPLES} samples (`cut`: a network namespace, every packet between it and the',
-        f'line dropped). Its watchdog is {PLC_WATCHDOG_S:g} s (3 samples): a cut engages its',
-        'safe state (every valve closed) until the line writes again.',
+        f'line dropped). Its watchdog is {PLC_WATCHDOG_S:g} s (3 samples): a hang or a cut',
+        'outlasts it and engages its safe state (every valve closed) until the line writes',
+        'again; the line\'s first sample after it waits for the PLC to deliver the rewritten',
+        'setpoints (docs/plant_io.md). The PLC\'s clock runs free, so the plug acts inside a',
+        'sample period and the TPM\'s first move varies: these rows run',
+        f'{PLC_DURATION_MIN:g} simulated min, for the line to settle at the plug\'s capacity.',
         '',
         '* **detected**: wall time from the fault to the health\'s first report of the node,',
         f'  in sample periods ({1000.0 * DT_S / SPEED:.0f} ms each) and in ms (heartbeat 0.05 s,',
@@ -415,14 +462,16 @@ def markdown(rows, load):
         '* **max |h - h_ref|**: largest level difference from the fault-free run [m];',
         '* **resume jump**: largest flow move in the samples around the node\'s return, and the',
         '  fault-free run\'s in the same samples [kg/min];',
-        '* **bag gaps**: samples whose levels are missing from the bag.',
+        '* **bag gaps**: samples of the line whose levels are missing from the bag;',
+        '* **skipped**: samples the PLC\'s clock passed while its link was down (the line never',
+        '  had them: no row in timeseries.csv; 0 where the plant is the model).',
         '',
         f'Machine: {load}.',
         '',
         '| case | detected (samples / ms) | recovered after (samples) | stale q0..qN | '
         'max \\|h - h_ref\\| [m] | resume jump [kg/min] (fault-free) | bag gaps | '
-        'final flows [kg/min] |',
-        '|---|---|---|---|---|---|---|---|',
+        'skipped | final flows [kg/min] |',
+        '|---|---|---|---|---|---|---|---|---|',
     ]
     for r in rows:
         lines.append(
@@ -432,7 +481,7 @@ def markdown(rows, load):
             f"{r['max_level_dev_vs_fault_free_m']:.4f} | "
             f"{cell(r['resume_flow_jump_kg_min'], '{:.0f}')} "
             f"({cell(r['resume_flow_jump_fault_free_kg_min'], '{:.0f}')}) | "
-            f"{r['bag_missing_samples']} | "
+            f"{r['bag_missing_samples']} | {r['skipped_samples']} | "
             f"{', '.join(f'{q:.0f}' for q in r['final_flows_kg_min'])} |")
     return '\n'.join(lines) + '\n'
 

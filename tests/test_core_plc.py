@@ -15,7 +15,7 @@ from tank_plant import plc_users
 from tank_plant.model import LineParams
 from tank_plant.plant_node import plc_credentials
 from tank_plant.plc_io import (ACTIVE, Backoff, CONNECTING, LinkWatch, LOST, PlcRead,
-                               PlcSampler, quality_of, STALE_SAMPLES)
+                               PlcSampler, quality_of, ReturnHold, STALE_SAMPLES)
 from tank_plant.plc_process import PlcProcess, RUN, SAFE
 from tank_plant.scenario import load_scenario, parse_scenario
 from tank_plant.tag_map import load_tag_map, parse_tag_map, TagMapError
@@ -256,6 +256,54 @@ def test_a_link_is_lost_on_failure_or_silence():
     assert watch.losses == 1 and 'no answer' in watch.reason
     assert watch.read(20.0), 'back up'
     assert watch.failed('closed') and watch.losses == 2
+
+
+def read_of(plc, writes):
+    """What the plant node reads of ``plc``'s address space after a scan or a write, with
+    ``writes`` setpoint writes done before the read was sent."""
+    snap = plc.snapshot()
+    return PlcRead.of(snap.sim_time_s, [(h, 0) for h in snap.levels_m],
+                      snap.delivered_kg_min, snap.true_levels_m, snap.mode, writes)
+
+
+def test_after_a_safe_state_the_first_sample_is_on_the_rewritten_setpoints():
+    """A hang outlasts the watchdog: the valves close and the levels hold. Back, the node
+    rewrites the old setpoints; the sample it takes must deliver them, not the closed
+    valves (stations that tracked those would restart from 0: the matrix's plc rows)."""
+    plc = PlcProcess(P, speed=60.0, watchdog_s=0.5)
+    before = [4500.0] * P.n_flows
+    plc.write_setpoints(dict(enumerate(before)), 1.0)
+    stale = read_of(plc, writes=1)                   # sent before the hang, answered after
+    plc.advance_to(3.0)                              # hung from 1 s on: the watchdog trips
+    assert plc.mode == SAFE
+    levels = list(plc.snapshot().true_levels_m)
+    hold = ReturnHold()
+    hold.arm(3.0, timeout_s=1.0, writes=1)
+    assert hold.holds(stale, 3.0), 'a read from before the rewrite (mode run) is no sample'
+    assert hold.holds(read_of(plc, writes=1), 3.0), 'nor one in the safe state'
+    plc.write_setpoints(dict(enumerate(before)), 3.01)
+    first = read_of(plc, writes=2)
+    assert first.mode == RUN and first.delivered_kg_min == (0.0,) * P.n_flows, \
+        "the write's own publication still shows the closed valves' scan"
+    assert hold.holds(first, 3.01)
+    plc.advance_to(3.02)
+    sample = read_of(plc, writes=2)
+    assert not hold.holds(sample, 3.02) and not hold.armed
+    assert_allclose(sample.delivered_kg_min, before, err_msg='the scan on the setpoints')
+    assert_allclose(sample.known_levels_m, levels, atol=1e-9,
+                    err_msg='balanced flows: the levels the safe state held')
+    assert not hold.holds(stale, 3.03), 'disarmed: every read samples again'
+
+
+def test_a_plc_that_does_not_take_the_setpoints_back_stops_the_hold_at_its_timeout():
+    plc = PlcProcess(P, speed=60.0, watchdog_s=0.5)
+    plc.write_setpoints({0: 4500.0}, 1.0)
+    plc.advance_to(3.0)
+    hold = ReturnHold()
+    hold.arm(3.0, timeout_s=0.2, writes=1)
+    assert hold.holds(read_of(plc, writes=1), 3.19)
+    assert not hold.holds(read_of(plc, writes=1), 3.2), \
+        'the line goes on with what the PLC delivers'
 
 
 def test_backoff_doubles_to_its_cap_and_resets():

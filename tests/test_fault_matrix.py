@@ -1,8 +1,9 @@
 """Every row of the fault matrix (scripts/fault_matrix.py), run as a real-time subprocess case.
 
 Each node kind (first, middle and last station, supervisor, MPC, plant, recorder), and two
-pairs at once, is killed or hung while the line runs at x60 with a plug after the fault. What
-must hold, per row:
+pairs at once, is killed or hung while the line runs at x60 with a plug after the fault; the
+PLC of a line against the PLC simulator is killed, hung or cut off the network (issue 18).
+What must hold, per row:
 
 * the run goes on to the end with every sample (run_system exits 0);
 * a killed node is respawned once; the loss of any node (each beats on /diagnostics, the
@@ -59,22 +60,27 @@ def references(work, domain_id):
 
 
 def reference_for(node, references, work, domain_id):
-    structure = MATRIX['structure_of'](node)
-    if structure not in references:
-        references[structure], _ = MATRIX['run_case'](node, None, work, domain_id)
-    return references[structure]
+    reference = MATRIX['reference_of'](node)
+    if reference not in references:
+        references[reference], _ = MATRIX['run_case'](node, None, work, domain_id)
+    return references[reference]
 
 
 @pytest.mark.parametrize('case', MATRIX['CASES'])
 def test_fault_matrix_row(case, work, domain_id, references):
     node, fault = case.split(':')
+    plc = node == MATRIX['PLC']
+    if plc and fault == 'cut':
+        from netns_helpers import unavailable
+        if unavailable():
+            pytest.skip(f'the PLC\'s network cut needs a network namespace: {unavailable()}')
     reference = reference_for(node, references, work, domain_id)
     out, timing = MATRIX['run_case'](node, fault, work, domain_id)
     row = MATRIX['measure'](node, fault, out, timing, reference)
     print(json.dumps(row))
-    assert row['samples'] == int(round(MATRIX['DURATION_MIN'] * 60.0 / DT_S)), row
+    assert row['samples'] == MATRIX['steps_of'](node), row
     processes = json.loads((out / 'processes.json').read_text())
-    for name in node.split('+'):
+    for name in [] if plc else node.split('+'):
         assert processes[name]['restarts'] == (1 if fault == 'kill' else 0), processes
 
     # Every node beats, the recorder too: every loss is reported, and the node seen back.
@@ -82,6 +88,9 @@ def test_fault_matrix_row(case, work, domain_id, references):
     assert row['detected_samples'] <= 2, row
     assert row['detection_ms'] <= 500.0, row
     assert row['recovered_samples'] is not None, f'{case}: never seen healthy again'
+    # A hang or a cut of the PLC outlasts its watchdog, which closes every valve; the line's
+    # return rewrites its setpoints and samples the PLC once it delivers them again
+    # (plc_io.ReturnHold): bumpless, as any node's return.
     if node != 'bag_record':
         assert row['resume_flow_jump_kg_min'] <= \
             row['resume_flow_jump_fault_free_kg_min'] + PI_INCREMENT, row

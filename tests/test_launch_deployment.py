@@ -83,6 +83,24 @@ def test_one_host_example_is_what_run_system_runs():
         'src_tracking', 'q3_plug', 360, False)
 
 
+def test_plc_example_is_what_run_system_runs_against_a_plc():
+    """deploy/plc.yaml has the nodes and parameters of run_system.py --plant (issue 18)."""
+    args = argparse.Namespace(tanks=3, realtime=True, speed=60.0, duration=60.0,
+                              lockstep_timeout=10.0, mpc_param=[], no_respawn=False,
+                              respawn_delay=0.5, max_restarts=5,
+                              plant='opc.tcp://127.0.0.1:4840', plant_pki='out/plc_client_pki')
+    built = line_deployment(Structure('src_tracking'), args, LineParams(), 'q3_plug', 10.0,
+                            None)
+    shipped = load_deployment(DEPLOY / 'plc.yaml')
+    assert [n.name for n in built.nodes] == [n.name for n in shipped.nodes]
+    for a, b in zip(built.nodes, shipped.nodes):
+        assert {k: a.parameters[k] for k in b.parameters} == b.parameters, a.name
+        assert set(a.parameters) - set(b.parameters) <= {
+            'areas_m2', 'heights_m', 'model_areas_m2', 'q_max_kg_min'}, a.name
+    assert shipped.node('plant').parameters['backend'] == 'opcua'
+    assert line_run(shipped).realtime
+
+
 @pytest.mark.parametrize('edit, where', [
     (lambda d: d.update(hosts=[]), 'hosts: expected a non-empty list'),
     (lambda d: d.update(colour='red'), 'unknown key(s) colour'),

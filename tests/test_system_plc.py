@@ -32,7 +32,8 @@ from numpy.testing import assert_allclose
 import pytest
 
 from netns_helpers import HostNetwork, unavailable
-from plc_helpers import OPERATOR_ENV, plc_sim
+from plc_helpers import (client_certificate, OPERATOR_ENV, plc_sim, read_values, session,
+                         setpoint_names, VIEWER, VIEWER_PASSWORD)
 from system_helpers import env, finish, LevelsWatcher, read_record, run_script, SCRIPTS, \
     start_system
 from ros2_lite.api.domain import unique_domain_id
@@ -102,6 +103,37 @@ def test_same_control_as_the_simulated_plant(tmp_path, structure, measured):
     assert len(common) >= 0.95 * len(theirs), f'{what}: {len(common)} of {len(theirs)} samples'
     worst = max(np.abs(mine[k] - theirs[k]).max() for k in common)
     assert worst <= LEVEL_TOL_M, f'{what}: levels {worst:.4f} m from the in-process run'
+
+
+def test_a_viewer_cannot_drive_the_line(tmp_path):
+    """Signed in as a viewer, the plant node reads the PLC but every setpoint write is
+    refused: its log and heartbeat name the setpoint nodes and BadUserAccessDenied, the run
+    lists the plant as a fault, and the PLC's setpoints stay what they were."""
+    # Its clock runs from its start (no client's write will start it): the line joins it a
+    # few seconds later and runs to 30 min on it.
+    sim = plc_sim(tmp_path / 'plc', '--speed', SPEED, '--scenario', 'q3_plug',
+                  '--watchdog-s', '1000')
+    sim.trust_plant(tmp_path / 'plant_pki')
+    viewer = {'TANK_PLC_USER': VIEWER, 'TANK_PLC_PASSWORD': VIEWER_PASSWORD}
+    with sim:
+        proc, out, console = start_system(
+            tmp_path, 'src_tracking', 30, '--plant', sim.endpoint, '--plant-pki',
+            tmp_path / 'plant_pki', speed=SPEED, environ=viewer)
+        code, text = finish(proc, console, tmp_path, timeout_s=300)
+        cert, key = client_certificate(tmp_path / 'reader')
+        sim.trust(cert)
+
+        async def body(client, ns):
+            return await read_values(client, ns, setpoint_names(4))
+        setpoints = session(sim.endpoint, cert, key, body, user=VIEWER,
+                            password=VIEWER_PASSWORD)
+    assert setpoints == [4500.0] * 4, 'the PLC kept its own setpoints'
+    plant_log = (out / 'logs' / 'src_tracking_plant.log').read_text()
+    assert re.search(r'refused the setpoint write to ns=\d+;s=TankLine\.Flow0\.Setpoint.*'
+                     r'BadUserAccessDenied', plant_log), plant_log[-3000:]
+    assert code == 0, text
+    assert 'plant' in [f['node'] for f in metrics_of(out)['faults']], \
+        'the plant (its PLC refusing the line) is a fault of the run'
 
 
 def plc_faults(metrics):

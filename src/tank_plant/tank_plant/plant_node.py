@@ -53,7 +53,8 @@ from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LevelNoise, LineParams
 from tank_plant.plant_loop import PlantLoop, Reading
 from tank_plant.plc_client import CONNECTED, FAILED, PlcLink
-from tank_plant.plc_io import ACTIVE, LinkWatch, PLC_SAFE, plc_poll_s, PlcRead, PlcSampler
+from tank_plant.plc_io import (ACTIVE, LinkWatch, PLC_SAFE, plc_poll_s, PlcRead, PlcSampler,
+                               ReturnHold)
 from tank_plant.scenario import Disturbances
 from tank_plant.sensors import SensorFault
 from tank_plant.step_gate import LOCKSTEP, MODES, REALTIME, Step, StepGate, Timeout
@@ -129,6 +130,8 @@ class PlantNode(Node):
         self.loop = PlantLoop(self.params, self.dt_s, LevelNoise(p['noise_m'], p['seed']),
                               p['initial_levels_m'] or None, flows)
         self.backend = p['backend']
+        #: The PLC's session (backend opcua, connect_plc), else None: the model is the plant.
+        self.plc = None
         # Against a PLC the line runs on the PLC's clock: real time at its pace.
         self.mode = REALTIME if self.backend == OPCUA else p['mode']
         self.duration_min = p['duration_min']
@@ -196,7 +199,6 @@ class PlantNode(Node):
         self.pub_pace = self.create_publisher(Float64MultiArray, contract.PACE,
                                               topic_qos(contract.PACE))
         self.publish_pace(p['speed'])
-        self.plc = None
         if self.backend == OPCUA:
             self.connect_plc(p)
         self.heartbeat = Heartbeat(self, self.state)
@@ -214,6 +216,8 @@ class PlantNode(Node):
         user, password = plc_credentials(p['credentials_file'], os.environ)
         self.plc_sampler = PlcSampler(self.dt_s)
         self.plc_watch = LinkWatch(self.period_s)
+        #: After a loss, the next sample waits for the PLC to take the setpoints again.
+        self.plc_hold = ReturnHold()
         self.plc_mode = None
         self.plc_poll_s = plc_poll_s(self.period_s)
         try:
@@ -246,6 +250,9 @@ class PlantNode(Node):
                 # fault, as a dead node is (docs/plant_io.md).
                 return (contract.ERROR if watch.losses else contract.WARN,
                         f'PLC {watch.state}: {watch.reason}', values)
+            if self.plc.refused:
+                # The PLC does not take the line's setpoints: the line is not in control.
+                return contract.ERROR, self.plc.refused, values
             if self.plc_mode == PLC_SAFE:
                 return contract.WARN, 'PLC in its safe state (watchdog)', values
         if step is not None and step.timed_out_flows:
@@ -425,6 +432,7 @@ class PlantNode(Node):
         if self.plc_watch.read(wall_s) and self.plc_watch.losses:
             # Back after a loss: the setpoints held before it, at once (bumpless; a PLC
             # that rebooted waits in its safe state for them).
+            self.plc_hold.arm(wall_s, self.period_s, self.plc.writes)
             self.plc.write(self.gate.last_setpoints)
             self.get_logger().warning(f'plant: PLC back at t = {read.sim_time_s:g} s (the '
                                       f'samples its clock passed meanwhile are skipped)')
@@ -437,6 +445,8 @@ class PlantNode(Node):
                 self.get_logger().info(f'plant: the PLC is in mode {read.mode} at t = '
                                        f'{read.sim_time_s:g} s')
             self.plc_mode = read.mode
+        if self.plc_hold.holds(read, wall_s):
+            return      # the PLC has not taken the rewritten setpoints yet (ReturnHold)
         if self.started and not self.finished:
             # Before the start the PLC runs on its own (as a plant does before its control
             # is switched on): the line's first sample is the one due at the start.

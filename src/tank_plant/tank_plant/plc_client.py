@@ -58,6 +58,10 @@ class PlcLink:
         self._events: List[Tuple[str, str]] = []
         self._pending: Optional[Tuple[float, ...]] = None
         self._written: Optional[Tuple[float, ...]] = None
+        #: Setpoint writes the PLC took in this link's life (each read carries the count).
+        self.writes = 0
+        #: Why the PLC refused the last setpoint write ('' : it took it, or none yet).
+        self.refused = ''
         self._loop: Optional[asyncio.AbstractEventLoop] = None
         self._wake: Optional[asyncio.Event] = None
         self._stopping = threading.Event()
@@ -180,6 +184,7 @@ class PlcLink:
                     + ', '.join(f'{k} {v}' for k, v in sorted(info.items())) + ')')
         last_write_s = -math.inf
         while not self._stopping.is_set():
+            writes = self.writes        # the writes done before this read is sent
             values = await client.read_attributes(read_nodes)
             now = time.monotonic()
             sim_time = values[0].Value.Value if values[0].Value is not None else math.nan
@@ -191,7 +196,7 @@ class PlcLink:
             rest = values[2 + 2 * n:]
             truth = [_value(dv) for dv in rest[:n]] if tags.true_levels else None
             mode = rest[-1].Value.Value if 'mode' in tags.status and rest else None
-            read = PlcRead.of(sim_time, levels, delivered, truth, mode)
+            read = PlcRead.of(sim_time, levels, delivered, truth, mode, writes)
             with self._lock:
                 self._read = (now, read)
                 pending, self._pending = self._pending, None
@@ -216,14 +221,19 @@ class PlcLink:
                 [x.nodeid for x in nodes], values, ua.AttributeIds.Value)
         except ua.UaStatusCodeError as exc:
             # The whole request refused (e.g. BadUserAccessDenied: a viewer's session).
-            self._event(REFUSED, f'the PLC refused the setpoint write to '
-                        f'{", ".join(x.nodeid.to_string() for x in nodes)}: {_describe(exc)}')
+            self._refused(', '.join(x.nodeid.to_string() for x in nodes), _describe(exc))
             return
         self._written = setpoints
-        for x, result in zip(nodes, results):
-            if not result.is_good():
-                self._event(REFUSED, f'the PLC refused the setpoint write to '
-                            f'{x.nodeid.to_string()}: {result.name}')
+        self.writes += 1
+        bad = [(x.nodeid.to_string(), r.name) for x, r in zip(nodes, results) if not r.is_good()]
+        if bad:
+            self._refused(', '.join(n for n, _ in bad), ', '.join(sorted({r for _, r in bad})))
+        else:
+            self.refused = ''
+
+    def _refused(self, node_ids: str, why: str) -> None:
+        self.refused = f'the PLC refused the setpoint write to {node_ids}: {why}'
+        self._event(REFUSED, self.refused)
 
 
 def _value(dv) -> float:

@@ -13,6 +13,8 @@ codes, delivered flows, the PLC's clock) and *writes* the setpoints. What is pur
 * :class:`LinkWatch`: the link's state (``connecting``, ``active``, ``lost``): a read that
   fails, or no fresh read for :data:`STALE_SAMPLES` sample periods of wall time, is a lost
   link, reported by the plant's heartbeat within two samples (issue 18), as a dead node is;
+* :class:`ReturnHold`: after the link comes back, the line's next sample waits until the
+  PLC has taken the line's setpoints again (see its docstring);
 * :class:`Backoff`: the reconnect attempts' delays (doubling, capped).
 """
 from __future__ import annotations
@@ -61,11 +63,14 @@ class PlcRead:
     true_levels_m: Optional[Tuple[float, ...]] = None
     #: The PLC's own mode ('run', 'safe'), if mapped.
     mode: Optional[str] = None
+    #: The link's count of setpoint writes the PLC had taken when this read was sent (a
+    #: session reads and writes in turn: a read counts the writes done before it).
+    writes: int = 0
 
     @classmethod
     def of(cls, sim_time_s: float, levels: Sequence[Tuple[float, int]],
            delivered_kg_min: Sequence[float], true_levels_m: Optional[Sequence[float]] = None,
-           mode: Optional[str] = None) -> 'PlcRead':
+           mode: Optional[str] = None, writes: int = 0) -> 'PlcRead':
         """From (value, status code) per tank: a Bad reading, or a value that is no number,
         is NaN with quality Bad."""
         values, qualities = [], []
@@ -81,7 +86,8 @@ class PlcRead:
         flows = tuple(math.nan if _number(q) is None else float(q) for q in delivered_kg_min)
         truth = None if true_levels_m is None else tuple(
             math.nan if _number(h) is None else float(h) for h in true_levels_m)
-        return cls(float(sim_time_s), tuple(values), tuple(qualities), flows, truth, mode)
+        return cls(float(sim_time_s), tuple(values), tuple(qualities), flows, truth, mode,
+                   int(writes))
 
     @property
     def known_levels_m(self) -> Tuple[float, ...]:
@@ -118,6 +124,57 @@ class PlcSampler:
 
     def stamp_s(self, k: int) -> float:
         return k * self.dt_s
+
+
+class ReturnHold:
+    """After a loss, the line's next sample waits for the PLC to run on its setpoints again.
+
+    Back after a loss the plant node rewrites the setpoints it last applied (bumpless). A
+    PLC whose watchdog tripped meanwhile (a cut or a hang longer than it, or a reboot) is in
+    its safe state until that write lands: reads from before it deliver the closed valves,
+    and stations that tracked those would restart from 0 while the node has just reopened
+    the valves to the old setpoints (the levels held while they were closed: the old
+    operating point is still the right one). So no sample is taken from a read sent before
+    the PLC took a write after the return (:attr:`PlcRead.writes`), nor from the first read
+    after it (its delivered flows may be the scan before the write's), nor from a read in
+    the safe state; the next read, a scan on the rewritten setpoints, is the sample. If the
+    PLC does not take them within ``timeout_s`` of wall time (a refused write), the line
+    goes on with what it delivers.
+    """
+
+    def __init__(self):
+        self._until_s: Optional[float] = None
+        self._writes = 0
+        self._run_from_s: Optional[float] = None
+
+    @property
+    def armed(self) -> bool:
+        return self._until_s is not None
+
+    def arm(self, now_s: float, timeout_s: float, writes: int) -> None:
+        """Back at wall time ``now_s``, the link having done ``writes`` writes before the
+        rewrite of the setpoints."""
+        self._until_s = float(now_s) + float(timeout_s)
+        self._writes = int(writes)
+        self._run_from_s = None
+
+    def holds(self, read: PlcRead, now_s: float) -> bool:
+        """Whether ``read`` (taken at wall time ``now_s``) must not be sampled yet."""
+        if self._until_s is None:
+            return False
+        if now_s >= self._until_s:
+            self._until_s = None
+            return False
+        if read.writes <= self._writes or (read.mode is not None and read.mode != PLC_RUN):
+            self._run_from_s = None
+            return True
+        if self._run_from_s is None:
+            self._run_from_s = read.sim_time_s
+            return True
+        if read.sim_time_s > self._run_from_s:
+            self._until_s = None
+            return False
+        return True
 
 
 class LinkWatch:
