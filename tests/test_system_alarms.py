@@ -131,9 +131,13 @@ def test_operator_commands_over_dds_follow_the_standard(tmp_path):
         assert states_of(line.events(), 'level_hh:3') == [('unacknowledged', None)]
         listed = line.active()
         assert [a['id'] for a in listed][:2] == ['level_hh:3', 'level_h:3'], listed
+        # The events and the list are two topics: every listed alarm's annunciation in
+        # before what follows is compared with them (under load one was still in flight).
+        assert line.watcher.spin_until(lambda: {a['id'] for a in line.active()} <= {
+            e['id'] for e in line.events()}, WAIT_S), (line.active(), line.events())
 
         # Malformed or unknown: refused with the reason, nothing changes.
-        before = (line.active(), len(line.events()))
+        before = (line.active(), line.events())
         for text, reason in (('ack level_hh:3', 'who sends it: by NAME'),
                              ('ack level_hh:9 by ana', "no alarm 'level_hh:9' on this line"),
                              ('shelve level_h:3 forever by ana', 'is not a number of minutes')):
@@ -142,7 +146,8 @@ def test_operator_commands_over_dds_follow_the_standard(tmp_path):
                 verdict
             assert reason in verdict['text'], verdict
         line.samples([4.0, 4.0, 7.5], 1)        # judged since: still as before
-        assert (line.active()[:2], len(line.events())) == (before[0][:2], before[1])
+        assert line.active()[:2] == before[0][:2], (line.active(), before[0])
+        assert line.events() == before[1], 'no state changed'
 
         # Acknowledge: acknowledged, by whom; shelve for 1 min: shelved, and at the
         # expiry (6 samples later, the tank still high) annunciated again.
