@@ -1,6 +1,10 @@
 #!/usr/bin/env python3
 """The fault matrix: every node kind killed or hung while the line runs in real time.
 
+Also the container of ``run_system.py --compose`` killed or hung, and the PLC of a line
+against the PLC simulator killed, hung or cut off the network (``plc:cut`` needs root: a
+network namespace).
+
     scripts/fault_matrix.py                       # every case, writes docs/reliability.md
     scripts/fault_matrix.py --case src_tank_2:stop --out out/faults
 
@@ -398,6 +402,9 @@ def measure(node, fault, out, timing, reference):
         recovered = max(f['recovered_t_min'] for f in firsts)
     if recovered is not None:
         k = int(round(recovered / dt_min))
+        # The first sample the line had from then on: against a PLC whose clock ran on
+        # while the link was down, the samples after the loss are a gap.
+        k = min(k + int(np.argmax(present[k:])), steps - 1) if k < steps else k
         window = slice(max(k - 1, 1), min(k + RESUME_WINDOW, steps))
         row['resume_flow_jump_kg_min'] = float(flow_moves(flows)[window].max(initial=0.0))
         row['resume_flow_jump_fault_free_kg_min'] = float(
@@ -463,8 +470,11 @@ def markdown(rows, load):
         '* **resume jump**: largest flow move in the samples around the node\'s return, and the',
         '  fault-free run\'s in the same samples [kg/min];',
         '* **bag gaps**: samples of the line whose levels are missing from the bag;',
-        '* **skipped**: samples the PLC\'s clock passed while its link was down (the line never',
-        '  had them: no row in timeseries.csv; 0 where the plant is the model).',
+        '* **skipped**: samples missing from timeseries.csv; against a PLC, those its clock',
+        '  passed while the link was down (the line never had them; 0 where the plant is the',
+        '  model);',
+        '* **recovered after**: samples from the fault to the first sample after the node was',
+        '  seen healthy again (against a PLC, on its clock: across the skipped samples).',
         '',
         f'Machine: {load}.',
         '',
@@ -496,6 +506,9 @@ def main(argv=None):
     parser.add_argument('--json', type=Path, default=None, help='also write the rows as JSON')
     args = parser.parse_args(argv)
     cases = [c.split(':') for c in (args.case or CASES)]
+    if [PLC, 'cut'] in cases and os.geteuid() != 0:
+        parser.error(f'{PLC}:cut needs root (a network namespace): run as root, or pick the '
+                     'cases with --case')
     from ros2_lite.api.ament import join_localhost_graph
     from ros2_lite.api.domain import unique_domain_id
     join_localhost_graph()   # the watcher joins the runs' graph as their nodes do

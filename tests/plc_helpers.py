@@ -11,11 +11,11 @@ from system_helpers import env
 from tank_launch.plc_sim import (OPERATOR, OPERATOR_ENV, OPERATOR_PASSWORD, plant_certificate,
                                  PlcSim, VIEWER, VIEWER_PASSWORD)
 from tank_plant import plc_pki
+from tank_plant.plc_server import NAMESPACE
 
-__all__ = ['client_certificate', 'NAMESPACE', 'OPERATOR', 'OPERATOR_ENV', 'OPERATOR_PASSWORD',
+__all__ = ['client_certificate', 'OPERATOR', 'OPERATOR_ENV', 'OPERATOR_PASSWORD',
            'plant_certificate', 'plc_sim', 'read_values', 'session', 'setpoint_names', 'VIEWER',
            'VIEWER_PASSWORD']
-NAMESPACE = 'urn:tank-line:plc'
 TEST_CLIENT_URI = 'urn:tank-line:test-client'
 
 

@@ -79,6 +79,13 @@ def test_fault_matrix_row(case, work, domain_id, references):
     row = MATRIX['measure'](node, fault, out, timing, reference)
     print(json.dumps(row))
     assert row['samples'] == MATRIX['steps_of'](node), row
+    if plc:
+        # The samples the PLC's clock passed while the link was down: the outage, and up to
+        # the client's 2 s read timeout (PlcLink.timeout_s) before it opens a new session.
+        outage = MATRIX['CUT_SAMPLES'] if fault == 'cut' else MATRIX['STOP_SAMPLES']
+        assert row['skipped_samples'] <= outage + 2.0 * SPEED / DT_S, row
+    else:
+        assert row['skipped_samples'] == 0, f'{case}: the record misses samples: {row}'
     processes = json.loads((out / 'processes.json').read_text())
     for name in [] if plc else node.split('+'):
         assert processes[name]['restarts'] == (1 if fault == 'kill' else 0), processes

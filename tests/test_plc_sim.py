@@ -5,6 +5,7 @@ leaves the setpoints as they were), its watchdog and its state across a restart.
 The simulator runs as `ros2 run tank_plant plc_sim` (a child in its own process group, on a
 free port); the clients here are asyncua's, with certificates of their own.
 """
+import ast
 import math
 import subprocess
 import sys
@@ -18,6 +19,7 @@ from plc_helpers import (client_certificate, OPERATOR, plc_sim, read_values, ses
 from ros2_lite.api.graph import wait_for
 from system_helpers import ROOT
 from tank_plant import plc_pki
+from tank_plant.plc_server import NAMESPACE
 
 N_FLOWS = 4
 LEVELS = [f'TankLine.Tank{i}.Level' for i in (1, 2, 3)]
@@ -112,11 +114,11 @@ def test_a_viewer_reads_but_its_writes_are_refused(plc):
                                            (-5.0, ua.uaerrors.BadOutOfRange),
                                            (math.nan, ua.uaerrors.BadOutOfRange)])
 def test_an_out_of_range_setpoint_is_refused_by_value(plc, value, status):
-    before = setpoints(plc)
+    before, logged = setpoints(plc), plc.log().count('refused setpoint write to ns=')
     with pytest.raises(status):
         session(plc.endpoint, *plc.client, write([value]))
     assert setpoints(plc) == before
-    assert 'refused setpoint write to ns=' in plc.log()
+    assert plc.log().count('refused setpoint write to ns=') > logged, 'this write refused'
 
 
 # --- clients the project did not write: asyncua's command-line tools -----------------------
@@ -142,8 +144,8 @@ def cli_cert(plc):
 
 def namespace_index(plc, cli_cert):
     out = tool(plc, 'uaread', '-n', 'i=2255', cli_cert=cli_cert)   # Server.NamespaceArray
-    uris = eval(out.strip(), {})        # a Python list literal of strings
-    return uris.index('urn:tank-line:plc')
+    uris = ast.literal_eval(out.strip())        # a Python list literal of strings
+    return uris.index(NAMESPACE)
 
 
 def test_uals_browses_the_line(plc, cli_cert):

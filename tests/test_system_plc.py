@@ -241,8 +241,9 @@ def test_network_to_the_plc_cut_for_ten_samples(tmp_path):
     assert faults and all(f['recovered_t_min'] is not None for f in faults), metrics['faults']
     assert 'mode run' in sim.log().split('watchdog: no setpoint write')[1], \
         'the line\'s first write after the cut brings the PLC out of its safe state'
-    # Recovered: the stations take over from the closed valves (they track the flows the
-    # PLC delivered) and bring the levels back; nothing overflows or runs dry.
+    # Recovered: the line's first sample after the cut is a scan on its rewritten setpoints
+    # (plc_io.ReturnHold), and the stations bring the levels back; nothing overflows or
+    # runs dry.
     assert metrics['overflow_events'] == [] and metrics['dry_events'] == []
     assert max(metrics['max_abs_level_dev_m']) < 0.5, 'no deviation alarm (docs/alarms.md)'
     assert_allclose(metrics['final_levels_m'], [4.0] * 3, atol=0.1,

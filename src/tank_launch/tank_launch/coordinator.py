@@ -23,6 +23,7 @@ from tank_launch.recorder import RECORDER, recorder_process
 from tank_launch.stop import STOP
 from tank_msgs_py import codec, contract
 from tank_msgs_py.contract import ERROR, OK, setpoint_owner, STALE
+from tank_plant.plc_io import LOST as LINK_LOST     # the link state that is a fault
 from tank_sim.assemble import RecordAssembler
 from tank_sim.faults import FaultLog
 from tank_sim.recording import feed, RecorderDrain
@@ -30,8 +31,6 @@ from tank_supervisor.health import LineHealth, unmatched_endpoints
 
 #: The PLC's name in metrics.json's faults, and the plant heartbeat's key for its link.
 PLC, PLC_LINK = 'plc', 'plc_link'
-#: The link state that is a fault (tank_plant.plc_io.LOST).
-LINK_LOST = 'lost'
 
 #: Wall seconds for the nodes of a host to be up (beating) and matched: at least
 #: READY_TIMEOUT_S, and READY_S_PER_NODE per node it starts (a 50-tank line is 53 processes
@@ -73,7 +72,7 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from std_msgs.msg import Empty, Float64MultiArray, String
-    from tank_msgs_py.ros_diagnostics import matched_endpoints
+    from tank_msgs_py.ros_diagnostics import matched_endpoints, status_level
     from tank_msgs_py.ros_qos import topic_qos
 
     structure, params, dt_s, steps = line.structure, line.params, line.dt_s, line.steps
@@ -138,7 +137,7 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
         now = time.monotonic()
         for status in msg.status:
             values = {kv.key: kv.value for kv in status.values}
-            health.heard(status.name, now, status.level[0], status.message, values)
+            health.heard(status.name, now, status_level(status), status.message, values)
             if not started and status.name in node_names:
                 if contract.MATCHED_PUBLISHERS in values:
                     endpoints[status.name] = (

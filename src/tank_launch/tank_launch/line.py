@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from tank_launch.composition import DEFAULT_CONTAINER
 from tank_launch.deployment import (Deployment, DeploymentError, Discovery, Host, NodeSpec)
 from tank_launch.respawn import NO_RESPAWN, RespawnPolicy
 from tank_msgs_py import contract, redundancy
@@ -91,7 +92,7 @@ def line_deployment(structure, args, params, scenario_path, dt_s, domain_id,
 #: The containers of ``run_system.py --compose``: every node but the plant in one, the
 #: standbys in another (a container is one fault domain: a standby must not share its
 #: primary's).
-LINE_CONTAINER, STANDBY_CONTAINER = 'line_container', 'standby_container'
+LINE_CONTAINER, STANDBY_CONTAINER = DEFAULT_CONTAINER, 'standby_container'
 
 
 def composed(nodes) -> tuple:

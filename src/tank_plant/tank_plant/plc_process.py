@@ -53,7 +53,6 @@ from tank_plant.model import LevelNoise, LineParams, TankLine
 from tank_plant.scenario import Disturbances, PLANT_KINDS, Scenario
 
 RUN, SAFE = 'run', 'safe'
-MODES = (RUN, SAFE)
 GOOD, BAD = 'good', 'bad'
 #: Version of :meth:`PlcProcess.state`'s layout (a state file of another layout is refused).
 STATE_VERSION = 1
@@ -75,8 +74,7 @@ class PlcSnapshot:
 
     ``levels_m`` are the readings [m] (NaN: lost) with ``quality`` 'good' or 'bad' per tank;
     ``delivered_kg_min`` the mean flows the valves passed over the last integration interval
-    (TankLine.step's applied flows); ``since_write_s`` the wall seconds since the last
-    accepted write (None before the first).
+    (TankLine.step's applied flows).
     """
 
     sim_time_s: float
@@ -86,7 +84,6 @@ class PlcSnapshot:
     setpoints_kg_min: List[float]
     delivered_kg_min: List[float]
     true_levels_m: List[float]
-    since_write_s: Optional[float]
 
 
 def _flows(values: Optional[Sequence[float]], params: LineParams, default: List[float],
@@ -264,11 +261,9 @@ class PlcProcess:
         readings = line.measured_levels(self.noise, self._scan)
         quality = [BAD if f.mode == SENSOR_LOST or math.isnan(r) else GOOD
                    for f, r in zip(line.transmitters.faults, readings)]
-        since = (None if self._last_write_wall_s is None
-                 else self._wall_s - self._last_write_wall_s)
         return PlcSnapshot(self.sim_time_s, self.mode, readings, quality,
                            list(self.setpoints_kg_min), list(self.delivered_kg_min),
-                           list(line.levels_m), since)
+                           list(line.levels_m))
 
     # -- a state file ---------------------------------------------------------------------
 

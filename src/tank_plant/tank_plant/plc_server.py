@@ -48,6 +48,7 @@ import sys
 import time
 from typing import List, Optional
 
+from tank_msgs_py import checkpoint
 from tank_plant import plc_pki, plc_users
 from tank_plant.model import LevelNoise, LineParams
 from tank_plant.plc_process import PlcProcess, RUN
@@ -351,9 +352,9 @@ class PlcServer:
         snap = self.process.snapshot()
         stamp = datetime.datetime(2000, 1, 1, tzinfo=datetime.timezone.utc) + \
             datetime.timedelta(seconds=snap.sim_time_s)
-        write = self.server.write_attribute_value if self.server else None
-        if write is None:
+        if self.server is None:
             return
+        write = self.server.write_attribute_value
 
         def value(x, vtype=ua.VariantType.Double, status=ua.StatusCodes.Good):
             if status != ua.StatusCodes.Good:
@@ -383,16 +384,13 @@ class PlcServer:
                         'at SimTime %.1f s', self.process.watchdog_s,
                         self.process.safe_flows_kg_min, self.process.sim_time_s)
         await self._publish()
-        now = time.monotonic()
+        now = self.clock()
         if self.state_file and now - self._last_state_s >= STATE_EVERY_S:
             self._last_state_s = now
             self.save_state()
 
     def save_state(self) -> None:
-        path = Path(self.state_file)
-        tmp = path.with_name(f'.{path.name}.tmp')
-        tmp.write_text(json.dumps(self.process.state()))
-        os.replace(tmp, path)
+        checkpoint.save(self.state_file, self.process.state())
 
     async def run(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
@@ -448,8 +446,9 @@ def make_process(args, wall_s: float) -> PlcProcess:
     process = PlcProcess(params, scenario, speed=args.speed, watchdog_s=args.watchdog_s,
                          safe_flows_kg_min=safe, noise=LevelNoise(args.noise_m, args.seed),
                          wait_for_client=args.wait_for_client, start_wall_s=wall_s)
-    if args.state and Path(args.state).is_file():
-        process.restore(json.loads(Path(args.state).read_text()), wall_s)
+    saved = checkpoint.load(args.state)
+    if saved is not None:
+        process.restore(saved, wall_s)
         log.warning('restored from %s at SimTime %.1f s: safe state until a setpoint write',
                     args.state, process.sim_time_s)
     return process

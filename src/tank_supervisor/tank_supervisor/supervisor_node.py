@@ -36,7 +36,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py.contract import (MPC_NODE, PLANT_NODE, setpoint_owner, station_name,
-                                   Structure)
+                                   Structure, SUPERVISOR_NODE)
 from tank_msgs_py import checkpoint, redundancy
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat, status_level, status_msg
@@ -80,7 +80,7 @@ PARAMETERS = LINE_PARAMETERS + (
 
 class SupervisorNode(Node):
 
-    def __init__(self, node_name: str = 'supervisor', **node_options):
+    def __init__(self, node_name: str = SUPERVISOR_NODE, **node_options):
         super().__init__(node_name, **node_options)
         p = declare_parameters(self, PARAMETERS, {
             'fallback_structure': lambda v: setattr(self.supervision, 'fallback',
