@@ -134,21 +134,26 @@ class ReadingMonitor:
             self.mode = SENSOR_LOST
             return _REJECTED[SENSOR_LOST]
         repeated = reading_m == self._last_reading
-        self._residual_m = self._residual_m + predicted_change_m if repeated else 0.0
-        at_end = (reading_m <= RANGE_END_TOLERANCE_M
-                  or reading_m >= self.height_m - RANGE_END_TOLERANCE_M)
-        rejected = self.mode in (SENSOR_STUCK, SENSOR_SPIKE)
+        self._residual_m = residual = self._residual_m + predicted_change_m if repeated else 0.0
         self._last_reading = reading_m
-        if self.mode == SENSOR_FROZEN and repeated:
+        mode = self.mode
+        if mode == SENSOR_FROZEN and repeated:
             return _REJECTED[SENSOR_FROZEN]
         if abs(reading_m - predicted_m) > self.max_step_m + self.gate_sigmas * innovation_std_m:
-            self.mode = SENSOR_STUCK if at_end or (repeated and rejected) else SENSOR_SPIKE
+            rejected = mode in (SENSOR_STUCK, SENSOR_SPIKE)
+            self.mode = (SENSOR_STUCK if self._at_end(reading_m) or (repeated and rejected)
+                         else SENSOR_SPIKE)
             return _REJECTED[self.mode]
-        if repeated and not at_end and abs(self._residual_m) > self.frozen_threshold_m:
+        if repeated and abs(residual) > self.frozen_threshold_m and not self._at_end(reading_m):
             self.mode = SENSOR_FROZEN
             return _REJECTED[SENSOR_FROZEN]
         self.mode = SENSOR_OK
         return _TRUSTED
+
+    def _at_end(self, reading_m: float) -> bool:
+        """Whether the reading sits at an end of the sensor's range."""
+        return (reading_m <= RANGE_END_TOLERANCE_M
+                or reading_m >= self.height_m - RANGE_END_TOLERANCE_M)
 
     def state(self) -> dict:
         return {'mode': self.mode,
@@ -227,25 +232,24 @@ class TankObserver:
             verdict = self.monitor.judge(reading_m, self.h, 0.0, math.sqrt(self.p[0] + r))
             return Observation(self.h, self.d, verdict.mode, start,
                                0.0 if start else math.nan)
-        g = self.g
-        h_pred = min(max(self.h + (inflow_kg_min - outflow_kg_min - self.d) * g, 0.0),
-                     self.height_m)
+        g, h, d, top = self.g, self.h, self.d, self.height_m
+        h_pred = min(max(h + (inflow_kg_min - outflow_kg_min - d) * g, 0.0), top)
         p11, p12, p22 = self.p
         a = p11 - 2.0 * g * p12 + g * g * p22
         b = p12 - g * p22
         c = p22 + self._q_d
         s = a + r
-        verdict = self.monitor.judge(reading_m, h_pred, h_pred - self.h, math.sqrt(s))
+        mode, trusted = self.monitor.judge(reading_m, h_pred, h_pred - h, math.sqrt(s))
         innovation = reading_m - h_pred
-        if verdict.trusted:
+        if trusted:
             k_h, k_d = a / s, b / s
-            self.h = min(max(h_pred + k_h * innovation, 0.0), self.height_m)
-            self.d += k_d * innovation
+            self.h = h = min(max(h_pred + k_h * innovation, 0.0), top)
+            self.d = d = d + k_d * innovation
             self.p = ((1.0 - k_h) * a, (1.0 - k_h) * b, c - k_d * b)
         else:
-            self.h = h_pred
+            self.h = h = h_pred
             self.p = (a, b, c)
-        return Observation(self.h, self.d, verdict.mode, verdict.trusted, innovation)
+        return Observation(h, d, mode, trusted, innovation)
 
     def state(self) -> dict:
         return {'h': self.h, 'd': self.d, 'p': list(self.p), 'monitor': self.monitor.state()}

@@ -380,11 +380,12 @@ class TankLine:
                     events.append(PlantEvent(self.t_min, i + 1, OVERFLOW))
                 self._dry[i], self._full[i] = dry, full
                 self.total_overflow_kg[i] += spill
-        for i in range(n):
-            self.total_leaked_kg[i] += leaked[i]
+        if any(leaks):   # without a leak every tank lost 0.0 kg: the totals stay as they are
+            for i in range(n):
+                self.total_leaked_kg[i] += leaked[i]
         self.levels_m = new
         self.t_min += dt_min
-        return StepResult(list(applied), overflow, events, leaked)
+        return StepResult(applied, overflow, events, leaked)   # applied: a new list
 
     def measured_levels(self, noise: 'LevelNoise', k: int) -> List[float]:
         """What the level transmitters read at sample ``k`` [m]: the levels with the noise

@@ -137,10 +137,10 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
                     codec.fallback_text('MPC failed', fallback_structure),
                     t_s=reading.t_s + dt_min * 60.0)
         result = plant.step(setpoints, disturbances)
-        record.append(t, list(reading.true_m), plant.applied, plant.applied_maxima,
+        record.append(t, reading.true_m, plant.applied, plant.applied_maxima,
                       conditions.tpm_setpoint, conditions.level_setpoints,
-                      list(reading.measured_m), disturbances.leaks_kg_min)
-        record.setpoints.append(list(setpoints))
+                      reading.measured_m, disturbances.leaks_kg_min)
+        record.setpoints.append(setpoints)   # a new list each sample (LineControl.step)
         record.mpc_results.append(mpc_result)
         for event in result.events:
             record.events.append({'t_min': event.t_min, 'tank': event.tank, 'kind': event.kind})

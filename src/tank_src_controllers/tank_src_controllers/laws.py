@@ -109,7 +109,8 @@ class Law:
         raise NotImplementedError
 
     def offer(self, inputs: StationInputs, mv1: float, v: float) -> float:
-        """Outlet flow offered to the downstream bias update: the outlet demand."""
+        """Outlet flow offered to the downstream bias update: the outlet demand (called after
+        :meth:`compute` of the same sample, with its inputs and results)."""
         return mv1
 
     def asked(self, outlet_setpoint: float) -> None:
@@ -166,11 +167,12 @@ class SplitRangeLaw(Law):
         mv_max, split_max = self._limits(inputs)
         v = self.pi.update(inputs.level_m, dt_min)
         mv1, mv2 = self.block.outputs(v, mv_max, split_max)
-        return mv1, self._claim(v, mv2, split_max), v
+        return mv1, self._claim(v, mv2, self.block.segment_starts(split_max)), v
 
-    def _claim(self, v: float, mv2: float, split_max) -> float:
-        """MV2 as a claim on the inlet: inf (none) while v rests below the first split."""
-        self._inlet_claimed = v > self.block.segment_starts(split_max)[1]
+    def _claim(self, v: float, mv2: float, starts: Tuple[float, ...]) -> float:
+        """MV2 as a claim on the inlet: inf (none) while v rests below the first split
+        (``starts``: the block's segment starts this sample)."""
+        self._inlet_claimed = v > starts[1]
         if not self._inlet_claimed:
             # MV2 at rest claims nothing: a resting MV2 equals the bias, one sample old, and
             # as a selector input it would cap the upstream outlet at last sample's flow.
@@ -262,8 +264,11 @@ class SrcTrackingLaw(SplitRangeLaw):
                 and abs(inputs.applied_outlet - known) <= FLOW_TOLERANCE_KG_MIN)
 
     def _limits(self, inputs):
-        available = (min(inputs.available_outlet, self._revealed_outlet),
-                     inputs.available_inlet)
+        # (U1 with the revealed limit, U2): StationInputs.available_outlet and
+        # available_inlet written out, as this runs several times a sample.
+        available = (min(inputs.outlet_max, inputs.downstream_inlet_demand,
+                         self._revealed_outlet),
+                     min(inputs.inlet_max, inputs.upstream_outlet_offer))
         return available, available
 
     def asked(self, outlet_setpoint: float) -> None:
@@ -319,7 +324,7 @@ class SrcTrackingLaw(SplitRangeLaw):
             # the plug while it lasts (delivered below the setpoint) and shows at once when
             # it clears (delivered as asked), with a flow step of the probe at most.
             mv1 = min(inputs.outlet_max, mv_max[0] + REVEAL_PROBE_KG_MIN)
-        mv2 = self._claim(v, mv2, split_max)
+        mv2 = self._claim(v, mv2, starts)
         self._claimed_inlet = min(inputs.inlet_max, mv2) if self._inlet_claimed else None
         return mv1, mv2, v
 
@@ -340,7 +345,9 @@ class SrcTrackingLaw(SplitRangeLaw):
         self._claimed_inlet = state.get('claimed_inlet')
 
     def offer(self, inputs, mv1, v):
-        _, split_max = self._limits(inputs)
+        # After compute() of this sample (TankStation.step): the limits it computed the MVs
+        # under are _applied_limits now, the same as _limits(inputs) would give again.
+        _, split_max = self._applied_limits
         if v >= self.block.segment_starts(split_max)[1]:
             # What it can pass on: its outlet's limit (known or revealed) and its inlet.
             return min(inputs.outlet_max, self._revealed_outlet, inputs.available_inlet)
@@ -358,9 +365,8 @@ def station_inputs(tank: int, levels_m: Sequence[float], level_setpoints_m: Sequ
     """Assemble tank ``tank``'s inputs from line-wide values (q_0..q_N indexed 0..N)."""
     i = tank
     inlet_max = flow_maxima[i - 1] if i > 1 else min(flow_maxima[0], tpm_setpoint)
-    return StationInputs(
-        level_m=levels_m[i - 1], level_setpoint_m=level_setpoints_m[i - 1],
-        outlet_max=flow_maxima[i], inlet_max=inlet_max,
-        downstream_inlet_demand=downstream_inlet_demand,
-        upstream_outlet_offer=upstream_outlet_offer,
-        applied_outlet=applied_flows[i], applied_inlet=applied_flows[i - 1])
+    # Positional (field order): a named tuple built by keyword is several times slower, and
+    # one is built per tank and sample.
+    return StationInputs(levels_m[i - 1], level_setpoints_m[i - 1], flow_maxima[i], inlet_max,
+                         downstream_inlet_demand, upstream_outlet_offer, applied_flows[i],
+                         applied_flows[i - 1])

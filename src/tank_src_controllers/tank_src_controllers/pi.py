@@ -90,23 +90,24 @@ class PIController:
 
     def update(self, measurement: float, dt_min: float) -> float:
         """New output for ``measurement`` after ``dt_min`` minutes."""
-        error = self.setpoint - measurement
-        increment = self.kc * dt_min / self.tau_i_min * error
+        kc, error = self.kc, self.setpoint - measurement
+        increment = kc * dt_min / self.tau_i_min * error
         integral = self.integral + increment
-        u = self.kc * error + integral
+        u = kc * error + integral
         low, high = self._limits
         # Conditional integration: integrate up to the limit, never beyond it (and never
         # undo integral that was already there: only the new increment is held back).
         if u > high and increment > 0.0:
-            integral = max(self.integral, high - self.kc * error)
-            u = self.kc * error + integral
+            integral = max(self.integral, high - kc * error)
+            u = kc * error + integral
         elif u < low and increment < 0.0:
-            integral = min(self.integral, low - self.kc * error)
-            u = self.kc * error + integral
+            integral = min(self.integral, low - kc * error)
+            u = kc * error + integral
         self.integral = integral
         self.last_error = error
-        self.last_output = self._clamp(u)
-        return self.last_output
+        # _clamp(u), with the limits at hand.
+        self.last_output = u = high if u > high else low if u < low else u
+        return u
 
     def track(self, applied_output: float) -> None:
         """External reset: make the last output equal to the value actually applied."""

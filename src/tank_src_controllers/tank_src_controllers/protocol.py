@@ -83,6 +83,7 @@ class StationProtocol(LineInputs):
         self.tank = station.tank
         self.n_tanks = n_tanks
         self.dt_s = dt_s
+        self._dt_min = dt_s / 60.0
         #: Stamp key of the last sample this station computed (None: none yet).
         self._last_computed: Optional[int] = None
         #: Stamp key of the last sample the station observed (computed or listened to).
@@ -200,8 +201,10 @@ class StationProtocol(LineInputs):
             station.reseed()
         if conditions.structure != station.active:
             station.switch(conditions.structure)
-        inputs = self._inputs(levels_m, conditions, applied_flows, downstream_demand, offer)
-        out = station.step(inputs, self.dt_s / 60.0, self._observing(key, previous))
+        inputs = station_inputs(tank, levels_m, conditions.level_setpoints,
+                                conditions.flow_maxima, conditions.tpm_setpoint, applied_flows,
+                                downstream_demand, offer)
+        out = station.step(inputs, self._dt_min, self._observing(key, previous))
         self._last_computed = key
         demand = DemandMsg(t_s, out.outlet_demand, out.inlet_demand, out.outlet_offer, out.v,
                            out.p_term, out.i_term)

@@ -90,12 +90,19 @@ class SplitRangeBlock:
     def __init__(self, design: SplitRangeDesign):
         self.design = design
         self._starts: dict = {}
+        #: The split_max asked for last and its starts: the same tuple comes several times a
+        #: sample (the law's limits in force), recognised without hashing it.
+        self._last_split = self._last_starts = None
+        #: (alpha_j, u_j^min, u_j^max) per MV, in order: read every sample.
+        self._mvs = tuple(zip(design.alphas, design.mv_min, design.mv_max))
 
     def segment_starts(self, split_max: Optional[Sequence[float]] = None) -> Tuple[float, ...]:
         """Split values s_0..s_n; with ``split_max`` they follow the available MV ranges."""
         d = self.design
         if split_max is None:
             return d.split_values
+        if split_max is self._last_split:
+            return self._last_starts
         key = tuple(split_max)
         starts = self._starts.get(key)
         if starts is None:
@@ -106,17 +113,17 @@ class SplitRangeBlock:
             if len(self._starts) >= self._CACHED_SPLITS:
                 self._starts.clear()
             self._starts[key] = starts
+        if isinstance(split_max, tuple):   # immutable: safe to recognise by identity
+            self._last_split, self._last_starts = split_max, starts
         return starts
 
     def outputs(self, v: float, mv_max: Optional[Sequence[float]] = None,
                 split_max: Optional[Sequence[float]] = None) -> Tuple[float, ...]:
         """MV values for ``v``; ``mv_max`` moves the maxima (bias), ``split_max`` the splits."""
-        d = self.design
-        highs = d.mv_max if mv_max is None else mv_max
         starts = self.segment_starts(split_max)
         out = []
-        for j, alpha in enumerate(d.alphas):
-            lo, hi = d.mv_min[j], max(highs[j], d.mv_min[j])
+        for j, (alpha, lo, design_max) in enumerate(self._mvs):
+            hi = max(design_max if mv_max is None else mv_max[j], lo)
             u = (lo if alpha > 0 else hi) + alpha * (v - starts[j])
             out.append(hi if u > hi else lo if u < lo else u)
         return tuple(out)
@@ -128,12 +135,11 @@ class SplitRangeBlock:
         The MVs act in order, so the last MV that is away from its resting value (its start
         value) is the one acting and fixes v on its segment; if none is, v is at ``s_0``.
         """
-        d = self.design
-        highs = d.mv_max if mv_max is None else mv_max
         starts = self.segment_starts(split_max)
-        for j in range(len(d.alphas) - 1, -1, -1):
-            alpha = d.alphas[j]
-            lo, hi = d.mv_min[j], max(highs[j], d.mv_min[j])
+        mvs = self._mvs
+        for j in range(len(mvs) - 1, -1, -1):
+            alpha, lo, design_max = mvs[j]
+            hi = max(design_max if mv_max is None else mv_max[j], lo)
             u = min(max(applied[j], lo), hi)
             rest = lo if alpha > 0 else hi
             if abs(u - rest) > tol:

@@ -83,8 +83,9 @@ from the MV ranges and the ratio of the two gains, which stays -1 (eqs. 1-4).
 """
 from __future__ import annotations
 
+from collections import deque
 import math
-from typing import Dict, Optional, Tuple
+from typing import Deque, Dict, Optional, Tuple
 
 from tank_msgs_py.contract import Structure
 from tank_plant.level_observer import DISTURBANCE_NOISE_KG_MIN, NOISE_M, Observation, \
@@ -164,8 +165,9 @@ class TankStation:
         #: The last observation (None before the first sample).
         self.observation: Optional[Observation] = None
         #: The setpoints of its own flows it answered lately, newest last: (outlet, inlet)
-        #: for tank 1 (it sets q_0 too), (outlet,) for the others.
-        self._answered: Tuple[Tuple[float, ...], ...] = ()
+        #: for tank 1 (it sets q_0 too), (outlet,) for the others; the last
+        #: HELD_MEMORY_SAMPLES of them (the deque drops the oldest itself).
+        self._answered: Deque[Tuple[float, ...]] = deque(maxlen=HELD_MEMORY_SAMPLES)
 
     def set_pv_source(self, pv_source: str) -> None:
         """Which level the laws control (PV_SOURCES), from the next sample."""
@@ -264,7 +266,8 @@ class TankStation:
             self.laws[name].restore(law_state)
         if state.get('observer') is not None:
             self.observer.restore(state['observer'])
-        self._answered = tuple(tuple(float(x) for x in a) for a in state.get('answered', ()))
+        self._answered = deque((tuple(float(x) for x in a) for a in state.get('answered', ())),
+                               maxlen=HELD_MEMORY_SAMPLES)
 
     def step(self, inputs: StationInputs, dt_min: float, continuing: bool = True
              ) -> StationOutput:
@@ -278,7 +281,7 @@ class TankStation:
         if not seen.trusted or self.uses_estimate():
             inputs = inputs.with_level(seen.level_m)
         if not continuing:
-            self._answered = ()
+            self._answered.clear()
         held = self.held(inputs)
         law = self.laws[self.active]
         law.pi.setpoint = inputs.level_setpoint_m
@@ -294,10 +297,10 @@ class TankStation:
         # input it changes nothing (every flow is at most q_max).
         mv2 = min(mv2, self.q_max)
         p_term, i_term = law.pi.components
-        out = StationOutput(mv1, mv2, select_outlet(inputs, mv1), select_inlet(inputs, mv2),
-                            law.offer(inputs, mv1, v), v, p_term, i_term)
-        law.asked(out.outlet_setpoint)
-        own = ((out.outlet_setpoint, out.inlet_setpoint) if self.tank == 1
-               else (out.outlet_setpoint,))
-        self._answered = (self._answered + (own,))[-HELD_MEMORY_SAMPLES:]
+        outlet, inlet = select_outlet(inputs, mv1), select_inlet(inputs, mv2)
+        out = StationOutput(mv1, mv2, outlet, inlet, law.offer(inputs, mv1, v), v, p_term,
+                            i_term)
+        law.asked(outlet)
+        own = (outlet, inlet) if self.tank == 1 else (outlet,)
+        self._answered.append(own)
         return out

@@ -17,7 +17,7 @@ node: a plug stays, a fired event does not fire again, a queued command still ap
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 from tank_msgs_py import codec
 from tank_msgs_py.contract import Structure
@@ -62,6 +62,8 @@ class Supervision:
         self.disturbances = Disturbances.nominal(params)
         #: Checked commands, applied at the next sample.
         self.pending: List[Event] = []
+        #: The (immutable) changes of a sample that changed nothing, per structure.
+        self._quiet: Dict[str, SampleChanges] = {}
 
     # --- between samples ----------------------------------------------------------------
 
@@ -91,6 +93,12 @@ class Supervision:
         """Advance to sample ``k`` (at ``k dt_min`` minutes, the scenario's clock)."""
         before = self.conditions.structure
         self.conditions, fired = self.player.advance(self.conditions, k * dt_min)
+        if not fired and not self.pending:
+            # Most samples: nothing due, nothing queued, nothing changes.
+            quiet = self._quiet.get(before)
+            if quiet is None:
+                quiet = self._quiet[before] = SampleChanges((), (), before)
+            return quiet
         commands, self.pending = tuple(self.pending), []
         self.disturbances = self.disturbances.apply_all(list(fired) + list(commands))
         for event in commands:
