@@ -13,9 +13,9 @@ import pytest
 from tank_msgs_py import contract
 from tank_plant import plc_users
 from tank_plant.model import LineParams
-from tank_plant.plant_node import plc_credentials
-from tank_plant.plc_io import (ACTIVE, Backoff, CONNECTING, LinkWatch, LOST, PlcRead,
-                               PlcSampler, quality_of, ReturnHold, STALE_SAMPLES)
+from tank_plant.plc_io import (ACTIVE, Backoff, CONNECTING, CredentialsError, FeedAction,
+                               LinkWatch, LOST, plc_credentials, PlcFeed, PlcRead, PlcSampler,
+                               quality_of, ReturnHold, STALE_SAMPLES)
 from tank_plant.plc_process import PlcProcess, RUN, SAFE
 from tank_plant.scenario import load_scenario, parse_scenario
 from tank_plant.tag_map import load_tag_map, parse_tag_map, TagMapError
@@ -242,7 +242,7 @@ def test_samples_follow_the_plc_clock_and_count_the_skipped():
     assert sampler.due(39.9) is None
     assert sampler.due(40.0) == 4
     assert sampler.due(80.0) == 8 and sampler.skipped == 3
-    assert sampler.stamp_s(8) == 80.0
+    assert sampler.due(85.0) is None and sampler.k == 8
 
 
 def test_a_link_is_lost_on_failure_or_silence():
@@ -288,7 +288,7 @@ def test_after_a_safe_state_the_first_sample_is_on_the_rewritten_setpoints():
     assert hold.holds(first, 3.01)
     plc.advance_to(3.02)
     sample = read_of(plc, writes=2)
-    assert not hold.holds(sample, 3.02) and not hold.armed
+    assert not hold.holds(sample, 3.02)
     assert_allclose(sample.delivered_kg_min, before, err_msg='the scan on the setpoints')
     assert_allclose(sample.known_levels_m, levels, atol=1e-9,
                     err_msg='balanced flows: the levels the safe state held')
@@ -306,6 +306,50 @@ def test_a_plc_that_does_not_take_the_setpoints_back_stops_the_hold_at_its_timeo
         'the line goes on with what the PLC delivers'
 
 
+def test_the_feed_samples_once_started_and_on_the_plc_clock():
+    feed = PlcFeed(dt_s=10.0, sample_period_s=1.0)
+    read = PlcRead.of(35.0, [(4.0, 0)] * 3, [4500.0] * 4, mode=RUN)
+    act = feed.poll((0.0, read), 0.0, writes=0, sampling=False)
+    assert act.sample is None and act.read is read and feed.watch.state == ACTIVE, \
+        'before the start the PLC runs on its own: no sample'
+    assert not (act.back or act.lost or act.entered_safe or act.left_safe)
+    assert feed.mode == RUN
+    assert feed.poll((0.5, read), 0.5, 0, sampling=True).sample == 3, \
+        'the first sample: the one due at the start'
+    later = PlcRead.of(39.9, [(4.0, 0)] * 3, [4500.0] * 4, mode=RUN)
+    assert feed.poll((0.9, later), 0.9, 0, True).sample is None, 'sample 3 still'
+    assert feed.poll(None, 1.0, 0, True) == FeedAction(), 'no read, the link still fresh'
+
+
+def test_the_feed_after_a_loss_samples_the_scan_on_the_rewritten_setpoints():
+    """The link goes silent, the PLC's watchdog trips; back, the feed arms the hold (the
+    node rewrites the setpoints) and the line's next sample is a scan on them."""
+    dt_s = 6.0                                       # 0.1 wall s at x60
+    plc = PlcProcess(P, speed=60.0, watchdog_s=0.5)
+    feed = PlcFeed(dt_s, sample_period_s=0.1)
+    before = [4500.0] * P.n_flows
+    plc.write_setpoints(dict(enumerate(before)), 0.0)
+    plc.advance_to(0.1)
+    assert feed.poll((0.1, read_of(plc, writes=1)), 0.1, 1, True).sample == 1
+    assert feed.poll(None, 0.2, 1, True).lost == '', 'silent for less than 1.5 samples'
+    lost = feed.poll(None, 0.3, 1, True).lost
+    assert 'no answer' in lost and feed.watch.state == LOST
+    assert feed.poll(None, 0.4, 1, True).lost == '', 'a loss is reported once'
+    plc.advance_to(2.0)                              # hung: the watchdog trips at 0.5 s
+    back = feed.poll((2.0, read_of(plc, writes=1)), 2.0, 1, True)
+    assert back.back and back.entered_safe and back.sample is None, \
+        'back in the safe state: rewrite the setpoints, no sample'
+    plc.write_setpoints(dict(enumerate(before)), 2.01)   # the node's rewrite
+    first = feed.poll((2.01, read_of(plc, writes=2)), 2.01, 2, True)
+    assert first.left_safe and not first.back and first.sample is None, \
+        "the write's own publication is the closed valves' scan: no sample"
+    plc.advance_to(2.05)
+    sample = feed.poll((2.05, read_of(plc, writes=2)), 2.05, 2, True)
+    assert sample.sample == int(sample.read.sim_time_s // dt_s) == 20
+    assert_allclose(sample.read.delivered_kg_min, before, err_msg='the scan on the setpoints')
+    assert feed.sampler.skipped == 20 - 1 - 1 and feed.watch.losses == 1
+
+
 def test_backoff_doubles_to_its_cap_and_resets():
     backoff = Backoff(0.1, 1.0)
     assert_allclose([backoff.next_delay_s() for _ in range(6)], [0.1, 0.2, 0.4, 0.8, 1.0, 1.0])
@@ -320,9 +364,10 @@ def test_credentials_from_a_file_or_the_environment(tmp_path):
     path.write_text('user: op\npassword: s3\n')
     assert plc_credentials(str(path), {'TANK_PLC_USER': 'x'}) == ('op', 's3')
     path.write_text('user: op\n')
-    from tank_msgs_py.ros_params import ParameterError
-    with pytest.raises(ParameterError, match='password'):
+    with pytest.raises(CredentialsError, match='password'):
         plc_credentials(str(path), {})
+    with pytest.raises(CredentialsError, match='credentials_file'):
+        plc_credentials(str(tmp_path / 'missing.yaml'), {})
 
 
 # --- the record of a line against a PLC: gaps where the link was down -----------------------

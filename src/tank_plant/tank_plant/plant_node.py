@@ -41,7 +41,6 @@ from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Empty, Float64MultiArray, String
-import yaml
 
 from tank_msgs_py import checkpoint, codec, contract
 from tank_msgs_py.param_table import DOUBLE_ARRAY, LINE_PARAMETERS, Param, STATE_FILE
@@ -53,8 +52,8 @@ from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LevelNoise, LineParams
 from tank_plant.plant_loop import PlantLoop, Reading
 from tank_plant.plc_client import CONNECTED, FAILED, PlcLink
-from tank_plant.plc_io import (ACTIVE, LinkWatch, PLC_SAFE, plc_poll_s, PlcRead, PlcSampler,
-                               ReturnHold)
+from tank_plant.plc_io import (ACTIVE, CredentialsError, PLC_SAFE, plc_credentials, plc_poll_s,
+                               PlcFeed, PlcRead)
 from tank_plant.scenario import Disturbances
 from tank_plant.sensors import SensorFault
 from tank_plant.step_gate import LOCKSTEP, MODES, REALTIME, Step, StepGate, Timeout
@@ -65,8 +64,6 @@ _STARTED = 'it only says how the plant starts'
 _WIRED = 'the PLC session is set up with it'
 SIM, OPCUA = 'sim', 'opcua'
 BACKENDS = (SIM, OPCUA)
-#: Credentials of the PLC session, when no credentials_file is given.
-USER_VARIABLE, PASSWORD_VARIABLE = 'TANK_PLC_USER', 'TANK_PLC_PASSWORD'
 
 PARAMETERS = LINE_PARAMETERS + (
     Param('initial_levels_m', [], 'Initial levels [m] (empty: nominal 4 m)', (0.0, 1e3),
@@ -213,19 +210,16 @@ class PlantNode(Node):
         if not p['pki_dir']:
             raise ParameterError('backend opcua needs pki_dir:=DIR (the node\'s certificate '
                                  'and key in DIR/own/, made on first start)')
-        user, password = plc_credentials(p['credentials_file'], os.environ)
-        self.plc_sampler = PlcSampler(self.dt_s)
-        self.plc_watch = LinkWatch(self.period_s)
-        #: After a loss, the next sample waits for the PLC to take the setpoints again.
-        self.plc_hold = ReturnHold()
-        self.plc_mode = None
-        self.plc_poll_s = plc_poll_s(self.period_s)
+        #: Which read of the PLC is which sample (pure: the link, the return hold, the clock).
+        self.plc_feed = PlcFeed(self.dt_s, self.period_s)
+        poll_s = plc_poll_s(self.period_s)
         try:
+            user, password = plc_credentials(p['credentials_file'], os.environ)
             self.plc = PlcLink(p['endpoint'], load_tag_map(p['tag_map']), self.params.n_tanks,
-                               p['pki_dir'], user, password, self.plc_poll_s)
-        except (TagMapError, OSError) as exc:
+                               p['pki_dir'], user, password, poll_s)
+        except (CredentialsError, TagMapError, OSError) as exc:
             raise ParameterError(str(exc)) from None
-        self.plc_timer = self.create_timer(self.plc_poll_s, self.on_plc_poll,
+        self.plc_timer = self.create_timer(poll_s, self.on_plc_poll,
                                            clock=self.wall_clock)
         self.get_logger().info(f'plant: I/O of a PLC at {p["endpoint"]} (OPC UA, '
                                f'Basic256Sha256 SignAndEncrypt, user {user or "anonymous"})')
@@ -242,9 +236,10 @@ class PlantNode(Node):
         values = {'t_s': self.t_s, 'stale_setpoint_samples': list(self.gate.stale_samples),
                   'conflicting_setpoint_samples': list(self.gate.conflicting_samples)}
         if self.plc is not None:
-            watch = self.plc_watch
-            values.update(plc_link=watch.state, plc_mode=str(self.plc_mode),
-                          plc_losses=watch.losses, plc_skipped_samples=self.plc_sampler.skipped)
+            feed = self.plc_feed
+            watch = feed.watch
+            values.update(plc_link=watch.state, plc_mode=str(feed.mode),
+                          plc_losses=watch.losses, plc_skipped_samples=feed.sampler.skipped)
             if watch.state != ACTIVE:
                 # Never connected yet: the line waits for it; connected once and lost: a
                 # fault, as a dead node is (docs/plant_io.md).
@@ -253,7 +248,7 @@ class PlantNode(Node):
             if self.plc.refused:
                 # The PLC does not take the line's setpoints: the line is not in control.
                 return contract.ERROR, self.plc.refused, values
-            if self.plc_mode == PLC_SAFE:
+            if feed.mode == PLC_SAFE:
                 return contract.WARN, 'PLC in its safe state (watchdog)', values
         if step is not None and step.timed_out_flows:
             return contract.ERROR, f'command timeout on q{list(step.timed_out_flows)}', values
@@ -270,7 +265,7 @@ class PlantNode(Node):
         """The sample published last (the model's next to publish: the same index)."""
         if self.plc is None:
             return self.loop.k
-        return self.plc_sampler.k or 0
+        return self.plc_feed.sampler.k or 0
 
     @property
     def dt_min(self) -> float:
@@ -420,43 +415,33 @@ class PlantNode(Node):
     # --- the OPC UA backend -----------------------------------------------------------------
 
     def on_plc_poll(self) -> None:
-        """The link's news: its events, and the newest read (a sample when one is due)."""
+        """The link's news: its events, and the newest read (a sample when tank_plant.plc_io's
+        PlcFeed says one is due)."""
         for kind, text in self.plc.take_events():
             self.on_plc_event(kind, text)
-        taken = self.plc.take_read()
-        if taken is None:
-            if self.plc_watch.check(time.monotonic()):
-                self.get_logger().error(f'plant: PLC lost: {self.plc_watch.reason}')
-            return
-        wall_s, read = taken
-        if self.plc_watch.read(wall_s) and self.plc_watch.losses:
+        act = self.plc_feed.poll(self.plc.take_read(), time.monotonic(), self.plc.writes,
+                                 self.started and not self.finished)
+        if act.lost:
+            self.get_logger().error(f'plant: PLC lost: {act.lost}')
+        if act.back:
             # Back after a loss: the setpoints held before it, at once (bumpless; a PLC
             # that rebooted waits in its safe state for them).
-            self.plc_hold.arm(wall_s, self.period_s, self.plc.writes)
             self.plc.write(self.gate.last_setpoints)
-            self.get_logger().warning(f'plant: PLC back at t = {read.sim_time_s:g} s (the '
+            self.get_logger().warning(f'plant: PLC back at t = {act.read.sim_time_s:g} s (the '
                                       f'samples its clock passed meanwhile are skipped)')
-        if read.mode != self.plc_mode:
-            # (rclpy fixes a log call's severity: one call per severity.)
-            if read.mode == PLC_SAFE:
-                self.get_logger().warning(f'plant: the PLC is in its safe state at t = '
-                                          f'{read.sim_time_s:g} s')
-            elif self.plc_mode == PLC_SAFE:
-                self.get_logger().info(f'plant: the PLC is in mode {read.mode} at t = '
-                                       f'{read.sim_time_s:g} s')
-            self.plc_mode = read.mode
-        if self.plc_hold.holds(read, wall_s):
-            return      # the PLC has not taken the rewritten setpoints yet (ReturnHold)
-        if self.started and not self.finished:
-            # Before the start the PLC runs on its own (as a plant does before its control
-            # is switched on): the line's first sample is the one due at the start.
-            k = self.plc_sampler.due(read.sim_time_s)
-            if k is not None:
-                self.plc_sample(k, read)
+        # (rclpy fixes a log call's severity: one call per severity.)
+        if act.entered_safe:
+            self.get_logger().warning(f'plant: the PLC is in its safe state at t = '
+                                      f'{act.read.sim_time_s:g} s')
+        elif act.left_safe:
+            self.get_logger().info(f'plant: the PLC is in mode {act.read.mode} at t = '
+                                   f'{act.read.sim_time_s:g} s')
+        if act.sample is not None:
+            self.plc_sample(act.sample, act.read)
 
     def on_plc_event(self, kind: str, text: str) -> None:
         if kind == FAILED:
-            if self.plc_watch.failed(text):
+            if self.plc_feed.watch.failed(text):
                 self.get_logger().error(f'plant: PLC lost: {text}')
             else:
                 self.get_logger().warning(f'plant: PLC not reachable: {text}',
@@ -466,10 +451,10 @@ class PlantNode(Node):
             speed = self.plc.info.get('speed')
             if isinstance(speed, (int, float)) and speed > 0:
                 self.period_s = self.dt_s / float(speed)
-                self.plc_watch.sample_period_s = self.period_s
+                self.plc_feed.watch.sample_period_s = self.period_s
                 self.publish_pace(float(speed))
-                self.plc_timer.timer_period_ns = int(plc_poll_s(self.period_s) * 1e9)
                 self.plc.poll_s = plc_poll_s(self.period_s)
+                self.plc_timer.timer_period_ns = int(self.plc.poll_s * 1e9)
         else:
             self.get_logger().error(f'plant: {text}', throttle_duration_sec=1.0)
 
@@ -480,28 +465,11 @@ class PlantNode(Node):
         if forced:
             self.gate.tick()
             self.try_step()
-        self.plc_sampler.k = k
         self.publish_sample(Reading(k * self.dt_s, read.levels_m, read.known_levels_m,
                                     read.delivered_kg_min, self.plc_maxima, read.qualities))
         if not forced:
             # A forced step's tick is already this sample's (tank_plant.step_gate).
             self.gate.tick()
-
-
-def plc_credentials(path: str, environ) -> tuple:
-    """(user, password) of the PLC session: from ``path`` (YAML {user, password}) or the
-    environment (never from argv, where every process of the machine can read them)."""
-    if not path:
-        return environ.get(USER_VARIABLE) or None, environ.get(PASSWORD_VARIABLE)
-    try:
-        with open(path) as stream:
-            data = yaml.safe_load(stream)
-    except (OSError, yaml.YAMLError) as exc:
-        raise ParameterError(f'credentials_file {path}: {exc}') from None
-    if not isinstance(data, dict) or not isinstance(data.get('user'), str) or \
-            not isinstance(data.get('password'), str):
-        raise ParameterError(f'credentials_file {path}: needs user: NAME and password: SECRET')
-    return data['user'], data['password']
 
 
 def main(args=None):

@@ -15,7 +15,7 @@ network. A thread runs asyncio with one session at a time:
    again after a backoff (tank_plant.plc_io.Backoff).
 
 What happened goes to :meth:`PlcLink.take_events` as (kind, text): ``connected``,
-``failed``, ``refused`` (a write), ``info``.
+``failed``, ``refused`` (a write).
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ from tank_plant.tag_map import TagMap
 #: The plant node's application URI (its certificate's SubjectAltName).
 CLIENT_URI = 'urn:tank-line:plant-node'
 CLIENT_NAME = 'tank_line plant_node'
-CONNECTED, FAILED, REFUSED, INFO = 'connected', 'failed', 'refused', 'info'
+CONNECTED, FAILED, REFUSED = 'connected', 'failed', 'refused'
 
 
 class PlcLink:

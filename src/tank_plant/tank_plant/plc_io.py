@@ -15,13 +15,18 @@ codes, delivered flows, the PLC's clock) and *writes* the setpoints. What is pur
   link, reported by the plant's heartbeat within two samples (issue 18), as a dead node is;
 * :class:`ReturnHold`: after the link comes back, the line's next sample waits until the
   PLC has taken the line's setpoints again (see its docstring);
-* :class:`Backoff`: the reconnect attempts' delays (doubling, capped).
+* :class:`PlcFeed`: the per-poll rule over those three: what one poll of the link (a read,
+  or none) makes the node do (log a loss, rewrite the setpoints, publish sample ``k``);
+* :class:`Backoff`: the reconnect attempts' delays (doubling, capped);
+* :func:`plc_credentials`: the session's user and password (a file or the environment).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Optional, Sequence, Tuple
+from typing import Mapping, Optional, Sequence, Tuple
+
+import yaml
 
 from tank_msgs_py import contract
 
@@ -33,6 +38,8 @@ STALE_SAMPLES = 1.5
 CONNECTING, ACTIVE, LOST = 'connecting', 'active', 'lost'
 #: The PLC's mode while its watchdog holds the safe state (its Status.Mode).
 PLC_RUN, PLC_SAFE = 'run', 'safe'
+#: Credentials of the PLC session, when no credentials file is given.
+USER_VARIABLE, PASSWORD_VARIABLE = 'TANK_PLC_USER', 'TANK_PLC_PASSWORD'
 
 
 def plc_poll_s(sample_period_s: float) -> float:
@@ -122,9 +129,6 @@ class PlcSampler:
         self.k = k
         return k
 
-    def stamp_s(self, k: int) -> float:
-        return k * self.dt_s
-
 
 class ReturnHold:
     """After a loss, the line's next sample waits for the PLC to run on its setpoints again.
@@ -146,10 +150,6 @@ class ReturnHold:
         self._until_s: Optional[float] = None
         self._writes = 0
         self._run_from_s: Optional[float] = None
-
-    @property
-    def armed(self) -> bool:
-        return self._until_s is not None
 
     def arm(self, now_s: float, timeout_s: float, writes: int) -> None:
         """Back at wall time ``now_s``, the link having done ``writes`` writes before the
@@ -217,6 +217,63 @@ class LinkWatch:
         return False
 
 
+@dataclass(frozen=True)
+class FeedAction:
+    """What the plant node does after one poll of the link (:meth:`PlcFeed.poll`)."""
+
+    #: The link was just lost (no fresh read for too long): why ('' if it was not).
+    lost: str = ''
+    #: The link is back after a loss: rewrite the setpoints last applied, now (bumpless).
+    back: bool = False
+    #: The PLC's mode went to its safe state (``entered_safe``) or out of it (``left_safe``).
+    entered_safe: bool = False
+    left_safe: bool = False
+    #: The read is sample ``sample`` (stamped ``sample x dt`` [s]); None: no sample is due.
+    sample: Optional[int] = None
+    #: The read this poll took (None: none arrived).
+    read: Optional[PlcRead] = None
+
+
+class PlcFeed:
+    """Which read of the PLC becomes the line's sample ``k``, one poll at a time.
+
+    In this order: the link's state (:class:`LinkWatch`; back after a loss, the hold is
+    armed), the PLC's mode, the hold after a return (:class:`ReturnHold`), whether the line
+    samples at all (before its start the PLC runs on its own, as a plant does before its
+    control is switched on: the line's first sample is the one due at the start), then the
+    PLC's clock (:class:`PlcSampler`). The node does the I/O :class:`FeedAction` names.
+    """
+
+    def __init__(self, dt_s: float, sample_period_s: float):
+        self.watch = LinkWatch(sample_period_s)
+        self.hold = ReturnHold()
+        self.sampler = PlcSampler(dt_s)
+        #: The PLC's mode in its newest read (None: none yet, or not mapped).
+        self.mode: Optional[str] = None
+
+    def poll(self, taken: Optional[Tuple[float, PlcRead]], now_s: float, writes: int,
+             sampling: bool) -> FeedAction:
+        """One poll at wall time ``now_s`` [s].
+
+        ``taken`` is the newest read with the wall time it arrived [s] (None: no new one);
+        ``writes`` the link's count of setpoint writes so far (a rewrite on a return comes
+        after them); ``sampling`` whether the line takes samples (started, not at its end).
+        """
+        if taken is None:
+            lost = self.watch.check(now_s)
+            return FeedAction(lost=self.watch.reason if lost else '')
+        wall_s, read = taken
+        back = self.watch.read(wall_s) and self.watch.losses > 0
+        if back:
+            self.hold.arm(wall_s, self.watch.sample_period_s, writes)
+        was, self.mode = self.mode, read.mode
+        entered = read.mode != was and read.mode == PLC_SAFE
+        left = read.mode != was and not entered and was == PLC_SAFE
+        held = self.hold.holds(read, wall_s)
+        sample = self.sampler.due(read.sim_time_s) if sampling and not held else None
+        return FeedAction('', back, entered, left, sample, read)
+
+
 class Backoff:
     """Reconnect delays [s]: ``first``, doubling up to ``cap``; :meth:`reset` on success."""
 
@@ -231,3 +288,25 @@ class Backoff:
 
     def reset(self) -> None:
         self.attempts = 0
+
+
+class CredentialsError(ValueError):
+    """A credentials file that cannot be used (the message names it and says why)."""
+
+
+def plc_credentials(path: str, environ: Mapping[str, str]) -> Tuple[Optional[str],
+                                                                    Optional[str]]:
+    """(user, password) of the PLC session: from ``path`` (YAML {user, password}) or the
+    environment (never from argv, where every process of the machine can read them)."""
+    if not path:
+        return environ.get(USER_VARIABLE) or None, environ.get(PASSWORD_VARIABLE)
+    try:
+        with open(path) as stream:
+            data = yaml.safe_load(stream)
+    except (OSError, yaml.YAMLError) as exc:
+        raise CredentialsError(f'credentials_file {path}: {exc}') from None
+    if not isinstance(data, dict) or not isinstance(data.get('user'), str) or \
+            not isinstance(data.get('password'), str):
+        raise CredentialsError(f'credentials_file {path}: needs user: NAME and password: '
+                               'SECRET')
+    return data['user'], data['password']
