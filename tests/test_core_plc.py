@@ -16,7 +16,8 @@ from tank_plant.model import LineParams
 from tank_plant.plc_io import (ACTIVE, Backoff, CONNECTING, CredentialsError, FeedAction,
                                LinkWatch, LOST, plc_credentials, PlcFeed, PlcRead, PlcSampler,
                                quality_of, ReturnHold, STALE_SAMPLES)
-from tank_plant.plc_process import PlcProcess, RUN, SAFE
+from tank_plant.plc_process import (ACCEPTED, OUT_OF_RANGE, PlcProcess, RUN, SAFE,
+                                    UNKNOWN_FLOW, WRONG_TYPE)
 from tank_plant.scenario import load_scenario, parse_scenario
 from tank_plant.tag_map import load_tag_map, parse_tag_map, TagMapError
 
@@ -100,6 +101,27 @@ def test_bad_writes_are_refused_and_change_nothing(index, value, why):
     assert plc.setpoints_kg_min == before
     plc.advance_to(10.0)
     assert plc.mode == RUN, 'a refused write does not arm the watchdog'
+
+
+@pytest.mark.parametrize('index, value, kind', [
+    (0, 'x', WRONG_TYPE), (0, True, WRONG_TYPE), (0, None, WRONG_TYPE),
+    (0, math.nan, OUT_OF_RANGE), (0, math.inf, OUT_OF_RANGE), (0, -1.0, OUT_OF_RANGE),
+    (4, 4500.0, UNKNOWN_FLOW), (0, 4500.0, ACCEPTED)])
+def test_a_write_result_names_its_kind(index, value, kind):
+    """The OPC UA shell maps the kind to a status code (a wrong type: BadTypeMismatch)."""
+    result = PlcProcess(P).check(index, value)
+    assert result.kind == kind and result.accepted == (kind == ACCEPTED)
+
+
+def test_a_write_of_items_checks_each_in_order_and_only_an_accepted_one_advances():
+    plc = PlcProcess(P, speed=60.0)
+    results = plc.write_items([(0, 'x'), (1, -5.0)], 1.0)
+    assert [r.kind for r in results] == [WRONG_TYPE, OUT_OF_RANGE]
+    assert plc.sim_time_s == 0.0 and plc.mode == RUN, 'refused only: nothing changes'
+    results = plc.write_items([(0, 4400.0), (0, 4300.0), (0, 'x')], 1.0)
+    assert [r.accepted for r in results] == [True, True, False]
+    assert plc.setpoints_kg_min[0] == 4300.0, 'of two for one flow, the later'
+    assert_allclose(plc.sim_time_s, 60.0, err_msg='advanced to the write first')
 
 
 def test_wait_for_client_holds_the_clock_until_the_first_write():

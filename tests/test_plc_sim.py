@@ -44,12 +44,14 @@ def setpoints(plc):
 
 
 def write(values, first=0):
+    """A session body writing ``values`` to the setpoints from flow ``first`` on: numbers as
+    Doubles, a ua.Variant as it is (another type)."""
     async def body(client, ns):
         nodes = [client.get_node(f'ns={ns};s=TankLine.Flow{j}.Setpoint')
                  for j in range(first, first + len(values))]
-        await client.write_values(nodes, [ua.DataValue(ua.Variant(float(v),
-                                                                  ua.VariantType.Double))
-                                          for v in values])
+        await client.write_values(nodes, [ua.DataValue(
+            v if isinstance(v, ua.Variant) else ua.Variant(float(v), ua.VariantType.Double))
+            for v in values])
     return body
 
 
@@ -119,6 +121,16 @@ def test_an_out_of_range_setpoint_is_refused_by_value(plc, value, status):
         session(plc.endpoint, *plc.client, write([value]))
     assert setpoints(plc) == before
     assert plc.log().count('refused setpoint write to ns=') > logged, 'this write refused'
+
+
+@pytest.mark.parametrize('value', [ua.Variant('4500', ua.VariantType.String),
+                                   ua.Variant(True, ua.VariantType.Boolean)])
+def test_a_setpoint_of_another_type_is_refused_by_type(plc, value):
+    before, logged = setpoints(plc), plc.log().count('not a number')
+    with pytest.raises(ua.uaerrors.BadTypeMismatch):
+        session(plc.endpoint, *plc.client, write([value]))
+    assert setpoints(plc) == before
+    assert plc.log().count('not a number') > logged, 'this write refused, as no number'
 
 
 # --- clients the project did not write: asyncua's command-line tools -----------------------

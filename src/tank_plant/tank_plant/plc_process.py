@@ -19,8 +19,11 @@ Integration
 
 Writes
     :meth:`PlcProcess.write_setpoints` first advances to the write's time (the old setpoints
-    act up to it), then checks each value: NaN, inf, a non-number, below ``q_min`` or above
-    ``q_max`` [kg/min], or an unknown flow index is refused with a reason and changes nothing.
+    act up to it), then checks each value once: NaN, inf, a non-number, below ``q_min`` or
+    above ``q_max`` [kg/min], or an unknown flow index is refused with a reason and its kind
+    (:class:`WriteResult`; the OPC UA shell maps the kind to a status code) and changes
+    nothing. :meth:`PlcProcess.write_items` is the same for a Write's list of values, and
+    advances only for a write it accepts a value of.
     A value between a plugged flow's maximum and ``q_max`` is accepted: the valve passes what
     it can (TankLine.clip_flows) and the delivered flow shows it.
 
@@ -46,7 +49,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Dict, List, Mapping, Optional, Sequence
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 from tank_msgs_py.contract import SENSOR_LOST
 from tank_plant.model import LevelNoise, LineParams, TankLine
@@ -60,12 +63,22 @@ STATE_VERSION = 1
 _TIME_EPS_S = 1e-9
 
 
+#: A write's kinds of result: taken; not a number at all (a string, a Boolean, None); a
+#: number that is no setpoint (NaN, inf, outside q_min..q_max); no such flow.
+ACCEPTED, WRONG_TYPE, OUT_OF_RANGE, UNKNOWN_FLOW = (
+    'accepted', 'wrong type', 'out of range', 'unknown flow')
+
+
 @dataclass(frozen=True)
 class WriteResult:
-    """One flow's write: accepted, or refused with the reason (``reason`` '' when accepted)."""
+    """One flow's write: its kind (ACCEPTED, or why not) and the reason ('' when accepted)."""
 
-    accepted: bool
+    kind: str
     reason: str = ''
+
+    @property
+    def accepted(self) -> bool:
+        return self.kind == ACCEPTED
 
 
 @dataclass(frozen=True)
@@ -220,19 +233,19 @@ class PlcProcess:
         """Whether flow ``index`` may be set to ``value`` [kg/min] (nothing changes here)."""
         n = self.params.n_flows
         if isinstance(index, bool) or not isinstance(index, int) or not 0 <= index < n:
-            return WriteResult(False, f'unknown flow index {index!r} (flows 0..{n - 1})')
+            return WriteResult(UNKNOWN_FLOW, f'unknown flow index {index!r} (flows 0..{n - 1})')
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return WriteResult(False, f'flow {index}: not a number: {value!r}')
+            return WriteResult(WRONG_TYPE, f'flow {index}: not a number: {value!r}')
         value = float(value)
         if math.isnan(value):
-            return WriteResult(False, f'flow {index}: NaN is not a setpoint')
+            return WriteResult(OUT_OF_RANGE, f'flow {index}: NaN is not a setpoint')
         if math.isinf(value):
-            return WriteResult(False, f'flow {index}: {value} is not a setpoint')
+            return WriteResult(OUT_OF_RANGE, f'flow {index}: {value} is not a setpoint')
         q_min, q_max = self.params.q_min_kg_min, self.params.q_max_kg_min
         if not q_min <= value <= q_max:
-            return WriteResult(False, f'flow {index}: {value} kg/min outside '
-                                      f'{q_min}..{q_max} kg/min')
-        return WriteResult(True)
+            return WriteResult(OUT_OF_RANGE, f'flow {index}: {value} kg/min outside '
+                                             f'{q_min}..{q_max} kg/min')
+        return WriteResult(ACCEPTED)
 
     def write_setpoints(self, setpoints: Mapping, wall_s: float) -> Dict[object, WriteResult]:
         """Set flows ``{index: kg/min}`` at ``wall_s``: each accepted or refused (module doc).
@@ -241,10 +254,21 @@ class PlcProcess:
         SimTime); a write of refused values only changes nothing.
         """
         self.advance_to(wall_s)
-        results = {index: self.check(index, value) for index, value in setpoints.items()}
-        accepted = {index: float(setpoints[index]) for index, r in results.items()
+        return dict(zip(setpoints, self.write_items(list(setpoints.items()), wall_s)))
+
+    def write_items(self, items: Sequence[Tuple[object, object]], wall_s: float
+                    ) -> List[WriteResult]:
+        """Set flows from ``(index, kg/min)`` pairs at ``wall_s`` (an OPC UA Write's values,
+        in its order: of two for one flow the later accepted one counts), each checked once.
+
+        Only a write with an accepted value advances the PLC (to ``wall_s``) and takes them:
+        one of refused values changes nothing at all.
+        """
+        results = [self.check(index, value) for index, value in items]
+        accepted = {index: float(value) for (index, value), r in zip(items, results)
                     if r.accepted}
         if accepted:
+            self.advance_to(wall_s)
             wall_s = max(float(wall_s), self._wall_s)
             self._last_write_wall_s = wall_s
             self._client_seen = True

@@ -27,9 +27,10 @@ a client is trusted when its DER certificate is in ``DIR/trusted/`` (read at eac
 so a copied certificate counts from the next attempt); a refused one is written to
 ``DIR/rejected/`` and its session fails with BadCertificateUntrusted. Users come from
 ``--users FILE`` (tank_plant.plc_users: scrypt hashes, roles viewer and operator); an
-anonymous session only with ``--allow-anonymous``, as a viewer. A viewer's Write is refused
-as a whole (BadUserAccessDenied); an operator's setpoint outside q_min..q_max or not a
-number is refused per value (BadOutOfRange, BadTypeMismatch) and changes nothing.
+anonymous session only with ``--allow-anonymous``, as a viewer (tank_plant.plc_access
+decides who may do what). A viewer's Write is refused as a whole (BadUserAccessDenied);
+an operator's setpoint outside q_min..q_max or not a number is refused per value
+(BadOutOfRange, BadTypeMismatch: the kind plc_process's check gives it) and changes nothing.
 """
 from __future__ import annotations
 
@@ -51,7 +52,8 @@ from typing import List, Optional
 from tank_msgs_py import checkpoint
 from tank_plant import plc_pki, plc_users
 from tank_plant.model import LevelNoise, LineParams
-from tank_plant.plc_process import PlcProcess, RUN
+from tank_plant.plc_access import certificate_validator, RoleRuleset, UserTable
+from tank_plant.plc_process import OUT_OF_RANGE, PlcProcess, RUN, UNKNOWN_FLOW, WRONG_TYPE
 from tank_plant.scenario import load_scenario, ScenarioError
 
 NAMESPACE = 'urn:tank-line:plc'
@@ -62,6 +64,10 @@ UNITS = {'m': ('MTR', 'metre'), 's': ('SEC', 'second'), 'kg/min': ('F31', 'kilog
 UNECE_URI = 'http://www.opcfoundation.org/UA/units/un/cefact'
 #: How often the state file is rewritten [wall s] (and at a clean stop).
 STATE_EVERY_S = 0.5
+
+#: The OPC UA status code (its name in asyncua's ua.StatusCodes) of each refused write's kind.
+REFUSAL_STATUS = {WRONG_TYPE: 'BadTypeMismatch', OUT_OF_RANGE: 'BadOutOfRange',
+                  UNKNOWN_FLOW: 'BadOutOfRange'}
 
 log = logging.getLogger('plc_sim')
 
@@ -77,82 +83,6 @@ def unit_id(code: str) -> int:
     for char in code:
         value = (value << 8) | ord(char)
     return value
-
-
-# --- security: users, roles, certificates ----------------------------------------------------
-
-def _asyncua_user_types():
-    from asyncua import ua
-    from asyncua.crypto.permission_rules import USER_TYPES
-    viewer = {ua.NodeId(t) for t in USER_TYPES} - {
-        ua.NodeId(ua.ObjectIds.WriteRequest_Encoding_DefaultBinary),
-        ua.NodeId(ua.ObjectIds.CallRequest_Encoding_DefaultBinary)}
-    return viewer, {ua.NodeId(t) for t in USER_TYPES}
-
-
-class RoleRuleset:
-    """asyncua's permission check per request: viewers read, operators also write.
-
-    A session's user is an asyncua ``User`` whose ``name`` is the users file's (None for an
-    anonymous viewer); no role may change the address space (AddNodes and the like).
-    """
-
-    def __init__(self, users):
-        self.users = users
-        self.viewer_types, self.operator_types = _asyncua_user_types()
-
-    def may_write(self, user) -> bool:
-        entry = self.users.get(getattr(user, 'name', None))
-        return entry is not None and entry.may_write
-
-    def check_validity(self, user, action_type_id, body) -> bool:
-        allowed = self.operator_types if self.may_write(user) else self.viewer_types
-        return action_type_id in allowed
-
-
-class UserTable:
-    """asyncua's user manager over the users file (an anonymous session: a viewer, if
-    allowed); ``None`` refuses the session (BadUserAccessDenied)."""
-
-    def __init__(self, users, allow_anonymous: bool):
-        self.users = users
-        self.allow_anonymous = allow_anonymous
-
-    def get_user(self, iserver, username=None, password=None, certificate=None):
-        from asyncua.crypto.permission_rules import User, UserRole
-        if username is None:
-            if self.allow_anonymous:
-                return User(role=UserRole.User, name=None)
-            log.warning('refused an anonymous session (start with --allow-anonymous)')
-            return None
-        user = plc_users.authenticate(self.users, username, password)
-        if user is None:
-            log.warning('refused user %r: unknown name or wrong password', username)
-            return None
-        log.info('session of %s (%s)', user.name, user.role)
-        return User(role=UserRole.User, name=user.name)
-
-
-def certificate_validator(pki_dir):
-    """asyncua's certificate check at CreateSession: trusted/ read now; a refused
-    certificate goes to rejected/ (BadCertificateUntrusted, or BadCertificateTimeInvalid)."""
-    async def validate(certificate, app_description) -> None:
-        from asyncua import ua
-        from asyncua.server.internal_session import ServiceError
-        from cryptography.hazmat.primitives.serialization import Encoding
-
-        der = certificate.public_bytes(Encoding.DER)
-        now = datetime.datetime.now(datetime.timezone.utc)
-        if not certificate.not_valid_before_utc <= now <= certificate.not_valid_after_utc:
-            log.warning('refused certificate %s: outside its validity', plc_pki.thumbprint(der))
-            raise ServiceError(ua.StatusCodes.BadCertificateTimeInvalid)
-        if der not in plc_pki.trusted_certificates(pki_dir):
-            path = plc_pki.reject(pki_dir, der)
-            log.warning('refused untrusted certificate of %s: %s (copy it to %s to trust it)',
-                        getattr(app_description, 'ApplicationUri', '?'), path,
-                        plc_pki.trusted_dir(pki_dir))
-            raise ServiceError(ua.StatusCodes.BadCertificateUntrusted)
-    return validate
 
 
 # --- the server ----------------------------------------------------------------------------
@@ -313,7 +243,7 @@ class PlcServer:
         async def write(params, user=None):
             from asyncua import ua
             results: List[Optional[object]] = [None] * len(params.NodesToWrite)
-            accepted = {}
+            setpoints, items = [], []
             rest = []
             for n, item in enumerate(params.NodesToWrite):
                 j = self._setpoint_index.get(item.NodeId)
@@ -321,23 +251,24 @@ class PlcServer:
                     rest.append((n, item))
                     continue
                 value = item.Value.Value.Value if item.Value and item.Value.Value else None
-                check = self.process.check(j, value)
-                if check.accepted:
-                    accepted[j] = float(value)
-                    results[n] = ua.StatusCode(ua.StatusCodes.Good)
-                else:
+                setpoints.append((n, item))
+                items.append((j, value))
+            if items:
+                was = self.process.mode
+                checked = self.process.write_items(items, self.clock())
+                for (n, item), check in zip(setpoints, checked):
+                    if check.accepted:
+                        results[n] = ua.StatusCode(ua.StatusCodes.Good)
+                        continue
                     log.warning('refused setpoint write to %s: %s', item.NodeId.to_string(),
                                 check.reason)
-                    results[n] = ua.StatusCode(
-                        ua.StatusCodes.BadTypeMismatch if 'not a number' in check.reason
-                        else ua.StatusCodes.BadOutOfRange)
-            if accepted:
-                was = self.process.mode
-                self.process.write_setpoints(accepted, self.clock())
-                if was != RUN:
-                    log.warning('setpoints written at SimTime %.1f s: mode run',
-                                self.process.sim_time_s)
-                await self._publish()
+                    results[n] = ua.StatusCode(getattr(ua.StatusCodes,
+                                                       REFUSAL_STATUS[check.kind]))
+                if any(check.accepted for check in checked):
+                    if was != RUN:
+                        log.warning('setpoints written at SimTime %.1f s: mode run',
+                                    self.process.sim_time_s)
+                    await self._publish()
             if rest:
                 params.NodesToWrite = [item for _, item in rest]
                 for (n, _), status in zip(rest, await forward(params, user)):
