@@ -15,7 +15,7 @@ from tank_foxglove.client_publish import accept_channel, check_command, ClientCh
     COMMANDS, Refused
 from tank_alarms.commands import CommandRefused, parse_alarm_command
 from tank_foxglove.layout import layout, layout_json
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, command_codec, contract
 from tank_plant.model import LineParams
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -23,13 +23,13 @@ ROOT = Path(__file__).resolve().parent.parent
 LIMITS = codec.LineLimits.of(LineParams(n_tanks=3))
 SUPERVISOR_CHECKS = {
     contract.CMD_STRUCTURE: lambda data: codec.parse_structure(data),
-    contract.CMD_FLOW_MAX: lambda data: codec.parse_cmd_flow_max(data, LIMITS),
-    contract.CMD_LEAK: lambda data: codec.parse_cmd_leak(data, LIMITS),
-    contract.CMD_SENSOR: lambda data: codec.parse_cmd_sensor(data, LIMITS),
-    contract.CMD_TPM_SETPOINT: lambda data: codec.parse_cmd_tpm_setpoint(data, LIMITS),
-    contract.CMD_LEVEL_SETPOINT: lambda data: codec.parse_cmd_level_setpoint(data, LIMITS),
+    contract.CMD_FLOW_MAX: lambda data: command_codec.parse_cmd_flow_max(data, LIMITS),
+    contract.CMD_LEAK: lambda data: command_codec.parse_cmd_leak(data, LIMITS),
+    contract.CMD_SENSOR: lambda data: command_codec.parse_cmd_sensor(data, LIMITS),
+    contract.CMD_TPM_SETPOINT: lambda data: command_codec.parse_cmd_tpm_setpoint(data, LIMITS),
+    contract.CMD_LEVEL_SETPOINT: lambda data: command_codec.parse_cmd_level_setpoint(data, LIMITS),
     contract.CMD_START: lambda data: None,     # the plant starts on any Empty
-    contract.CMD_DRIVE: lambda data: codec.parse_cmd_drive(data),   # stations and MPC check it
+    contract.CMD_DRIVE: command_codec.parse_cmd_drive,   # stations and MPC check it
     contract.CMD_ALARM: lambda data: alarm_check(data),             # the alarm node's parse
 }
 

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, command_codec, contract
 from tank_plant.level_observer import TankObserver
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario, parse_scenario, ScenarioError
@@ -97,14 +97,14 @@ def test_bad_sensor_events_are_refused(entry, words):
     ('3 spike -0.4', (3, 'spike', -0.4)), ('2 ok', (2, 'ok', 0.0)),
 ])
 def test_sensor_command_parses(text, expected):
-    assert codec.parse_cmd_sensor(text, LIMITS) == expected
+    assert command_codec.parse_cmd_sensor(text, LIMITS) == expected
 
 
 @pytest.mark.parametrize('text', ['', '2', '4 lost', '2 melted', '2 stuck', '2 lost 1',
                                   'x stuck 1', '2 stuck nan', '2 stuck 9'])
 def test_bad_sensor_commands_are_refused(text):
     with pytest.raises(codec.InvalidMessage):
-        codec.parse_cmd_sensor(text, LIMITS)
+        command_codec.parse_cmd_sensor(text, LIMITS)
 
 
 # --- the estimate: the rule and its analytic check ------------------------------------

@@ -40,7 +40,7 @@ from ros2_lite.api.domain import unique_domain_id
 from system_helpers import assert_records_equal, env, read_record, run_script, SCRIPTS
 from tank_alarms.alarm_node import COMMAND_LOG_KEYS
 from tank_alarms.commands import CommandRefused, parse_alarm_command
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, command_codec, contract
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
 
@@ -67,14 +67,14 @@ CHECKS = {
     contract.APPLIED_FLOWS: codec.unpack_flows,
     contract.tank_topic(2): lambda data, limits: codec.unpack_demand(data, limits, 2),
     contract.CMD_STRUCTURE: lambda data, limits: codec.parse_structure(data),
-    contract.CMD_FLOW_MAX: codec.parse_cmd_flow_max,
-    contract.CMD_LEAK: codec.parse_cmd_leak,
-    contract.CMD_SENSOR: codec.parse_cmd_sensor,
-    contract.CMD_TPM_SETPOINT: codec.parse_cmd_tpm_setpoint,
-    contract.CMD_LEVEL_SETPOINT: codec.parse_cmd_level_setpoint,
+    contract.CMD_FLOW_MAX: command_codec.parse_cmd_flow_max,
+    contract.CMD_LEAK: command_codec.parse_cmd_leak,
+    contract.CMD_SENSOR: command_codec.parse_cmd_sensor,
+    contract.CMD_TPM_SETPOINT: command_codec.parse_cmd_tpm_setpoint,
+    contract.CMD_LEVEL_SETPOINT: command_codec.parse_cmd_level_setpoint,
     contract.CMD_ALARM: lambda data, limits: alarm_command(data),
-    contract.COMMAND_LOG: lambda data, limits: codec.unpack_json(data, contract.COMMAND_LOG,
-                                                                 COMMAND_LOG_KEYS),
+    contract.COMMAND_LOG: lambda data, limits: command_codec.unpack_json(
+        data, contract.COMMAND_LOG, COMMAND_LOG_KEYS),
 }
 
 

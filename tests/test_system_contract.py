@@ -42,13 +42,13 @@ def test_station_tank_inverts_station_name():
 
 def test_command_log_and_fallback_pack_what_their_readers_unpack():
     import json
-    from tank_msgs_py import codec
-    entry = json.loads(codec.pack_command_log(contract.CMD_ALARM, 1, 'ack all', None))
+    from tank_msgs_py import command_codec
+    entry = json.loads(command_codec.pack_command_log(contract.CMD_ALARM, 1, 'ack all', None))
     assert entry == {'topic': contract.CMD_ALARM, 'accepted': True, 'text': 'ack all',
                      'last_t_s': None}
-    announced = codec.unpack_json(codec.pack_fallback(60, contract.Structure.SRC_TRACKING,
-                                                      'MPC lost'),
-                                  contract.FALLBACK, codec.FALLBACK_KEYS)
+    announced = command_codec.unpack_json(
+        command_codec.pack_fallback(60, contract.Structure.SRC_TRACKING, 'MPC lost'),
+        contract.FALLBACK, command_codec.FALLBACK_KEYS)
     assert announced == {'t_s': 60.0, 'structure': 'src_tracking', 'reason': 'MPC lost'}
-    assert codec.fallback_text('MPC lost', 'src_tracking') == \
+    assert command_codec.fallback_text('MPC lost', 'src_tracking') == \
         'MPC lost: switching to src_tracking'

@@ -31,7 +31,7 @@ from ros2_lite.api.domain import unique_domain_id
 from ros2_lite.api.interfaces import message_definition
 from system_helpers import assert_records_equal, env, LevelsWatcher, node_process, read_record, \
     run_script, SCRIPTS
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, command_codec, contract
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
 
@@ -224,7 +224,7 @@ def talk_to_the_bridge(client, limits, held):
     assert f'client publish on {contract.LEVELS} refused' in refusals[0], refusals
     # Refused for the supervisor's own reason (the codec's check of the topic).
     with pytest.raises(codec.InvalidMessage) as reason:
-        codec.parse_cmd_flow_max([1, 2 * limits.q_max_kg_min], limits)
+        command_codec.parse_cmd_flow_max([1, 2 * limits.q_max_kg_min], limits)
     assert any(f'ignored {contract.CMD_FLOW_MAX}' in r and str(reason.value) in r
                for r in refusals[1:]), (refusals, str(reason.value))
     # Payloads that do not decode are refused too, and the bridge carries on.

@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
-from tank_msgs_py import checkpoint, codec, contract
+from tank_msgs_py import checkpoint, codec, command_codec, contract
 from tank_msgs_py.param_table import LINE_PARAMETERS, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat, status_level
 from tank_msgs_py.ros_main import run_node
@@ -73,8 +73,8 @@ class AlarmNode(Node):
                                 lambda stamped, part=part: self.inbox.add(part, *stamped),
                                 self.judge_samples)
         subscribe_validated(self, String, contract.COMMAND_LOG,
-                            lambda d: codec.unpack_json(d, contract.COMMAND_LOG,
-                                                        COMMAND_LOG_KEYS),
+                            lambda d: command_codec.unpack_json(d, contract.COMMAND_LOG,
+                                                                COMMAND_LOG_KEYS),
                             self.on_command_log)
         subscribe_validated(self, String, contract.FALLBACK, announced_fallback,
                             self.on_fallback)
@@ -133,7 +133,7 @@ class AlarmNode(Node):
     # --- out --------------------------------------------------------------------------
 
     def verdict(self, accepted: bool, text: str) -> None:
-        self.pub_verdicts.publish(String(data=codec.pack_command_log(
+        self.pub_verdicts.publish(String(data=command_codec.pack_command_log(
             contract.CMD_ALARM, accepted, text, self.alarms.last_t_s)))
 
     def publish(self, events, listed: bool = False) -> None:

@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from tank_msgs_py import codec, contract, redundancy
+from tank_msgs_py import codec, command_codec, contract, redundancy
 from tank_msgs_py.contract import CMD_ALARM, FALLBACK, LEVEL_NAMES, OK, SENSOR_OK, WARN
 from tank_plant.level_observer import TankObserver
 from tank_plant.model import LineParams
@@ -61,11 +61,11 @@ def bottleneck(conditions) -> int:
 def announced_fallback(text: str) -> Tuple[float, str]:
     """The stamp [s] (the sample it applies from) and the alarm text of the supervisor's
     fallback announcement on contract.FALLBACK; codec.InvalidMessage if it is none."""
-    entry = codec.unpack_json(text, FALLBACK, codec.FALLBACK_KEYS)
+    entry = command_codec.unpack_json(text, FALLBACK, command_codec.FALLBACK_KEYS)
     t_s = entry['t_s']
     if not (isinstance(t_s, (int, float)) and math.isfinite(t_s) and t_s >= 0):
         raise codec.InvalidMessage(f'{FALLBACK}: t_s {t_s!r} is not a stamp')
-    return float(t_s), codec.fallback_text(entry['reason'], entry['structure'])
+    return float(t_s), command_codec.fallback_text(entry['reason'], entry['structure'])
 
 
 def tank_of_node(name: str) -> Optional[int]:

@@ -26,7 +26,7 @@ from typing import Any, Callable, Dict, Tuple, Union
 
 from ros2_lite.api.interfaces import full_type_name
 from tank_alarms.commands import CommandRefused, parse_alarm_command
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, command_codec, contract
 from tank_plant.commands import command_event, describe, SUPERVISOR_COMMANDS
 
 #: Message encodings a client may publish in (serverInfo's supportedEncodings).
@@ -38,7 +38,7 @@ class Refused(ValueError):
 
 
 def _drive(data: Any, limits: codec.LineLimits) -> str:
-    return f'drive {codec.parse_cmd_drive(data)}'   # checked as the stations and MPC do
+    return f'drive {command_codec.parse_cmd_drive(data)}'   # checked as the stations and MPC do
 
 
 def _start(data: Any, limits: codec.LineLimits) -> str:

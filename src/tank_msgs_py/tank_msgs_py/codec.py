@@ -5,13 +5,14 @@ Every ``unpack_*`` / ``parse_*`` function checks what a node receives and raises
 flow above the line's maximum, a wrong array length, an unknown structure, a tank or flow
 index outside the line. Nodes log the reason and ignore the message, so bad input never
 changes their state. Pure Python (no rclpy): the ROS shell is in the ``ros_*`` modules.
+The operator commands (cmd/*), the command log and the fallback announcement are
+tank_msgs_py.command_codec's; the checks both use (``check_*``, :func:`finite_values`) are here.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 import json
 import math
-import re
 from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 from tank_msgs_py import contract
@@ -53,7 +54,8 @@ def stamp_key(t_s: float) -> int:
     return int(round(t_s * 1e6))
 
 
-def _finite(values: Sequence[float], what: str) -> List[float]:
+def finite_values(values: Sequence[float], what: str) -> List[float]:
+    """``values`` as floats, or InvalidMessage naming ``what`` and the first NaN or inf."""
     out = []
     for j, v in enumerate(values):
         v = float(v)
@@ -63,7 +65,8 @@ def _finite(values: Sequence[float], what: str) -> List[float]:
     return out
 
 
-def _length(values: Sequence[float], expected: int, what: str) -> None:
+def check_length(values: Sequence[float], expected: int, what: str) -> None:
+    """InvalidMessage unless ``values`` has ``expected`` elements."""
     if len(values) != expected:
         raise InvalidMessage(f'{what}: expected {expected} values, got {len(values)}')
 
@@ -74,7 +77,8 @@ def _stamp(t_s: float, what: str) -> float:
     return t_s
 
 
-def _flow(q: float, limits: LineLimits, what: str, noun: str = 'flow') -> float:
+def check_flow(q: float, limits: LineLimits, what: str, noun: str = 'flow') -> float:
+    """``q`` [kg/min] if in 0..q_max, else InvalidMessage naming it (``noun``)."""
     if q < 0:
         raise InvalidMessage(f'{what}: negative {noun} {q} kg/min')
     if q > limits.q_max_kg_min:
@@ -83,13 +87,15 @@ def _flow(q: float, limits: LineLimits, what: str, noun: str = 'flow') -> float:
     return q
 
 
-def _index(x: float, low: int, high: int, what: str, noun: str) -> int:
+def check_index(x: float, low: int, high: int, what: str, noun: str) -> int:
+    """``x`` as an int if it is a whole number in ``low..high``, else InvalidMessage."""
     if x != int(x) or not low <= x <= high:
         raise InvalidMessage(f'{what}: {noun} {x:g} outside {low}..{high}')
     return int(x)
 
 
-def _level_setpoint(h: float, tank: int, limits: LineLimits, what: str) -> float:
+def check_level_setpoint(h: float, tank: int, limits: LineLimits, what: str) -> float:
+    """``h`` [m] if strictly inside tank ``tank``'s 0..H, else InvalidMessage."""
     top = limits.heights_m[tank - 1]
     if not 0.0 < h < top:
         raise InvalidMessage(f'{what}: level setpoint {h} m of tank {tank} outside 0..{top} m')
@@ -143,7 +149,7 @@ def unpack_levels(data: Sequence[float], limits: LineLimits) -> Tuple[float, Lis
     if len(data) not in (n + 1, 2 * n + 1):
         raise InvalidMessage(f'{what}: expected {2 * n + 1} values (t_s, {n} readings, {n} '
                              f'qualities) or {n + 1}, got {len(data)}')
-    t_s = _finite(data[:1], what)[0]
+    t_s = finite_values(data[:1], what)[0]
     readings = [float(h) for h in data[1:n + 1]]
     qualities = [contract.READING_GOOD] * n
     if len(data) == 2 * n + 1:
@@ -151,7 +157,7 @@ def unpack_levels(data: Sequence[float], limits: LineLimits) -> Tuple[float, Lis
         for q in data[n + 1:]:
             if not math.isfinite(q):
                 raise InvalidMessage(f'{what}: reading quality {q} is not a number 0..2')
-            qualities.append(_index(q, 0, contract.READING_BAD, what, 'reading quality'))
+            qualities.append(check_index(q, 0, contract.READING_BAD, what, 'reading quality'))
     out = []
     for h, q, top in zip(readings, qualities, limits.heights_m):
         usable = q != contract.READING_BAD and math.isfinite(h) and 0.0 <= h <= top
@@ -163,8 +169,8 @@ def unpack_true_levels(data: Sequence[float], limits: LineLimits
                        ) -> Tuple[float, List[float]]:
     """The true levels (plant only): stamp and h_1..h_N [m], every one in 0..H."""
     what = contract.TRUE_LEVELS
-    _length(data, limits.n_tanks + 1, what)
-    values = _finite(data, what)
+    check_length(data, limits.n_tanks + 1, what)
+    values = finite_values(data, what)
     for i, (h, top) in enumerate(zip(values[1:], limits.heights_m), start=1):
         if not 0.0 <= h <= top:
             raise InvalidMessage(f'{what}: level {h} m of tank {i} outside 0..{top} m')
@@ -177,9 +183,9 @@ def pack_flows(t_s: float, flows: Sequence[float]) -> List[float]:
 
 def unpack_flows(data: Sequence[float], limits: LineLimits,
                  what: str = contract.APPLIED_FLOWS) -> Tuple[float, List[float]]:
-    _length(data, limits.n_tanks + 2, what)
-    values = _finite(data, what)
-    flows = [_flow(q, limits, what) for q in values[1:]]
+    check_length(data, limits.n_tanks + 2, what)
+    values = finite_values(data, what)
+    flows = [check_flow(q, limits, what) for q in values[1:]]
     return _stamp(values[0], what), flows
 
 
@@ -199,14 +205,14 @@ def unpack_event(text: str, limits: LineLimits) -> dict:
         raise InvalidMessage(f'{what}: expected {{"t_min", "tank", "kind"}}, got {text!r}')
     if event['kind'] not in contract.PLANT_EVENT_KINDS:
         raise InvalidMessage(f"{what}: unknown kind {event['kind']!r}")
-    t_min = _finite([event['t_min']], what)[0] if isinstance(event['t_min'], (int, float)) \
+    t_min = finite_values([event['t_min']], what)[0] if isinstance(event['t_min'], (int, float)) \
         else None
     if t_min is None or t_min < 0:
         raise InvalidMessage(f"{what}: bad time {event['t_min']!r}")
     tank = event['tank']
     if isinstance(tank, bool) or not isinstance(tank, int):
         raise InvalidMessage(f'{what}: tank {tank!r} is not an integer')
-    return {'t_min': t_min, 'tank': _index(tank, 1, limits.n_tanks, what, 'tank'),
+    return {'t_min': t_min, 'tank': check_index(tank, 1, limits.n_tanks, what, 'tank'),
             'kind': event['kind']}
 
 
@@ -224,12 +230,12 @@ def unpack_conditions(data: Sequence[float], limits: LineLimits
     """(t_s, the conditions) of a conditions message (tank_msgs_py.conditions)."""
     what = contract.CONDITIONS
     n = limits.n_tanks
-    _length(data, 2 * n + 4, what)
-    values = _finite(data, what)
-    code = _index(values[1], 0, len(contract.Structure) - 1, what, 'structure code')
-    tpm = _flow(values[2], limits, what)
-    maxima = tuple(_flow(q, limits, what) for q in values[3:n + 4])
-    setpoints = tuple(_level_setpoint(h, i, limits, what)
+    check_length(data, 2 * n + 4, what)
+    values = finite_values(data, what)
+    code = check_index(values[1], 0, len(contract.Structure) - 1, what, 'structure code')
+    tpm = check_flow(values[2], limits, what)
+    maxima = tuple(check_flow(q, limits, what) for q in values[3:n + 4])
+    setpoints = tuple(check_level_setpoint(h, i, limits, what)
                       for i, h in enumerate(values[n + 4:], start=1))
     return _stamp(values[0], what), Conditions(maxima, tpm, setpoints,
                                                contract.Structure.from_code(code))
@@ -257,11 +263,11 @@ def unpack_disturbances(data: Sequence[float], limits: LineLimits) -> Disturbanc
     and each level transmitter's fault (mode, value [m])."""
     what = contract.DISTURBANCES
     n = limits.n_tanks
-    _length(data, 4 * n + 2, what)
-    values = _finite(data, what)
-    maxima = tuple(_flow(q, limits, what) for q in values[1:n + 2])
-    leaks = tuple(_flow(x, limits, what) for x in values[n + 2:2 * n + 2])
-    modes = [_index(c, 0, len(contract.SENSOR_MODES) - 1, what, 'sensor mode code')
+    check_length(data, 4 * n + 2, what)
+    values = finite_values(data, what)
+    maxima = tuple(check_flow(q, limits, what) for q in values[1:n + 2])
+    leaks = tuple(check_flow(x, limits, what) for x in values[n + 2:2 * n + 2])
+    modes = [check_index(c, 0, len(contract.SENSOR_MODES) - 1, what, 'sensor mode code')
              for c in values[2 * n + 2:3 * n + 2]]
     faults = tuple(check_sensor_fault(contract.SENSOR_MODES[m], v, i, limits, what)
                    for i, (m, v) in enumerate(zip(modes, values[3 * n + 2:]), start=1))
@@ -292,10 +298,10 @@ def pack_demand(t_s: float, outlet_demand: float, inlet_demand: float, outlet_of
 
 def unpack_demand(data: Sequence[float], limits: LineLimits, tank: int) -> DemandMsg:
     what = contract.tank_topic(tank)
-    _length(data, len(contract.DEMAND_FIELDS), what)
-    values = _finite(data, what)
+    check_length(data, len(contract.DEMAND_FIELDS), what)
+    values = finite_values(data, what)
     for q in values[1:4]:
-        _flow(q, limits, what)
+        check_flow(q, limits, what)
     return DemandMsg(_stamp(values[0], what), *values[1:])
 
 
@@ -321,13 +327,13 @@ def unpack_setpoints(data: Sequence[float], limits: LineLimits
     if len(data) < 3:
         raise InvalidMessage(f'{what}: expected [t_s, first_flow_index, q...], '
                              f'got {len(data)} values')
-    values = _finite(data, what)
-    first = _index(values[1], 0, limits.n_tanks, what, 'first flow index')
+    values = finite_values(data, what)
+    first = check_index(values[1], 0, limits.n_tanks, what, 'first flow index')
     flows = values[2:]
     if first + len(flows) > limits.n_tanks + 1:
         raise InvalidMessage(f'{what}: {len(flows)} flows from index {first} exceed q0..'
                              f'q{limits.n_tanks}')
-    return _stamp(values[0], what), first, [_flow(q, limits, what) for q in flows]
+    return _stamp(values[0], what), first, [check_flow(q, limits, what) for q in flows]
 
 
 def pack_receipt(t_s: float, first_index: int, n_flows: int) -> List[float]:
@@ -341,9 +347,9 @@ def unpack_receipt(data: Sequence[float], limits: LineLimits) -> Tuple[float, in
     if len(data) != len(contract.RECEIPT_FIELDS):
         raise InvalidMessage(f"{what}: expected [{', '.join(contract.RECEIPT_FIELDS)}], got "
                              f'{len(data)} values')
-    values = _finite(data, what)
-    first = _index(values[1], 0, limits.n_tanks, what, 'first flow index')
-    count = _index(values[2], 1, limits.n_tanks + 1 - first, what, 'number of flows')
+    values = finite_values(data, what)
+    first = check_index(values[1], 0, limits.n_tanks, what, 'first flow index')
+    count = check_index(values[2], 1, limits.n_tanks + 1 - first, what, 'number of flows')
     return _stamp(values[0], what), first, count
 
 
@@ -358,7 +364,7 @@ def unpack_pace(data: Sequence[float]) -> Tuple[float, float]:
     if len(data) != len(contract.PACE_FIELDS):
         raise InvalidMessage(f"{what}: expected [{', '.join(contract.PACE_FIELDS)}], got "
                              f'{len(data)} values')
-    dt_s, speed = _finite(data, what)
+    dt_s, speed = finite_values(data, what)
     if dt_s <= 0:
         raise InvalidMessage(f'{what}: sample period {dt_s:g} s is not positive')
     if speed < 0:
@@ -391,119 +397,3 @@ def _labelled(labels: Sequence[str], prefix: str) -> str:
         if label.startswith(prefix):
             return label[len(prefix):]
     return ''
-
-
-# --- commands ------------------------------------------------------------------------
-
-_NODE_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]{0,254}')
-
-
-#: What a command log entry holds (contract.COMMAND_LOG): the command's topic, the verdict,
-#: what was done or why not, and the newest sample of the one who judged it.
-COMMAND_LOG_KEYS = ('topic', 'accepted', 'text', 'last_t_s')
-#: What the supervisor's fallback announcement holds (contract.FALLBACK): the sample it
-#: applies from [s], the structure it falls back to, and why.
-FALLBACK_KEYS = ('t_s', 'structure', 'reason')
-
-
-def pack_command_log(topic: str, accepted: bool, text: str, last_t_s) -> str:
-    """A command log entry (COMMAND_LOG_KEYS) as the JSON text of its String message."""
-    return json.dumps(dict(zip(COMMAND_LOG_KEYS, (topic, bool(accepted), text, last_t_s))))
-
-
-def pack_fallback(t_s: float, structure, reason: str) -> str:
-    """The fallback announcement (FALLBACK_KEYS) as the JSON text of its String message."""
-    return json.dumps(dict(zip(FALLBACK_KEYS, (float(t_s), str(structure), reason))))
-
-
-def fallback_text(reason: str, structure) -> str:
-    """What a fallback says, in the supervisor's log and in its alarm (node or simulator)."""
-    return f'{reason}: switching to {structure}'
-
-
-def unpack_json(text: str, what: str, keys: Sequence[str]) -> dict:
-    """A JSON object with at least ``keys`` (the String topics that carry JSON: the command
-    log, the fallback)."""
-    try:
-        value = json.loads(text)
-    except (TypeError, ValueError) as exc:
-        raise InvalidMessage(f'{what}: not JSON ({exc})') from None
-    if not isinstance(value, dict) or not all(k in value for k in keys):
-        raise InvalidMessage(f'{what}: expected a JSON object with {", ".join(keys)}, got '
-                             f'{text[:80]!r}')
-    return value
-
-
-def parse_cmd_drive(name: str) -> str:
-    """The node a drive command names (a valid ROS node name)."""
-    if not isinstance(name, str) or _NODE_NAME.fullmatch(name) is None:
-        raise InvalidMessage(f'{contract.CMD_DRIVE}: {name!r} is not a node name')
-    return name
-
-
-def parse_cmd_flow_max(data: Sequence[float], limits: LineLimits
-                       ) -> Tuple[int, float, bool]:
-    """(flow index, maximum, measured) of ``[index, maximum]`` or ``[index, maximum, 0|1]``."""
-    what = contract.CMD_FLOW_MAX
-    if len(data) not in (2, 3):
-        raise InvalidMessage(f'{what}: expected [flow_index, maximum] or [flow_index, '
-                             f'maximum, measured], got {len(data)} values')
-    values = _finite(data, what)
-    index = _index(values[0], 0, limits.n_tanks, what, 'flow index')
-    measured = True
-    if len(values) == 3:
-        if values[2] not in (0.0, 1.0):
-            raise InvalidMessage(f'{what}: measured must be 1 or 0, got {values[2]:g}')
-        measured = values[2] == 1.0
-    return index, _flow(values[1], limits, what, 'flow maximum'), measured
-
-
-def parse_cmd_leak(data: Sequence[float], limits: LineLimits) -> Tuple[int, float]:
-    """(tank, leak [kg/min]) of ``[tank, leak]``."""
-    what = contract.CMD_LEAK
-    _length(data, 2, what)
-    values = _finite(data, what)
-    tank = _index(values[0], 1, limits.n_tanks, what, 'tank')
-    return tank, _flow(values[1], limits, what, 'leak')
-
-
-def parse_cmd_sensor(text: str, limits: LineLimits) -> Tuple[int, str, float]:
-    """(tank, mode, value [m]) of ``"TANK MODE [VALUE]"`` (contract.SENSOR_MODES).
-
-    ``stuck`` and ``spike`` need VALUE (the stuck reading, in 0..H; the spike's offset);
-    the other modes take none.
-    """
-    what = contract.CMD_SENSOR
-    words = text.split() if isinstance(text, str) else []
-    if len(words) not in (2, 3):
-        raise InvalidMessage(f'{what}: expected "TANK MODE [VALUE]", got {text!r}')
-    try:
-        tank_number = float(words[0])
-        value = float(words[2]) if len(words) == 3 else None
-    except ValueError:
-        raise InvalidMessage(f'{what}: expected "TANK MODE [VALUE]" with numbers for TANK and '
-                             f'VALUE, got {text!r}') from None
-    tank = _index(_finite([tank_number], what)[0], 1, limits.n_tanks, what, 'tank')
-    mode = words[1]
-    if mode not in contract.SENSOR_MODES:
-        raise InvalidMessage(f"{what}: unknown mode '{mode}', expected one of "
-                             f"{', '.join(contract.SENSOR_MODES)}")
-    valued = mode in contract.SENSOR_VALUED_MODES
-    if valued != (value is not None):
-        raise InvalidMessage(f'{what}: mode {mode} takes '
-                             + ('a value [m]' if valued else 'no value'))
-    value = _finite([value], what)[0] if valued else 0.0
-    return (tank,) + check_sensor_fault(mode, value, tank, limits, what)
-
-
-def parse_cmd_tpm_setpoint(value: float, limits: LineLimits) -> float:
-    what = contract.CMD_TPM_SETPOINT
-    return _flow(_finite([value], what)[0], limits, what, 'TPM setpoint')
-
-
-def parse_cmd_level_setpoint(data: Sequence[float], limits: LineLimits) -> Tuple[int, float]:
-    what = contract.CMD_LEVEL_SETPOINT
-    _length(data, 2, what)
-    values = _finite(data, what)
-    tank = _index(values[0], 1, limits.n_tanks, what, 'tank')
-    return tank, _level_setpoint(values[1], tank, limits, what)

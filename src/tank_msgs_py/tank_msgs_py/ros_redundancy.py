@@ -23,7 +23,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
-from tank_msgs_py import checkpoint, codec, contract
+from tank_msgs_py import checkpoint, codec, command_codec, contract
 from tank_msgs_py.redundancy import Arbiter, PUBLISH, WAIT
 from tank_msgs_py.ros_messages import publisher_of_msg, subscribe_validated
 from tank_msgs_py.ros_pace import PacedDeadline
@@ -121,7 +121,7 @@ class PairShell:
 
     def _on_drive(self, msg: String) -> None:
         try:
-            name = codec.parse_cmd_drive(msg.data)
+            name = command_codec.parse_cmd_drive(msg.data)
         except codec.InvalidMessage as exc:
             self.node.get_logger().error(f'ignored: {exc}')
             return

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Dict
 
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, command_codec, contract
 from tank_plant.scenario import (Event, FLOW_MAX, LEAK, LEVEL_SETPOINT, SENSOR, STRUCTURE,
                                  TPM_SETPOINT)
 
@@ -23,26 +23,26 @@ def _structure(data: Any, limits: codec.LineLimits) -> Event:
 
 
 def _flow_max(data: Any, limits: codec.LineLimits) -> Event:
-    index, value, measured = codec.parse_cmd_flow_max(list(data), limits)
+    index, value, measured = command_codec.parse_cmd_flow_max(list(data), limits)
     return Event(0.0, FLOW_MAX, index, value, measured)
 
 
 def _leak(data: Any, limits: codec.LineLimits) -> Event:
-    tank, value = codec.parse_cmd_leak(list(data), limits)
+    tank, value = command_codec.parse_cmd_leak(list(data), limits)
     return Event(0.0, LEAK, tank, value)
 
 
 def _sensor(data: Any, limits: codec.LineLimits) -> Event:
-    tank, mode, value = codec.parse_cmd_sensor(data, limits)
+    tank, mode, value = command_codec.parse_cmd_sensor(data, limits)
     return Event(0.0, SENSOR, tank, value, True, mode)
 
 
 def _tpm_setpoint(data: Any, limits: codec.LineLimits) -> Event:
-    return Event(0.0, TPM_SETPOINT, None, codec.parse_cmd_tpm_setpoint(data, limits))
+    return Event(0.0, TPM_SETPOINT, None, command_codec.parse_cmd_tpm_setpoint(data, limits))
 
 
 def _level_setpoint(data: Any, limits: codec.LineLimits) -> Event:
-    tank, value = codec.parse_cmd_level_setpoint(list(data), limits)
+    tank, value = command_codec.parse_cmd_level_setpoint(list(data), limits)
     return Event(0.0, LEVEL_SETPOINT, tank, value)
 
 

@@ -52,7 +52,7 @@ from typing import List, Optional, Sequence, Tuple, Union
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 import yaml
 
-from tank_msgs_py import codec
+from tank_msgs_py import codec, command_codec
 from tank_msgs_py.conditions import (Conditions, FLOW_MAX, LEVEL_SETPOINT, STRUCTURE,
                                      TPM_SETPOINT)
 from tank_msgs_py.contract import SENSOR_MODES, SENSOR_VALUED_MODES, Structure
@@ -234,15 +234,17 @@ def parse_event(entry, params: LineParams, where: str) -> Event:
     # event, from a scenario file or from the operator.
     limits = codec.LineLimits.of(params)
     if kind == FLOW_MAX:
-        index, number, _ = _checked(codec.parse_cmd_flow_max, [target, number], limits, where)
+        index, number, _ = _checked(command_codec.parse_cmd_flow_max, [target, number], limits,
+                                    where)
         return Event(float(t_min), kind, index, number, measured)
     if kind == LEAK:
-        target, number = _checked(codec.parse_cmd_leak, [target, number], limits, where)
+        target, number = _checked(command_codec.parse_cmd_leak, [target, number], limits, where)
     elif kind == TPM_SETPOINT:
-        target, number = None, _checked(codec.parse_cmd_tpm_setpoint, number, limits, where)
+        target, number = None, _checked(command_codec.parse_cmd_tpm_setpoint, number, limits,
+                                        where)
     else:
-        target, number = _checked(codec.parse_cmd_level_setpoint, [target, number], limits,
-                                  where)
+        target, number = _checked(command_codec.parse_cmd_level_setpoint, [target, number],
+                                  limits, where)
     return Event(float(t_min), kind, target, number)
 
 

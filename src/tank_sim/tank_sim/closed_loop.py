@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from typing import Callable, Optional, Sequence
 
-from tank_msgs_py import codec
+from tank_msgs_py import command_codec
 from tank_msgs_py.contract import DEFAULT_FALLBACK, Structure
 from tank_plant.model import LevelNoise, LineParams
 from tank_plant.plant_loop import PlantLoop
@@ -134,7 +134,7 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
             # From the next sample on, as the supervisor announces it.
             if alarm_system is not None:
                 record.alarms += alarm_system.fallback(
-                    codec.fallback_text('MPC failed', fallback_structure),
+                    command_codec.fallback_text('MPC failed', fallback_structure),
                     t_s=reading.t_s + dt_min * 60.0)
         result = plant.step(setpoints, disturbances)
         record.append(t, list(reading.true_m), plant.applied, plant.applied_maxima,

@@ -34,7 +34,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray, String
 
-from tank_msgs_py import codec, contract
+from tank_msgs_py import codec, command_codec, contract
 from tank_msgs_py.contract import (MPC_NODE, PLANT_NODE, setpoint_owner, station_name,
                                    Structure, SUPERVISOR_NODE)
 from tank_msgs_py import checkpoint, redundancy
@@ -173,7 +173,7 @@ class SupervisorNode(Node):
 
     def log_command(self, topic: str, accepted: bool, text: str) -> None:
         """The verdict on a command, on the command log (contract.COMMAND_LOG)."""
-        self.pub_command_log.publish(String(data=codec.pack_command_log(
+        self.pub_command_log.publish(String(data=command_codec.pack_command_log(
             topic, accepted, text, self.last_t_s)))
 
     def on_mpc_status(self, msg: String) -> None:
@@ -183,9 +183,9 @@ class SupervisorNode(Node):
     def fall_back(self, why: str) -> None:
         """Queue the switch from the MPC to the fallback structure (once)."""
         if self.supervision.fall_back():
-            self.get_logger().error(codec.fallback_text(why, self.supervision.fallback))
+            self.get_logger().error(command_codec.fallback_text(why, self.supervision.fallback))
             applies = 0.0 if self.last_t_s is None else self.last_t_s + self.dt_s
-            self.pub_fallback.publish(String(data=codec.pack_fallback(
+            self.pub_fallback.publish(String(data=command_codec.pack_fallback(
                 applies, self.supervision.fallback, why)))
 
     # --- health -----------------------------------------------------------------------
