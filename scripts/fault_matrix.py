@@ -105,20 +105,22 @@ def reference_of(node):
 class PlcNetwork:
     """The PLC in a network namespace of its own, joined to this one by a veth pair; a cut
     drops every packet between them (a blackhole route on each side: the links stay up and
-    no error reaches either end, as when a cable or a switch between them fails)."""
+    no error reaches either end, as when a cable or a switch between them fails).
 
-    OUTER, INNER = '10.232.0.1', '10.232.0.2'
+    The pair's /30 is 10.232.<domain_id>.0, so that runs at once (each with its own
+    ROS_DOMAIN_ID, 1..232) never give the machine's own namespace one address twice."""
 
-    def __init__(self):
+    def __init__(self, domain_id):
+        self.outer, self.inner = f'10.232.{int(domain_id)}.1', f'10.232.{int(domain_id)}.2'
         self.ns = f'tlplc{os.getpid()}'
         self.link = f'{self.ns}o'
         self._ip('netns', 'add', self.ns)
         try:
             self._ip('link', 'add', self.link, 'type', 'veth', 'peer', 'name', 'eth0', 'netns',
                      self.ns)
-            self._ip('addr', 'add', f'{self.OUTER}/30', 'dev', self.link)
+            self._ip('addr', 'add', f'{self.outer}/30', 'dev', self.link)
             self._ip('link', 'set', self.link, 'up')
-            self._ip('-n', self.ns, 'addr', 'add', f'{self.INNER}/30', 'dev', 'eth0')
+            self._ip('-n', self.ns, 'addr', 'add', f'{self.inner}/30', 'dev', 'eth0')
             self._ip('-n', self.ns, 'link', 'set', 'eth0', 'up')
             self._ip('-n', self.ns, 'link', 'set', 'lo', 'up')
         except BaseException:
@@ -136,8 +138,8 @@ class PlcNetwork:
         return ['ip', 'netns', 'exec', self.ns]
 
     def cut(self, verb='add'):
-        self._ip('route', verb, 'blackhole', f'{self.INNER}/32')
-        self._ip('-n', self.ns, 'route', verb, 'blackhole', f'{self.OUTER}/32')
+        self._ip('route', verb, 'blackhole', f'{self.inner}/32')
+        self._ip('-n', self.ns, 'route', verb, 'blackhole', f'{self.outer}/32')
 
     def heal(self):
         self.cut('del')
@@ -150,7 +152,7 @@ class PlcNetwork:
 def start_plc(work, name, scenario, network, domain_id):
     """The PLC simulator of a PLC row (or its reference), trusting the run's plant node."""
     from tank_launch.plc_sim import PlcSim
-    host = ['--host', PlcNetwork.INNER] if network else []
+    host = ['--host', network.inner] if network else []
     state = work / f'{name}_plc' / 'state.json'
     state.unlink(missing_ok=True)       # a PLC of an earlier run here: not this one's tanks
     plc = PlcSim(work / f'{name}_plc', '--speed', SPEED, '--scenario', scenario,
@@ -239,7 +241,7 @@ def run_case(node, fault, work, domain_id):
     network = plc = None
     if node == PLC:
         from tank_launch.plc_sim import OPERATOR_ENV
-        network = PlcNetwork() if fault == 'cut' else None
+        network = PlcNetwork(domain_id) if fault == 'cut' else None
         plc = start_plc(work, name, scenario, network, domain_id)
         cmd += ['--plant', plc.endpoint, '--plant-pki', str(out / 'plant_pki')]
         environ.update(OPERATOR_ENV)
