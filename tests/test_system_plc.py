@@ -20,10 +20,8 @@ The faults: the PLC killed and restarted (its state kept in --state), and the ne
 cut for 10 samples (network namespaces: skipped with the reason without root).
 """
 import json
-import os
 import re
 import signal
-import subprocess
 import sys
 import time
 
@@ -37,6 +35,7 @@ from plc_helpers import (client_certificate, OPERATOR_ENV, plc_sim, read_values,
 from system_helpers import env, finish, LevelsWatcher, read_record, run_script, SCRIPTS, \
     start_system
 from ros2_lite.api.domain import unique_domain_id
+from tank_launch.processes import ManagedProcess
 from tank_msgs_py import contract
 
 pytestmark = [pytest.mark.slow, pytest.mark.realtime]
@@ -203,34 +202,22 @@ def test_network_to_the_plc_cut_for_ten_samples(tmp_path):
                       prefix=network.command('plc', []))
         try:
             sim.start()
-            console = open(tmp_path / 'console.txt', 'w')
             cmd = network.command('line', [
                 sys.executable, str(SCRIPTS / 'run_system.py'), '--structure', 'src_tracking',
                 '--scenario', 'q3_plug', '--duration', '50', '--speed', str(SPEED), '--out',
                 str(out), '--no-plot', '--domain-id', str(unique_domain_id()),
                 '--plant', sim.endpoint, '--plant-pki',
                 str(tmp_path / 'plant_pki')])
-            proc = subprocess.Popen(cmd, env={**env(), **CREDENTIALS}, stdout=console,
-                                    stderr=subprocess.STDOUT, start_new_session=True)
-            try:
+            with ManagedProcess('line', cmd, {**env(), **CREDENTIALS},
+                                tmp_path / 'console.txt') as line:
                 # The line runs in its namespace, out of this process's DDS reach: its
                 # progress lines (every 5 s) say when it is past 20 min.
-                deadline = time.monotonic() + 300
-                while max(map(int, re.findall(r't = (\d+)/50 min',
-                                              (tmp_path / 'console.txt').read_text())),
-                          default=0) < 20:
-                    assert proc.poll() is None and time.monotonic() < deadline, \
-                        (tmp_path / 'console.txt').read_text()
-                    time.sleep(0.05)
+                assert line.wait_for_output(r't = ([2-9]\d|\d{3,})/50 min', 300), \
+                    line.output()
                 network.cut('plc')
                 time.sleep(10 * PERIOD_S)       # the outage itself: a duration, not a wait
                 network.heal('plc')
-                code = proc.wait(timeout=300)
-            finally:
-                if proc.poll() is None:
-                    os.killpg(proc.pid, signal.SIGTERM)
-                    proc.wait(timeout=30)
-                console.close()
+                code = line.wait(300)
         finally:
             sim.stop()
     text = (tmp_path / 'console.txt').read_text()
