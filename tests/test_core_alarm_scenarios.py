@@ -33,6 +33,9 @@ from tank_plant.model import LineParams
 from tank_plant.scenario import available_scenarios, load_scenario
 from tank_sim.closed_loop import simulate
 
+#: Its tests share a module-scoped fixture: one xdist worker builds it (conftest.py).
+pytestmark = pytest.mark.xdist_group('test_core_alarm_scenarios')
+
 PARAMS = LineParams()
 SCENARIOS = available_scenarios()
 

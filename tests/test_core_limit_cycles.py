@@ -20,6 +20,9 @@ from tank_sim.metrics import (compute_metrics, flow_reversals, load_disturbance_
                               swing_reversal_times)
 from tank_sim.record import RunRecord
 
+#: Its tests share a module-scoped fixture: one xdist worker builds it (conftest.py).
+pytestmark = pytest.mark.xdist_group('test_core_limit_cycles')
+
 PARAMS = LineParams()
 DT = 10.0 / 60.0
 DURATION_MIN = 300.0

@@ -19,6 +19,9 @@ from tank_plant.sensors import SensorFault, Transmitters
 from tank_sim.closed_loop import simulate
 from tank_sim.metrics import compute_metrics
 
+#: Its tests share a module-scoped fixture: one xdist worker builds it (conftest.py).
+pytestmark = pytest.mark.xdist_group('test_core_sensors')
+
 PARAMS = LineParams()
 LIMITS = codec.LineLimits.of(PARAMS)
 DT_MIN = 10.0 / 60.0

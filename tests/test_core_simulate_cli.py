@@ -13,6 +13,9 @@ import sys
 
 import pytest
 
+#: Its tests share a module-scoped fixture: one xdist worker builds it (conftest.py).
+pytestmark = pytest.mark.xdist_group('test_core_simulate_cli')
+
 SCRIPT = Path(__file__).resolve().parents[1] / 'scripts' / 'simulate.py'
 METRIC_KEYS = ('max_abs_level_dev_m', 'iae_level_m_min', 'tpm_response_min',
                'throughput_loss_kg', 'flow_total_variation', 'overflow_events', 'dry_events',

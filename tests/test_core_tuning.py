@@ -22,6 +22,9 @@ from tank_src_controllers.pi import level_pi_tuning, PIController, simc_integrat
 from tank_src_controllers.split_range import design_split_range, SplitRangeBlock
 from tank_src_controllers.structures import TankStation
 
+#: Its tests share a module-scoped fixture: one xdist worker builds it (conftest.py).
+pytestmark = pytest.mark.xdist_group('test_core_tuning')
+
 RHO = 1000.0
 OUR_AREA_M2 = math.pi * 4.0 ** 2          # 8 m diameter (report section 3.2)
 V_RANGE = (-4500.0, 13500.0)              # report section 3.3, step 1

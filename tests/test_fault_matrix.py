@@ -20,6 +20,7 @@ What must hold, per row:
   after the fault (lost at the first sample after it, the fallback's conditions at most 2
   later) and stays there.
 """
+import fcntl
 import json
 import runpy
 from pathlib import Path
@@ -54,16 +55,26 @@ def domain_id():
     return unique_domain_id()
 
 
-@pytest.fixture(scope='module')
-def references(work, domain_id):
-    return {}
+@pytest.fixture(scope='session')
+def references(tmp_path_factory, worker_id):
+    """Where the fault-free runs are: one per reference for the whole run. Under
+    pytest-xdist the workers share the run's base directory, and the first worker that
+    needs a reference makes it while the others wait on its lock."""
+    base = tmp_path_factory.getbasetemp()
+    return base if worker_id == 'master' else base.parent
 
 
-def reference_for(node, references, work, domain_id):
+def reference_for(node, references, domain_id):
     reference = MATRIX['reference_of'](node)
-    if reference not in references:
-        references[reference], _ = MATRIX['run_case'](node, None, work, domain_id)
-    return references[reference]
+    work = references / f'fault_matrix_reference_{reference}'
+    work.mkdir(exist_ok=True)
+    with open(work / 'lock', 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = work / 'done.json'
+        if not done.exists():
+            out, _ = MATRIX['run_case'](node, None, work, domain_id)
+            done.write_text(json.dumps(str(out)))
+        return Path(json.loads(done.read_text()))
 
 
 @pytest.mark.parametrize('case', MATRIX['CASES'])
@@ -74,7 +85,7 @@ def test_fault_matrix_row(case, work, domain_id, references):
         from netns_helpers import unavailable
         if unavailable():
             pytest.skip(f'the PLC\'s network cut needs a network namespace: {unavailable()}')
-    reference = reference_for(node, references, work, domain_id)
+    reference = reference_for(node, references, domain_id)
     out, timing = MATRIX['run_case'](node, fault, work, domain_id)
     row = MATRIX['measure'](node, fault, out, timing, reference)
     print(json.dumps(row))

@@ -34,7 +34,7 @@ from mpc_runs import run_mpc
 from tank_plant.model import LineParams
 
 #: Full MPC closed-loop runs (minutes here): the full suite only.
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_mpc_closed_loop')]
 
 PLUG_T_MIN = 10.0
 FULL_RUN_MIN = 120.0

@@ -30,7 +30,7 @@ from tank_sim.closed_loop import simulate
 from tank_sim.metrics import compute_metrics
 
 #: Offset-free MPC closed-loop runs (a minute here): the full suite only.
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_mpc_offset_free')]
 
 PARAMS = LineParams()                       # A = pi 4^2 m^2, 3 tanks, 8 m high
 CAP = PARAMS.capacities_kg_per_m[0]         # rho A [kg/m]

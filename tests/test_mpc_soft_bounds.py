@@ -14,6 +14,9 @@ import pytest
 from tank_mpc import LineMpc, MpcSettings
 from tank_plant.model import LineParams
 
+#: Its tests share a module-scoped fixture: one xdist worker builds it (conftest.py).
+pytestmark = pytest.mark.xdist_group('test_mpc_soft_bounds')
+
 PLUGGED_OUT = [9000.0, 9000.0, 9000.0, 0.0]
 PLUGGED_IN = [0.0, 9000.0, 9000.0, 9000.0]
 

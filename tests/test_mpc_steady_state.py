@@ -23,7 +23,7 @@ from mpc_runs import run_mpc
 from tank_plant.model import LineParams
 
 #: Long MPC runs to steady state (a minute here): the full suite only.
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_mpc_steady_state')]
 
 RUN_MIN = 300.0
 

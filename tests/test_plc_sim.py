@@ -21,6 +21,9 @@ from system_helpers import ROOT
 from tank_plant import plc_pki
 from tank_plant.plc_server import NAMESPACE
 
+#: Its tests share a module-scoped fixture: one xdist worker builds it (conftest.py).
+pytestmark = pytest.mark.xdist_group('test_plc_sim')
+
 N_FLOWS = 4
 LEVELS = [f'TankLine.Tank{i}.Level' for i in (1, 2, 3)]
 

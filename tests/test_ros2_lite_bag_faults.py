@@ -40,7 +40,8 @@ from tank_launch.processes import stop_all
 
 from cli_helpers import cli_environment, ROS2, ros2
 
-pytestmark = [pytest.mark.slow, pytest.mark.realtime]
+pytestmark = [pytest.mark.slow, pytest.mark.realtime,
+              pytest.mark.xdist_group('test_ros2_lite_bag_faults')]
 
 DEADLINE_S = 30.0  # for discovery and for a recorder to show messages on disk
 TOPIC = '/lite_fault_seq'

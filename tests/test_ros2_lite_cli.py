@@ -24,6 +24,9 @@ from tank_launch.processes import stop_all
 
 from cli_helpers import cli_environment, ROS2, ros2
 
+#: Its tests share a module-scoped fixture: one xdist worker builds it (conftest.py).
+pytestmark = pytest.mark.xdist_group('test_ros2_lite_cli')
+
 DEADLINE_S = 20.0         # for anything that needs discovery (outliers of ~3 s here)
 TOPIC_WAIT = ['--spin-time', '10']  # verbs return as soon as the topic is discovered
 

@@ -28,7 +28,7 @@ from tank_msgs_py import codec, contract
 from tank_msgs_py.param_table import find, fixed_reason
 from tank_plant.plant_node import PARAMETERS as PLANT_PARAMETERS
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_ros2_lite_live')]
 
 START_S = 30.0      # a node's start line (rclpy import and discovery under load)
 N_SAMPLES = 40      # retained samples the echo test publishes

@@ -44,7 +44,7 @@ from tank_msgs_py import codec, command_codec, contract
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group('test_system_bad_input')]
 
 NAN, INF = math.nan, math.inf
 DT_S = 10.0

@@ -14,6 +14,9 @@ from tank_msgs_py.contract import Structure
 from tank_plant.model import LineParams
 from tank_plant.step_gate import LOCKSTEP, StepGate
 
+#: Its tests share a module-scoped fixture: one xdist worker builds it (conftest.py).
+pytestmark = pytest.mark.xdist_group('test_system_nodes')
+
 LOCKSTEP_TIMEOUT_S = 2.0
 
 
