@@ -39,9 +39,6 @@ COMPOSABLE = {
     ('tank_mpc', 'mpc_node'): 'tank_mpc.mpc_node:MpcNode',
 }
 
-_STANDBY = f'({redundancy.STANDBY_SUFFIX})?$'
-_STATION = re.compile(r'src_tank_([1-9][0-9]*)' + _STANDBY)   # contract.station_name
-_MPC = re.compile('mpc' + _STANDBY)
 _ENTRY = re.compile(r'([A-Za-z][A-Za-z0-9_]*)(?:=([A-Za-z][A-Za-z0-9_]*)/([A-Za-z0-9_.-]+))?$')
 
 
@@ -73,17 +70,17 @@ class Composed:
 
 
 def _by_line_name(name: str) -> Composed:
-    station = _STATION.match(name)
-    if station:
-        role = redundancy.STANDBY if station.group(2) else redundancy.PRIMARY
+    # The line's own naming: a member's primary name and role (tank_msgs_py.redundancy), a
+    # station's tank (contract.station_tank).
+    primary, role = redundancy.primary_of(name), redundancy.role_of(name)
+    tank = contract.station_tank(primary)
+    if tank is not None:
         return Composed(name, 'tank_src_controllers', 'src_node',
-                        (('tank', int(station.group(1))), ('role', role)))
-    mpc = _MPC.match(name)
-    if mpc:
-        role = redundancy.STANDBY if mpc.group(1) else redundancy.PRIMARY
+                        (('tank', tank), ('role', role)))
+    if primary == contract.MPC_NODE:
         return Composed(name, 'tank_mpc', 'mpc_node', (('role', role),))
-    fixed = {'plant': ('tank_plant', 'plant_node'),
-             'supervisor': ('tank_supervisor', 'supervisor_node'),
+    fixed = {contract.PLANT_NODE: ('tank_plant', 'plant_node'),
+             contract.SUPERVISOR_NODE: ('tank_supervisor', 'supervisor_node'),
              contract.ALARMS_NODE: ('tank_alarms', 'alarm_node')}
     if name in fixed:
         return Composed(name, *fixed[name])
