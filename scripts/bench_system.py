@@ -121,30 +121,25 @@ def tree_rss_kb(root):
 
 # -- running a child in its own process group -------------------------------------------
 
+def exited(proc) -> bool:
+    """Whether ``proc`` has ended, without reaping it: until :meth:`Popen.wait` reaps it, its
+    PID, and so its process group's ID, cannot name another process."""
+    return os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None
+
+
 def stop_group(proc, grace_s=10.0):
-    """Stop ``proc``'s own process group (and only it): SIGTERM, then SIGKILL after
-    ``grace_s``. The group is the one ``start_new_session`` gave it (pgid == its pid)."""
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        try:
-            os.killpg(proc.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            break           # the group is empty: nothing left of the run
-        try:
-            proc.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            continue
-        # The leader is gone; give its children of the same group a moment, then kill them.
+    """Stop ``proc``'s own process group (and only it): SIGTERM, ``grace_s`` for the leader
+    to end, then SIGKILL to whatever is left of the group; then reap the leader. The group is
+    the one ``start_new_session`` gave it (pgid == its pid), and the leader is reaped last,
+    so every signal goes to this group. A leader reaped before (``returncode`` set) is not
+    signalled: its group's ID may be another's by now."""
+    if proc.returncode is None:
+        os.killpg(proc.pid, signal.SIGTERM)
         deadline = time.monotonic() + grace_s
-        while time.monotonic() < deadline:
-            try:
-                os.killpg(proc.pid, 0)
-            except (ProcessLookupError, PermissionError):
-                return
-            time.sleep(0.1)
-    try:
-        proc.wait(timeout=grace_s)
-    except subprocess.TimeoutExpired:
-        pass
+        while not exited(proc) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
 
 
 def run(*args, tmp):
@@ -158,7 +153,7 @@ def run(*args, tmp):
                                 start_new_session=True)
         try:
             deadline = time.monotonic() + RUN_LIMIT_S
-            while proc.poll() is None:
+            while not exited(proc):
                 if time.monotonic() > deadline:
                     raise RuntimeError(f'run_system.py {" ".join(args)}: no end after '
                                        f'{RUN_LIMIT_S:g} s')
