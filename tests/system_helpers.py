@@ -17,6 +17,12 @@ from tank_sim.record import RunRecord
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = ROOT / 'scripts'
+#: run_system.py's wall-clock limits for a long lockstep line (20 to 50 tanks), for tests that
+#: check its result, not its liveness: the plant's wait for one sample's answers (default
+#: 10 s) and the whole run's (default 60 s + 20 s per simulated minute). scripts/test.sh runs
+#: these tests beside the real-time runs at the lowest CPU priority, where a 50-tank
+#: container once went past both (one sample over 10 s, 24 of 30 samples in 160 s).
+PATIENT_LOCKSTEP = ('--lockstep-timeout', 60, '--timeout', 540)
 
 
 def env():

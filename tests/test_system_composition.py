@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from system_helpers import assert_records_equal, read_record, run_script
+from system_helpers import assert_records_equal, PATIENT_LOCKSTEP, read_record, run_script
 from tank_launch.line import LINE_CONTAINER
 from tank_msgs_py.param_table import MAX_TANKS
 
@@ -27,7 +27,8 @@ def test_composed_lockstep_equals_in_process(tmp_path, tanks, duration_min):
                         f'  - {{t_min: 2, kind: flow_max, target: {tanks}, value: 3500}}\n')
     args = ['--structure', 'src_tracking', '--scenario', scenario, '--tanks', tanks,
             '--duration', duration_min, '--no-plot']
-    run_script('run_system.py', *args, '--compose', '--out', tmp_path / 'system')
+    run_script('run_system.py', *args, '--compose', *PATIENT_LOCKSTEP, '--out',
+               tmp_path / 'system')
     run_script('simulate.py', *args, '--out', tmp_path / 'sim')
     system = read_record(tmp_path / 'system' / 'timeseries.csv')
     assert len(system) == duration_min * 6, '10 s samples'
