@@ -18,12 +18,12 @@ Integration
     scenario.PLANT_KINDS); setpoints and structures are the controllers' business.
 
 Writes
-    :meth:`PlcProcess.write_setpoints` first advances to the write's time (the old setpoints
-    act up to it), then checks each value once: NaN, inf, a non-number, below ``q_min`` or
-    above ``q_max`` [kg/min], or an unknown flow index is refused with a reason and its kind
-    (:class:`WriteResult`; the OPC UA shell maps the kind to a status code) and changes
-    nothing. :meth:`PlcProcess.write_items` is the same for a Write's list of values, and
-    advances only for a write it accepts a value of.
+    :meth:`PlcProcess.write_items` (an OPC UA Write's values, in order) checks each value
+    once: NaN, inf, a non-number, below ``q_min`` or above ``q_max`` [kg/min], or an unknown
+    flow index is refused with a reason and its kind (:class:`WriteResult`; the OPC UA shell
+    maps the kind to a status code) and changes nothing. A write with an accepted value first
+    advances to the write's time (the old setpoints act up to it); one of refused values only
+    changes nothing at all. :meth:`PlcProcess.write_setpoints` is the same for a mapping.
     A value between a plugged flow's maximum and ``q_max`` is accepted: the valve passes what
     it can (TankLine.clip_flows) and the delivered flow shows it.
 
@@ -248,12 +248,11 @@ class PlcProcess:
         return WriteResult(ACCEPTED)
 
     def write_setpoints(self, setpoints: Mapping, wall_s: float) -> Dict[object, WriteResult]:
-        """Set flows ``{index: kg/min}`` at ``wall_s``: each accepted or refused (module doc).
+        """Set flows ``{index: kg/min}`` at ``wall_s``: :meth:`write_items` of its items.
 
         Any accepted value resets the watchdog and leaves the safe state (and starts a held
         SimTime); a write of refused values only changes nothing.
         """
-        self.advance_to(wall_s)
         return dict(zip(setpoints, self.write_items(list(setpoints.items()), wall_s)))
 
     def write_items(self, items: Sequence[Tuple[object, object]], wall_s: float
