@@ -65,9 +65,10 @@ CUT_SAMPLES = 10
 #: The PLC rows run longer [simulated min]. The PLC's clock runs free, so the plug acts at
 #: its exact SimTime, inside a sample period: the first sample that sees it delivers a
 #: part of it (a scan's flow), and the TPM's first move differs from run to run (seen:
-#: 3445 to 4276 kg/min for 3500 kg/min); the PI then takes some minutes to bring the line
-#: to the plug's capacity (seen: 3637 kg/min 4 min after the plug, a 2.2 min time constant).
-#: These rows are judged 16 min after the plug.
+#: 3445 to 3500 kg/min for 3500 kg/min; before src_tracking read such a flow as set by the
+#: limit, up to 4342, then the unmeasured plug's tens of minutes of feedback: 3392 kg/min
+#: 16 min after the plug, in CI); the PI then takes some minutes to bring the line to the
+#: plug's capacity. These rows are judged 16 min after the plug.
 PLC_DURATION_MIN = 24.0
 #: The PLC's watchdog in its rows [wall s]: 3 samples, so that a cut engages its safe state.
 PLC_WATCHDOG_S = 3 * DT_S / SPEED

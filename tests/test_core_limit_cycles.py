@@ -173,13 +173,17 @@ def test_unmeasured_q3_plug_still_moves_the_tpm_one_sample_after_the_plug():
 # --- a measured plug told one sample late --------------------------------------------------
 
 def run_plug_told_late(n_tanks, pipe, lag_samples, duration_min=12.0, plug_min=2.0,
-                       held=()):
+                       held=(), felt_part=1.0):
     """src_tracking on a measured plug (pipe ``pipe`` to 3500 kg/min at ``plug_min``) whose
     conditions reach the stations ``lag_samples`` after the plant's disturbance: what a
     station answers with when the supervisor misses its deadline at the plug's sample (rule
     4 of tank_src_controllers.protocol: the conditions in force, the newest received).
     At the samples in ``held`` every answer comes late: the plant holds the setpoints it
-    took before (tank_plant.step_gate), as it does in real time."""
+    took before (tank_plant.step_gate), as it does in real time.
+
+    ``felt_part`` < 1: the plug acts only for that last part of its first sample, as on a
+    PLC whose clock runs free (docs/plant_io.md): the flows the stations then read are the
+    sample's means, between the old flow and the plug's."""
     from tank_plant.model import TankLine
     from tank_plant.scenario import Conditions, Event, FLOW_MAX
     from tank_src_controllers.protocol import SrcLine
@@ -193,13 +197,20 @@ def run_plug_told_late(n_tanks, pipe, lag_samples, duration_min=12.0, plug_min=2
     taken = list(applied)
     flows = []
     for k in range(int(round(duration_min / DT))):
-        maxima = plugged.flow_maxima if k >= plug_k else nominal.flow_maxima
-        plant.set_disturbances(maxima, (0.0,) * n_tanks)
         told = plugged if k >= plug_k + lag_samples else nominal
         setpoints = line.step(k * DT * 60.0, plant.levels_m, told, applied)
         if k not in held:
             taken = list(setpoints)
-        applied = list(plant.step(taken, DT).applied_flows_kg_min)
+        if k == plug_k and felt_part < 1.0:
+            plant.set_disturbances(nominal.flow_maxima, (0.0,) * n_tanks)
+            before = plant.step(taken, (1.0 - felt_part) * DT).applied_flows_kg_min
+            plant.set_disturbances(plugged.flow_maxima, (0.0,) * n_tanks)
+            after = plant.step(taken, felt_part * DT).applied_flows_kg_min
+            applied = [(1.0 - felt_part) * b + felt_part * a for b, a in zip(before, after)]
+        else:
+            maxima = plugged.flow_maxima if k >= plug_k else nominal.flow_maxima
+            plant.set_disturbances(maxima, (0.0,) * n_tanks)
+            applied = list(plant.step(taken, DT).applied_flows_kg_min)
         flows.append(applied)
     return np.array(flows), plant.levels_m, plug_k
 
@@ -226,6 +237,35 @@ def test_a_plug_told_one_sample_late_is_answered_as_one_told_on_time(n_tanks, pi
                     err_msg='told one sample late, the flows downstream of the plug differ')
     assert_allclose(levels[:pipe], 4.0, atol=0.01,
                     err_msg='upstream of the plug, the stored sample is not given back')
+
+
+@pytest.mark.parametrize('felt_part', [0.1, 0.5, 0.9])
+@pytest.mark.parametrize('n_tanks, pipe', [(3, 3), (3, 2), (5, 5), (5, 3)])
+def test_a_plug_felt_inside_a_sample_is_answered_as_one_told_on_time(
+        n_tanks, pipe, felt_part):
+    """A plug that acts inside a sample and is told at the next one: against a PLC, whose
+    clock runs free, the flows read at the plug's sample are means over that sample, between
+    the old flow and the plug's (seen in the fault matrix's PLC rows: a first TPM move of
+    3445 to 4342 kg/min for a 3500 kg/min plug, then minutes of feedback alone; a row under
+    load ended at q0 = 3392 kg/min, 16 min after the plug). The limit now known set that
+    flow, not the controller's v: the line is at the plug's capacity within a sample of the
+    on-time answer, as when it is told a whole sample late.
+
+    Truth, from mass balance: the plugged tank stored at most one sample of the old
+    throughput above the plug's, (4500 - 3500) dt, which the flows give back below capacity:
+    within 100 kg/min of it four samples after the plug, as for a plug told a sample late.
+    """
+    on_time, _, plug_k = run_plug_told_late(n_tanks, pipe, 0)
+    felt, levels, _ = run_plug_told_late(n_tanks, pipe, 1, felt_part=felt_part)
+    settled = plug_k + 4
+    assert_allclose(felt[settled:, :pipe + 1], 3500.0, atol=100.0,
+                    err_msg=f'felt for {felt_part:g} of a sample before it was told, the '
+                            f'line is not at capacity {settled - plug_k} samples after the '
+                            f'plug: {felt[settled]}')
+    assert_allclose(felt[settled:], on_time[settled:], atol=100.0,
+                    err_msg='felt inside a sample, the flows downstream of the plug differ')
+    assert_allclose(levels[:pipe], 4.0, atol=0.01,
+                    err_msg='upstream of the plug, the stored part of a sample is not given back')
 
 
 # --- answers the plant held --------------------------------------------------------------

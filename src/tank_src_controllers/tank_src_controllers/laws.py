@@ -250,18 +250,21 @@ class SrcTrackingLaw(SplitRangeLaw):
         A measured plug whose conditions come a sample after the plant felt it (the
         supervisor past its deadline at the plug's sample: rule 4 of
         tank_src_controllers.protocol keeps the conditions in force) delivers the outlet
-        below its setpoint, at the maximum now known. The limit set that flow, not the
-        controller's v: tracking it would read the plug as a level move and answer with
-        feedback alone (the unmeasured response, tens of samples); the known limit then
-        moves the MVs through the new split, as on time, one sample later.
+        below its setpoint, at the maximum now known. One that acted only inside the last
+        sample (a PLC's clock runs free, docs/plant_io.md: its plug comes between two
+        readings) delivers the sample's mean, between the maximum now known and the
+        setpoint. Either way the limit set that flow, not the controller's v: tracking it
+        would read the plug as a level move and answer with feedback alone (the unmeasured
+        response, tens of samples); the known limit then moves the MVs through the new
+        split, as on time, one sample later.
         """
         asked, applied_max = self._asked_outlet, self._applied_limits[0]
         if asked is None or applied_max is None:
             return False
         known = inputs.available_outlet
         return (known < applied_max[0] - FLOW_TOLERANCE_KG_MIN
-                and inputs.applied_outlet < asked - FLOW_TOLERANCE_KG_MIN
-                and abs(inputs.applied_outlet - known) <= FLOW_TOLERANCE_KG_MIN)
+                and known - FLOW_TOLERANCE_KG_MIN <= inputs.applied_outlet
+                < asked - FLOW_TOLERANCE_KG_MIN)
 
     def _limits(self, inputs):
         # (U1 with the revealed limit, U2): StationInputs.available_outlet and
