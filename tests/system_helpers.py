@@ -22,7 +22,10 @@ SCRIPTS = ROOT / 'scripts'
 #: 10 s) and the whole run's (default 60 s + 20 s per simulated minute). scripts/test.sh runs
 #: these tests beside the real-time runs at the lowest CPU priority, where a 50-tank
 #: container once went past both (one sample over 10 s, 24 of 30 samples in 160 s).
-PATIENT_LOCKSTEP = ('--lockstep-timeout', 60, '--timeout', 540)
+PATIENT_LOCKSTEP_SAMPLE_S = 60.0
+PATIENT_LOCKSTEP_RUN_S = 540.0
+PATIENT_LOCKSTEP = ('--lockstep-timeout', PATIENT_LOCKSTEP_SAMPLE_S,
+                    '--timeout', PATIENT_LOCKSTEP_RUN_S)
 
 
 def env():

@@ -21,7 +21,8 @@ import yaml
 from netns_helpers import network_for, start_hosts, stop_hosts, unavailable
 from tank_launch.deployment import load_deployment
 from ros2_lite.api.domain import unique_domain_id
-from system_helpers import assert_records_equal, env, read_record, ROOT, run_script
+from system_helpers import assert_records_equal, env, PATIENT_LOCKSTEP_RUN_S, \
+    PATIENT_LOCKSTEP_SAMPLE_S, read_record, ROOT, run_script
 
 WHY_NOT = unavailable()
 pytestmark = [pytest.mark.slow, pytest.mark.netns,
@@ -32,11 +33,14 @@ pytestmark = [pytest.mark.slow, pytest.mark.netns,
 RUN_LIMIT_S = 240.0
 
 
-def run_across_hosts(tmp_path, name, discovery=None, path=None, duration_min=None):
+def run_across_hosts(tmp_path, name, discovery=None, path=None, duration_min=None,
+                     patient=False):
     """Run deploy/NAME.yaml, one namespace per host; the coordinator's record and outputs.
 
     ``discovery`` replaces the file's discovery section, ``duration_min`` the plant's run
-    length; ``path``: a file other than deploy/NAME.yaml. Unless discovery is by multicast,
+    length; ``path``: a file other than deploy/NAME.yaml; ``patient``: the coordinator's
+    run (from its nodes up) may take system_helpers.PATIENT_LOCKSTEP_RUN_S of wall time,
+    and the whole, start-up included, RUN_LIMIT_S more. Unless discovery is by multicast,
     every multicast packet between the hosts is dropped: the line can only come together by
     unicast (the discovery server, static peers), so a run that passes shows that works.
     """
@@ -58,9 +62,12 @@ def run_across_hosts(tmp_path, name, discovery=None, path=None, duration_min=Non
     multicast = (deployment.discovery.server_host is None
                  and not deployment.discovery.static_peers)
     with network_for(deployment, multicast) as network:
-        processes = start_hosts(network, deployment, path, out, env(), unique_domain_id())
+        processes = start_hosts(
+            network, deployment, path, out, env(), unique_domain_id(),
+            coordinator_args=('--timeout', PATIENT_LOCKSTEP_RUN_S) if patient else ())
         try:
-            code = processes[coordinator].wait(RUN_LIMIT_S)
+            code = processes[coordinator].wait(
+                RUN_LIMIT_S + (PATIENT_LOCKSTEP_RUN_S if patient else 0.0))
             others = {h: p.poll() for h, p in processes.items() if h != coordinator}
         finally:
             stop_hosts(processes)
@@ -114,14 +121,19 @@ def test_lockstep_across_hosts_equals_in_process(tmp_path, name, discovery):
 
 
 def test_max_tanks_line_across_hosts_with_the_discovery_server(tmp_path):
-    """50 tanks (the parameters' maximum) on three hosts, found only via the server."""
+    """50 tanks (the parameters' maximum) on three hosts, found only via the server.
+
+    An equality test, not a liveness one: it gets system_helpers' patient lockstep limits
+    (scripts/test.sh runs it at the lowest CPU priority beside the real-time runs, where
+    a clean-clone CI run took 101 s to bring its 53 nodes up and 27 s a simulated minute,
+    past the 240 s of RUN_LIMIT_S)."""
     from tank_msgs_py.param_table import LINE_PARAMETERS
     n_tanks = int(next(p for p in LINE_PARAMETERS if p.name == 'n_tanks').range[1])
     data = yaml.safe_load((ROOT / 'deploy' / 'discovery_server.yaml').read_text())
     data['parameters']['n_tanks'] = n_tanks
     plant = data['hosts'][0]['nodes'][0]['parameters']
     plant['duration_min'] = 5.0
-    plant['lockstep_timeout_s'] = 60.0
+    plant['lockstep_timeout_s'] = PATIENT_LOCKSTEP_SAMPLE_S
     half = n_tanks // 2
     station = data['hosts'][1]['nodes'][0]
     for host, tanks in zip(data['hosts'][1:], (range(1, half + 1),
@@ -130,7 +142,8 @@ def test_max_tanks_line_across_hosts_with_the_discovery_server(tmp_path):
                               parameters=dict(station['parameters'], tank=i)) for i in tanks]
     path = tmp_path / 'discovery_server_max.yaml'
     path.write_text(yaml.safe_dump(data))
-    deployment, out, _console = run_across_hosts(tmp_path, 'discovery_server_max', path=path)
+    deployment, out, _console = run_across_hosts(tmp_path, 'discovery_server_max', path=path,
+                                                 patient=True)
     run_script('simulate.py', *line_of(deployment), '--out', tmp_path / 'sim')
     system = read_record(out / deployment.coordinator.name / 'timeseries.csv')
     sim = read_record(tmp_path / 'sim' / 'timeseries.csv')
