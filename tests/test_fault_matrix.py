@@ -56,7 +56,7 @@ def domain_id():
 
 
 @pytest.fixture(scope='session')
-def references(tmp_path_factory, worker_id):
+def references_dir(tmp_path_factory, worker_id):
     """Where the fault-free runs are: one per reference for the whole run. Under
     pytest-xdist the workers share the run's base directory, and the first worker that
     needs a reference makes it while the others wait on its lock."""
@@ -64,9 +64,9 @@ def references(tmp_path_factory, worker_id):
     return base if worker_id == 'master' else base.parent
 
 
-def reference_for(node, references, domain_id):
+def reference_for(node, references_dir, domain_id):
     reference = MATRIX['reference_of'](node)
-    work = references / f'fault_matrix_reference_{reference}'
+    work = references_dir / f'fault_matrix_reference_{reference}'
     work.mkdir(exist_ok=True)
     with open(work / 'lock', 'w') as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -78,14 +78,14 @@ def reference_for(node, references, domain_id):
 
 
 @pytest.mark.parametrize('case', MATRIX['CASES'])
-def test_fault_matrix_row(case, work, domain_id, references):
+def test_fault_matrix_row(case, work, domain_id, references_dir):
     node, fault = case.split(':')
     plc = node == MATRIX['PLC']
     if plc and fault == 'cut':
         from netns_helpers import unavailable
         if unavailable():
             pytest.skip(f'the PLC\'s network cut needs a network namespace: {unavailable()}')
-    reference = reference_for(node, references, domain_id)
+    reference = reference_for(node, references_dir, domain_id)
     out, timing = MATRIX['run_case'](node, fault, work, domain_id)
     row = MATRIX['measure'](node, fault, out, timing, reference)
     print(json.dumps(row))

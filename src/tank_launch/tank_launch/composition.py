@@ -84,8 +84,9 @@ def _by_line_name(name: str) -> Composed:
              contract.ALARMS_NODE: ('tank_alarms', 'alarm_node')}
     if name in fixed:
         return Composed(name, *fixed[name])
-    raise CompositionError(f"'{name}' is no node name of the line (plant, supervisor, "
-                           f"{contract.ALARMS_NODE}, src_tank_<i>, mpc, ..._standby): "
+    names = ', '.join((*fixed, contract.station_name('<i>'), contract.MPC_NODE,
+                       redundancy.member_name('...', redundancy.STANDBY)))
+    raise CompositionError(f"'{name}' is no node name of the line ({names}): "
                            'give it as NAME=PACKAGE/EXECUTABLE')
 
 
