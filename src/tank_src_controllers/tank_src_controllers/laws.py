@@ -252,11 +252,12 @@ class SrcTrackingLaw(SplitRangeLaw):
         tank_src_controllers.protocol keeps the conditions in force) delivers the outlet
         below its setpoint, at the maximum now known. One that acted only inside the last
         sample (a PLC's clock runs free, docs/plant_io.md: its plug comes between two
-        readings) delivers the sample's mean, between the maximum now known and the
-        setpoint. Either way the limit set that flow, not the controller's v: tracking it
-        would read the plug as a level move and answer with feedback alone (the unmeasured
-        response, tens of samples); the known limit then moves the MVs through the new
-        split, as on time, one sample later.
+        readings) delivers a mean over a time that spans the plug (the PLC's Delivered is
+        its scan's mean), between the maximum now known and the setpoint. Either way the
+        limit set that flow, not the controller's v: tracking it would read the plug as a
+        level move and answer with feedback alone (the unmeasured response, tens of
+        samples); the known limit then moves the MVs through the new split, as on time,
+        one sample later.
         """
         asked, applied_max = self._asked_outlet, self._applied_limits[0]
         if asked is None or applied_max is None:
