@@ -21,11 +21,15 @@ SCRIPTS = ROOT / 'scripts'
 #: check its result, not its liveness: the plant's wait for one sample's answers (default
 #: 10 s) and the whole run's (default 60 s + 20 s per simulated minute). scripts/test.sh runs
 #: these tests beside the real-time runs at the lowest CPU priority, where a 50-tank
-#: container once went past both (one sample over 10 s, 24 of 30 samples in 160 s).
+#: container once went past both (one sample over 10 s, 24 of 30 samples in 160 s), and a
+#: later clean-clone run took 398 s for it (5 simulated min). 900 s stays inside
+#: pytest.ini's 1200 s backstop with test_system_hosts' 240 s for start-up on top.
 PATIENT_LOCKSTEP_SAMPLE_S = 60.0
-PATIENT_LOCKSTEP_RUN_S = 540.0
+PATIENT_LOCKSTEP_RUN_S = 900.0
 PATIENT_LOCKSTEP = ('--lockstep-timeout', PATIENT_LOCKSTEP_SAMPLE_S,
                     '--timeout', PATIENT_LOCKSTEP_RUN_S)
+#: A caller's wait for such a run [wall s]: the run, and 240 s for its nodes to come up.
+PATIENT_LOCKSTEP_WAIT_S = PATIENT_LOCKSTEP_RUN_S + 240.0
 
 
 def env():

@@ -10,7 +10,8 @@ import json
 import numpy as np
 import pytest
 
-from system_helpers import assert_records_equal, PATIENT_LOCKSTEP, read_record, run_script
+from system_helpers import assert_records_equal, PATIENT_LOCKSTEP, PATIENT_LOCKSTEP_WAIT_S, \
+    read_record, run_script
 from tank_launch.line import LINE_CONTAINER
 from tank_msgs_py.param_table import MAX_TANKS
 
@@ -28,7 +29,7 @@ def test_composed_lockstep_equals_in_process(tmp_path, tanks, duration_min):
     args = ['--structure', 'src_tracking', '--scenario', scenario, '--tanks', tanks,
             '--duration', duration_min, '--no-plot']
     run_script('run_system.py', *args, '--compose', *PATIENT_LOCKSTEP, '--out',
-               tmp_path / 'system')
+               tmp_path / 'system', timeout_s=PATIENT_LOCKSTEP_WAIT_S)
     run_script('simulate.py', *args, '--out', tmp_path / 'sim')
     system = read_record(tmp_path / 'system' / 'timeseries.csv')
     assert len(system) == duration_min * 6, '10 s samples'

@@ -13,8 +13,8 @@ import numpy as np
 from ros2_lite.api.graph import wait_for
 from tank_launch.processes import ManagedProcess
 
-from system_helpers import assert_records_equal, env, PATIENT_LOCKSTEP, read_record, \
-    run_script
+from system_helpers import assert_records_equal, env, PATIENT_LOCKSTEP, PATIENT_LOCKSTEP_WAIT_S, \
+    read_record, run_script
 from tank_msgs_py.param_table import MAX_TANKS
 import pytest
 
@@ -27,7 +27,8 @@ def test_max_tanks_line_in_lockstep_equals_in_process(tmp_path):
                         '  - {t_min: 2, kind: flow_max, target: 3, value: 3500}\n')
     args = ['--structure', 'src_tracking', '--scenario', scenario, '--tanks', MAX_TANKS,
             '--duration', 5, '--no-plot']
-    run_script('run_system.py', *args, *PATIENT_LOCKSTEP, '--out', tmp_path / 'system')
+    run_script('run_system.py', *args, *PATIENT_LOCKSTEP, '--out', tmp_path / 'system',
+               timeout_s=PATIENT_LOCKSTEP_WAIT_S)
     run_script('simulate.py', *args, '--out', tmp_path / 'sim')
     system = read_record(tmp_path / 'system' / 'timeseries.csv')
     assert len(system) == 30, '5 min of 10 s samples'
