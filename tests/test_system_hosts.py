@@ -22,7 +22,7 @@ from netns_helpers import network_for, start_hosts, stop_hosts, unavailable
 from tank_launch.deployment import load_deployment
 from ros2_lite.api.domain import unique_domain_id
 from system_helpers import assert_records_equal, env, PATIENT_LOCKSTEP_RUN_S, \
-    PATIENT_LOCKSTEP_SAMPLE_S, read_record, ROOT, run_script
+    PATIENT_LOCKSTEP_SAMPLE_S, PATIENT_LOCKSTEP_WAIT_S, read_record, ROOT, run_script
 
 WHY_NOT = unavailable()
 pytestmark = [pytest.mark.slow, pytest.mark.netns,
@@ -40,9 +40,10 @@ def run_across_hosts(tmp_path, name, discovery=None, path=None, duration_min=Non
     ``discovery`` replaces the file's discovery section, ``duration_min`` the plant's run
     length; ``path``: a file other than deploy/NAME.yaml; ``patient``: the coordinator's
     run (from its nodes up) may take system_helpers.PATIENT_LOCKSTEP_RUN_S of wall time,
-    and the whole, start-up included, RUN_LIMIT_S more. Unless discovery is by multicast,
-    every multicast packet between the hosts is dropped: the line can only come together by
-    unicast (the discovery server, static peers), so a run that passes shows that works.
+    and the test waits PATIENT_LOCKSTEP_WAIT_S for it, start-up included. Unless discovery
+    is by multicast, every multicast packet between the hosts is dropped: the line can only
+    come together by unicast (the discovery server, static peers), so a run that passes
+    shows that works.
     """
     path = path or ROOT / 'deploy' / f'{name}.yaml'
     if discovery is not None or duration_min is not None:
@@ -67,7 +68,7 @@ def run_across_hosts(tmp_path, name, discovery=None, path=None, duration_min=Non
             coordinator_args=('--timeout', PATIENT_LOCKSTEP_RUN_S) if patient else ())
         try:
             code = processes[coordinator].wait(
-                RUN_LIMIT_S + (PATIENT_LOCKSTEP_RUN_S if patient else 0.0))
+                PATIENT_LOCKSTEP_WAIT_S if patient else RUN_LIMIT_S)
             others = {h: p.poll() for h, p in processes.items() if h != coordinator}
         finally:
             stop_hosts(processes)
