@@ -2,9 +2,9 @@
 commands as ``ros2 topic pub`` sends them.
 
 * A lockstep run (run_system.py, recorded) of the stuck transmitter: its alarms.json (the
-  alarm node's events, recorded by the start script) equals simulate.py's, event for event,
-  and analyze_bag.py finds the same alarms, and the same metrics (the true levels, not the
-  stuck readings), in the bag.
+  alarm node's events, recorded by the start script) has simulate.py's process alarms, event
+  for event, and analyze_bag.py finds the same alarms, and the same metrics (the true levels,
+  not the stuck readings), in the bag.
 * The alarm node alone, fed a tank above HH by this test: acknowledge, shelve and the
   shelving's expiry change the states as ISA-18.2 says, each logged with its sender; a
   malformed or unknown command is refused on the command log with its reason and changes
@@ -17,6 +17,7 @@ from std_msgs.msg import Float64MultiArray
 
 from cli_helpers import cli_environment, ros2
 from system_helpers import LevelsWatcher, node_process, run_script
+from tank_alarms.table import BY_KIND, NODE
 from tank_msgs_py import codec, contract
 from tank_msgs_py.ros_qos import topic_qos
 from tank_plant.model import LineParams
@@ -40,7 +41,7 @@ def test_lockstep_alarms_equal_the_simulators_and_the_bags(tmp_path):
     announced = [(e['id'], e['state']) for e in sim['alarms'] if e['state'] == 'unacknowledged']
     assert announced == [('tpm_moved', 'unacknowledged'),
                          ('transmitter_bad:2', 'unacknowledged')], sim['alarms']
-    assert system['alarms'] == sim['alarms']
+    assert process_alarms(system) == sim['alarms']
     assert bag['alarms'] == system['alarms']
     assert {k: v for k, v in bag.items() if k != 'structure'} == \
         {k: v for k, v in system.items() if k != 'structure'}
@@ -49,6 +50,18 @@ def test_lockstep_alarms_equal_the_simulators_and_the_bags(tmp_path):
     # The bag's record takes the true levels: a transmitter stuck at 0 m is no deviation.
     assert metrics[1]['max_abs_level_dev_m'] == metrics[0]['max_abs_level_dev_m']
     assert max(metrics[1]['max_abs_level_dev_m']) < 0.1
+
+
+def process_alarms(alarms):
+    """The events of ``alarms`` (an alarms.json) that are not about a node of the line.
+
+    The simulator has no nodes, so it has none of their alarms. A node's health is judged on
+    the wall clock (no heartbeat for 4 of its periods: tank_supervisor.health), which a
+    lockstep run does not pace: a node starved of CPU for 2 s on a loaded machine is
+    node_lost, truly, while the process alarms stay the same (seen once in a clean-clone
+    suite run, a station of this run not heard for 2.15 s at 20.8 min).
+    """
+    return [e for e in alarms['alarms'] if BY_KIND[e['kind']].scope != NODE]
 
 
 class FedAlarmNode:
