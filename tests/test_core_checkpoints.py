@@ -4,6 +4,7 @@ Truth: the uninterrupted run of the same pure objects. The state goes through JS
 checkpoint file's format), so what a restarted node reads is what is compared.
 """
 import json
+import os
 
 from numpy.testing import assert_allclose
 import pytest
@@ -72,13 +73,61 @@ def test_plant_restored_from_json_continues_exactly(tmp_path):
     assert b.total_overflow_kg == a.total_overflow_kg
 
 
-def test_a_checkpoint_is_never_half_written(tmp_path):
+def scratch_files(directory):
+    return sorted(p.name for p in directory.iterdir() if p.name.endswith('.swap'))
+
+
+@pytest.mark.parametrize('exchange', [True, False], ids=['exchange', 'replace'])
+def test_a_checkpoint_is_never_half_written(tmp_path, monkeypatch, exchange):
+    if not exchange:
+        monkeypatch.setattr(checkpoint, '_exchange_works', False)
     path = tmp_path / 'state.json'
-    checkpoint.save(path, {'k': 1})
-    checkpoint.save(path, {'k': 2})
-    assert checkpoint.load(path) == {'k': 2}
-    assert [p.name for p in tmp_path.iterdir()] == ['state.json'], 'a temporary file is left'
+    # Longer, shorter, longer: a state written over a longer one leaves none of its tail.
+    for k, text in enumerate(['x' * 5000, 'y', 'z' * 300, ''], start=1):
+        checkpoint.save(path, {'k': k, 'text': text})
+        assert checkpoint.load(path) == {'k': k, 'text': text}
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name != 'state.json') == \
+            scratch_files(tmp_path), 'a file other than the state and its scratch is left'
+        assert len(scratch_files(tmp_path)) <= 1, 'more than one scratch file of one process'
     assert checkpoint.load(tmp_path / 'none.json') is None
     (tmp_path / 'bad.json').write_text('{"k": ')
     with pytest.raises(ValueError, match='not a saved state'):
         checkpoint.load(tmp_path / 'bad.json')
+
+
+class Killed(BaseException):
+    """The process died here."""
+
+
+REAL_PWRITE = os.pwrite
+
+
+@pytest.mark.parametrize('exchange', [True, False], ids=['exchange', 'replace'])
+@pytest.mark.parametrize('written', [0.5, 1.0], ids=['half_written', 'not_truncated'])
+def test_a_save_killed_mid_write_leaves_the_previous_state(tmp_path, monkeypatch, exchange,
+                                                           written):
+    """A save dies after writing part of its bytes (or all, before the length is set): the
+    state file still holds the previous save, and the next save is whole."""
+    if not exchange:
+        monkeypatch.setattr(checkpoint, '_exchange_works', False)
+    path = tmp_path / 'state.json'
+    checkpoint.save(path, {'k': 1, 'text': 'a' * 3000})
+    checkpoint.save(path, {'k': 2, 'text': 'b' * 2000})
+
+    def dying_pwrite(fd, data, offset):
+        done = REAL_PWRITE(fd, data[:int(len(data) * written)], offset)
+        if written < 1.0:
+            raise Killed
+        return done
+
+    def dying_ftruncate(fd, length):
+        raise Killed
+
+    with monkeypatch.context() as m:
+        m.setattr(checkpoint.os, 'pwrite', dying_pwrite)
+        m.setattr(checkpoint.os, 'ftruncate', dying_ftruncate)
+        with pytest.raises(Killed):
+            checkpoint.save(path, {'k': 3})
+    assert checkpoint.load(path) == {'k': 2, 'text': 'b' * 2000}
+    checkpoint.save(path, {'k': 4})
+    assert checkpoint.load(path) == {'k': 4}
