@@ -5,10 +5,11 @@ import sys
 from typing import Callable, Iterable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
 
+from tank_msgs_py.line_executor import LineExecutor
 from tank_msgs_py.ros_params import ParameterError
 
 
@@ -38,6 +39,7 @@ def run_nodes(make_nodes: Callable[[], Iterable[Node]], args=None,
     """
     rclpy.init(args=args)
     nodes: list = []
+    executor = None
     status = 0
     try:
         try:
@@ -46,7 +48,7 @@ def run_nodes(make_nodes: Callable[[], Iterable[Node]], args=None,
         except (ParameterError, ValueError) as exc:
             print(f'{program}: {exc}', file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor()
+        executor = LineExecutor()
         for node in nodes:
             executor.add_node(node)
         executor.spin()
@@ -62,6 +64,8 @@ def run_nodes(make_nodes: Callable[[], Iterable[Node]], args=None,
         if rclpy.ok():
             raise
     finally:
+        if executor is not None:
+            executor.shutdown()            # lets go of the handles of its kept wait set
         for node in nodes:
             heartbeat = getattr(node, 'heartbeat', None)    # its thread must not outlive node
             if heartbeat is not None:

@@ -1,0 +1,238 @@
+"""The executor of the line's nodes: rclpy's single-threaded executor with a kept wait set.
+
+rclpy's executor (7.1, ``Executor._wait_for_ready_callbacks``) builds a new wait set for every
+wait: it gathers every entity of every node it spins, enters each entity's handle, makes the
+wait set, and after the wait walks every entity again to find the ready ones. Its cost grows
+with the entities of the process, for every wait, and a lockstep sample is a chain of waits
+(one hop per tank). An empty ``spin_once`` of nodes of 5 subscriptions and a timer each took
+0.25 ms for one node, 0.63 ms for 6 and 9.9 ms for 53, the nodes of a 50-tank line in one
+container (docs/deployment.md, "Composition").
+
+:class:`LineExecutor` gathers the entities, enters their handles and makes the wait set once,
+and again only when the entities change (checked at every wait). Each
+wait refills the kept wait set and finds the ready entities by their pointers. Callbacks run
+as rclpy runs them: through rclpy's own handlers (``Executor._make_handler``), one at a time
+in the spinning thread, in rclpy's order (node by node: timers, subscriptions, guard
+conditions, clients, services; waitables first). A batch that rclpy's loop handles in ways
+this one does not copy takes rclpy's own loop: a wait on some nodes only, a wait with a
+timeout, or a task still pending (a coroutine callback waiting for something).
+"""
+from __future__ import annotations
+
+from contextlib import ExitStack
+from typing import List, Optional, Tuple
+
+from rclpy.executors import (ConditionReachedException, ExternalShutdownException,
+                             ShutdownException, SingleThreadedExecutor)
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.utilities import timeout_sec_to_nsec
+
+#: The order in which rclpy yields the ready entities of one node.
+_TIMER, _SUBSCRIPTION, _GUARD, _CLIENT, _SERVICE = range(5)
+_KINDS = ((_TIMER, 'timers', 'timer'), (_SUBSCRIPTION, 'subscriptions', 'subscription'),
+          (_GUARD, 'guards', 'guard_condition'), (_CLIENT, 'clients', 'client'),
+          (_SERVICE, 'services', 'service'))
+
+
+#: rclpy's Node keeps its entities in these lists (rclpy 7.1, node.py); the public properties
+#: of the same names iterate them.
+_NODE_LISTS = ('_timers', '_subscriptions', '_guards', '_clients', '_services',
+               '_Node__waitables')
+
+
+def _signature(nodes) -> Tuple[int, ...]:
+    """What changes when a node gains or loses an entity: per node and list, its length and
+    the identity of its last entity (a new one is appended; a kept wait set holds the old
+    ones, so no identity is reused while it is kept)."""
+    out: List[int] = []
+    for node in nodes:
+        out.append(id(node))
+        for attr in _NODE_LISTS:
+            entities = getattr(node, attr)
+            out.append(len(entities))
+            out.append(id(entities[-1]) if entities else 0)
+    return tuple(out)
+
+
+class _WaitSet:
+    """The entities of some nodes, their handles entered, and the wait set that holds them."""
+
+    def __init__(self, executor: 'LineExecutor', nodes, signature):
+        self.signature = signature
+        self.stack = ExitStack()
+        self.guards = []             # the nodes' guard conditions, (guard, node)
+        self.waitables = []          # (waitable, node, sort key)
+        #: Per wait-set kind: [(handle, entity, node, sort key)]; the key orders the ready
+        #: work as rclpy does: waitables first, then node by node, by kind and creation.
+        self.entries = {kind: [] for _rank, _attr, kind in _KINDS}
+        self.by_pointer = {kind: {} for _rank, _attr, kind in _KINDS}
+        try:
+            self._enter(executor, nodes)
+        except BaseException:
+            self.stack.close()
+            raise
+
+    def _enter(self, executor, nodes):
+        counts = {kind: 0 for _rank, _attr, kind in _KINDS}
+        events = 0
+        for index, node in enumerate(nodes):
+            for order, waitable in enumerate(node.waitables):
+                if self._entered(waitable):
+                    self.waitables.append((waitable, node, (0, index, order)))
+                    number = waitable.get_num_entities()
+                    counts['subscription'] += number.num_subscriptions
+                    counts['guard_condition'] += number.num_guard_conditions
+                    counts['timer'] += number.num_timers
+                    counts['client'] += number.num_clients
+                    counts['service'] += number.num_services
+                    events += number.num_events
+            for rank, attr, kind in _KINDS:
+                for order, entity in enumerate(getattr(node, attr)):
+                    if self._entered(entity.handle):
+                        self._add(kind, entity.handle, entity, node, (1, index, rank, order))
+                        if kind == 'guard_condition':
+                            self.guards.append((entity, node))
+        for guard in (executor._guard, executor._sigint_gc):
+            if self._entered(guard.handle):
+                self._add('guard_condition', guard.handle, guard, None, None)
+        context = executor._context
+        self.stack.enter_context(context.handle)
+        for kind, entries in self.entries.items():
+            counts[kind] += len(entries)
+        self.wait_set = _rclpy.WaitSet(counts['subscription'], counts['guard_condition'],
+                                       counts['timer'], counts['client'], counts['service'],
+                                       events, context.handle)
+        ws = self.wait_set
+        self.adders = tuple((add, [entry[0] for entry in self.entries[kind]]) for add, kind in (
+            (ws.add_subscription, 'subscription'), (ws.add_guard_condition, 'guard_condition'),
+            (ws.add_timer, 'timer'), (ws.add_client, 'client'), (ws.add_service, 'service')))
+
+    def _entered(self, handle) -> bool:
+        try:
+            self.stack.enter_context(handle)
+        except Exception as exc:          # rclpy's InvalidHandle: destroyed meanwhile
+            if type(exc).__name__ != 'InvalidHandle':
+                raise
+            return False
+        return True
+
+    def _add(self, kind, handle, entity, node, key):
+        self.entries[kind].append((handle, entity, node, key))
+        self.by_pointer[kind][handle.pointer] = (entity, node, key)
+
+    def wait(self, timeout_nsec: int):
+        """Wait; return the ready entities as {kind: [(entity, node, key)]}."""
+        ws = self.wait_set
+        ws.clear_entities()
+        for add, handles in self.adders:
+            for handle in handles:
+                add(handle)
+        for waitable, _node, _key in self.waitables:
+            waitable.add_to_wait_set(ws)
+        ws.wait(timeout_nsec)
+        ready = {}
+        for _rank, _attr, kind in _KINDS:
+            pointers = ws.get_ready_entities(kind)
+            if pointers:
+                table = self.by_pointer[kind]
+                ready[kind] = [table[p] for p in pointers if p in table]
+        return ready
+
+    def close(self):
+        self.stack.close()
+
+
+class LineExecutor(SingleThreadedExecutor):
+    """A single-threaded executor that keeps its wait set while its entities stay the same."""
+
+    def __init__(self, *, context=None):
+        super().__init__(context=context)
+        self._kept: Optional[_WaitSet] = None
+        self._in_wait = False
+
+    def shutdown(self, timeout_sec: Optional[float] = None) -> bool:
+        done = super().shutdown(timeout_sec)
+        if not self._in_wait:          # else the spinning thread lets it go (in the loop)
+            self._release()
+        return done
+
+    def _release(self):
+        kept, self._kept = self._kept, None
+        if kept is not None:
+            kept.close()
+
+    def _wait_for_ready_callbacks(self, timeout_sec=None, nodes=None,
+                                  condition=lambda: False):
+        if nodes is not None or timeout_sec is not None:
+            self._release()
+            yield from super()._wait_for_ready_callbacks(timeout_sec, nodes, condition)
+            return
+        try:
+            while not self._is_shutdown and not condition():
+                with self._tasks_lock:
+                    self._tasks = [t for t in self._tasks
+                                   if not (t[0].done() or t[0].cancelled())]
+                    pending = bool(self._tasks)
+                if pending:
+                    self._release()
+                    yield from super()._wait_for_ready_callbacks(timeout_sec, nodes,
+                                                                 condition)
+                    return
+                if (yield from self._one_wait()):
+                    return
+        except BaseException:
+            self._release()
+            raise
+        self._release()
+        if self._is_shutdown:
+            raise ShutdownException()
+        raise ConditionReachedException()
+
+    def _one_wait(self):
+        """Wait once on every node's entities, yield the ready work; True if there was any."""
+        nodes = self.get_nodes()
+        signature = _signature(nodes)
+        if self._kept is None or self._kept.signature != signature:
+            self._release()
+            self._kept = _WaitSet(self, nodes, signature)
+        kept = self._kept
+        for guard, _node in kept.guards:
+            if guard._executor_triggered:     # triggered but not handled: again (as rclpy)
+                guard.trigger()
+        self._in_wait = True
+        try:
+            ready = kept.wait(timeout_sec_to_nsec(None))
+        finally:
+            self._in_wait = False
+        if self._is_shutdown:
+            raise ShutdownException()
+        if not self._context.ok():
+            raise ExternalShutdownException()
+        guards = ready.get('guard_condition', ())
+        for guard, _node, _key in guards:
+            guard._executor_triggered = True
+        work = []
+        for waitable, node, key in kept.waitables:
+            if waitable.is_ready(kept.wait_set) and waitable.callback_group.can_execute(
+                    waitable):
+                work.append((key, waitable, node, self._take_waitable))
+        for kind, take in (('timer', self._take_timer),
+                           ('subscription', self._take_subscription),
+                           ('client', self._take_client),
+                           ('service', self._take_service)):
+            for entity, node, key in ready.get(kind, ()):
+                if kind == 'timer' and not entity.handle.is_timer_ready():
+                    continue      # rclpy's workaround for a cancelled timer
+                work.append((key, entity, node, take))
+        for guard, node, key in guards:
+            if key is not None:   # the executor's own guards have no callback
+                work.append((key, guard, node, self._take_guard_condition))
+        # A callback yielded earlier may change what a later one can do; rclpy checks the
+        # callback group at the yield, and so does this loop.
+        work.sort(key=lambda w: w[0])
+        yielded = False
+        for _key, entity, node, take in work:
+            if entity.callback_group.can_execute(entity):
+                yielded = True
+                yield self._make_handler(entity, node, take), entity, node
+        return yielded

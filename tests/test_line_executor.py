@@ -1,0 +1,123 @@
+"""The line's executor (tank_msgs_py.line_executor) runs what rclpy's SingleThreadedExecutor
+runs: every message to every subscription in order, timers, guard conditions triggered from
+another thread, entities made or destroyed while it spins, and a clean stop.
+
+Truth: rclpy's own executor, on the same nodes and the same script in the same test.
+"""
+import threading
+import time
+
+import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros2_lite.api.domain import unique_domain_id
+from std_msgs.msg import Float64MultiArray
+
+from tank_msgs_py.line_executor import LineExecutor
+
+DEADLINE_S = 20.0
+QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+EXECUTORS = {'rclpy': SingleThreadedExecutor, 'line': LineExecutor}
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=unique_domain_id())
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+class Graph:
+    """Three nodes: a talker on topics a and b, two listeners; a 1 ms timer on one of them."""
+
+    def __init__(self, ctx, executor_class):
+        self.nodes = [Node(name, context=ctx) for name in ('talker', 'one', 'two')]
+        self.got = []
+        talker = self.nodes[0]
+        self.pubs = {t: talker.create_publisher(Float64MultiArray, t, QOS) for t in 'ab'}
+        for node in self.nodes[1:]:
+            for topic in 'ab':
+                node.create_subscription(Float64MultiArray, topic, self._listener(node, topic),
+                                         QOS)
+        self.ticks = 0
+        self.nodes[1].create_timer(0.001, self._tick)
+        self.executor = executor_class(context=ctx)
+        for node in self.nodes:
+            self.executor.add_node(node)
+
+    def _listener(self, node, topic):
+        return lambda msg: self.got.append((node.get_name(), topic, msg.data[0]))
+
+    def _tick(self):
+        self.ticks += 1
+
+    def spin_until(self, predicate):
+        end = time.monotonic() + DEADLINE_S
+        while not predicate():
+            assert time.monotonic() < end, f'not within {DEADLINE_S} s: {self.got[-5:]}'
+            self.executor.spin_once()   # no timeout (the line's own): the timer wakes it
+
+    def matched(self):
+        return all(p.get_subscription_count() == 2 for p in self.pubs.values())
+
+    def close(self):
+        self.executor.shutdown()
+        for node in self.nodes:
+            node.destroy_node()
+
+
+def per_subscription(got):
+    out = {}
+    for node, topic, value in got:
+        out.setdefault((node, topic), []).append(value)
+    return out
+
+
+@pytest.mark.parametrize('name', sorted(EXECUTORS))
+def test_every_message_reaches_every_subscription_in_order(context, name):
+    graph = Graph(context, EXECUTORS[name])
+    try:
+        graph.spin_until(graph.matched)
+        for k in range(60):
+            graph.pubs['ab'[k % 2]].publish(Float64MultiArray(data=[float(k)]))
+        graph.spin_until(lambda: len(graph.got) == 120)
+        expected = {(node, topic): [float(k) for k in range(60) if 'ab'[k % 2] == topic]
+                    for node in ('one', 'two') for topic in 'ab'}
+        assert per_subscription(graph.got) == expected
+        ticks = graph.ticks
+        graph.spin_until(lambda: graph.ticks >= ticks + 3)     # the timer keeps running
+    finally:
+        graph.close()
+
+
+def test_a_guard_condition_triggered_from_another_thread_runs_its_callback(context):
+    graph = Graph(context, LineExecutor)
+    try:
+        calls = []
+        guard = graph.nodes[2].create_guard_condition(lambda: calls.append(1))
+        for expected in (1, 2, 3):
+            threading.Thread(target=guard.trigger).start()
+            graph.spin_until(lambda: len(calls) == expected)
+    finally:
+        graph.close()
+
+
+def test_entities_made_and_destroyed_while_spinning_are_waited_on_as_they_are(context):
+    graph = Graph(context, LineExecutor)
+    try:
+        graph.spin_until(graph.matched)
+        late = []
+        sub = graph.nodes[2].create_subscription(
+            Float64MultiArray, 'a', lambda msg: late.append(msg.data[0]), QOS)
+        graph.spin_until(lambda: graph.pubs['a'].get_subscription_count() == 3)
+        graph.pubs['a'].publish(Float64MultiArray(data=[1.0]))
+        graph.spin_until(lambda: late == [1.0] and len(graph.got) == 2)
+        graph.nodes[2].destroy_subscription(sub)
+        graph.pubs['a'].publish(Float64MultiArray(data=[2.0]))
+        graph.spin_until(lambda: len(graph.got) == 4)
+        assert late == [1.0], 'a destroyed subscription still got a message'
+    finally:
+        graph.close()
