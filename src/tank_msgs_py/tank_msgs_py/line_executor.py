@@ -4,9 +4,9 @@ rclpy's executor (7.1, ``Executor._wait_for_ready_callbacks``) builds a new wait
 wait: it gathers every entity of every node it spins, enters each entity's handle, makes the
 wait set, and after the wait walks every entity again to find the ready ones. Its cost grows
 with the entities of the process, for every wait, and a lockstep sample is a chain of waits
-(one hop per tank). An empty ``spin_once`` of nodes of 5 subscriptions and a timer each took
-0.25 ms for one node, 0.63 ms for 6 and 9.9 ms for 53, the nodes of a 50-tank line in one
-container (docs/deployment.md, "Composition").
+(one hop per tank). An empty ``spin_once`` of nodes of 5 subscriptions (with rclpy's default
+event handlers) and a timer each took 0.25 ms for one node, 0.63 ms for 6 and 9.9 ms for 53,
+as many as the nodes of a 50-tank line in one container (docs/deployment.md, "Composition").
 
 :class:`LineExecutor` gathers the entities, enters their handles and makes the wait set once,
 and again only when the entities change (checked at every wait). Each
