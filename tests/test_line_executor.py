@@ -121,3 +121,26 @@ def test_entities_made_and_destroyed_while_spinning_are_waited_on_as_they_are(co
         assert late == [1.0], 'a destroyed subscription still got a message'
     finally:
         graph.close()
+
+
+class Refused(RuntimeError):
+    """A callback's error (as tank_msgs_py.ros_main.NodeExit is)."""
+
+
+@pytest.mark.parametrize('name', sorted(EXECUTORS))
+@pytest.mark.parametrize('where', ['timer', 'subscription'])
+def test_an_error_in_a_callback_comes_out_of_spin_once(context, name, where):
+    graph = Graph(context, EXECUTORS[name])
+    try:
+        def refuse(*_args):
+            raise Refused(where)
+        if where == 'timer':
+            graph.nodes[2].create_timer(0.001, refuse)
+        else:
+            graph.nodes[2].create_subscription(Float64MultiArray, 'a', refuse, QOS)
+            graph.spin_until(lambda: graph.pubs['a'].get_subscription_count() == 3)
+            graph.pubs['a'].publish(Float64MultiArray(data=[1.0]))
+        with pytest.raises(Refused, match=where):
+            graph.spin_until(lambda: False)
+    finally:
+        graph.close()
