@@ -12,6 +12,8 @@ sample; the tolerances and why:
   (docs/alarms.md, ``deviation``);
 * the TPM's move is read from the recorded flows, so it may come a sample later than in
   process when a sample is skipped or late: 2 samples;
+* no node exits or is restarted; the line's health may see a node's heartbeat late on a
+  loaded machine (STALE after 0.2 s at 60x) if it is OK again within those 2 samples;
 * the final flows are the plugged pipe's capacity, 3500 kg/min, to 20 kg/min after 75 min:
   the in-process line is there to 11 kg/min by then (the MPC, which returns the levels to
   their setpoints slowly; src_tracking to 1 kg/min).
@@ -74,6 +76,20 @@ def levels_by_time(record):
     return {round(t * 60.0 / DT_S): np.array(h) for t, h in zip(record.t_min, record.levels)}
 
 
+def heartbeat_seen_late(fault) -> bool:
+    """A fault of the line's health that was only a heartbeat seen late: the node never
+    exited nor was restarted, and was OK again within TPM_TOL_SAMPLES samples.
+
+    STALE comes after 0.2 s without a beat at 60x (docs/deployment.md, "Faults"): on this
+    2-core machine, beside the niced test batch, three nodes of one run were once STALE
+    together for one sample and OK at the next (a stall of the machine, not of the control).
+    The record's checks below are what this test is about.
+    """
+    recovered = fault['recovered_t_min']
+    return (not fault['exited'] and fault['restarted_t_min'] is None and recovered is not None
+            and recovered - fault['lost_t_min'] <= TPM_TOL_SAMPLES * DT_S / 60.0 + 1e-9)
+
+
 @pytest.mark.parametrize('structure', ['src_tracking', 'mpc'])
 @pytest.mark.parametrize('measured', [True, False], ids=['measured', 'unmeasured'])
 def test_same_control_as_the_simulated_plant(tmp_path, structure, measured):
@@ -88,7 +104,8 @@ def test_same_control_as_the_simulated_plant(tmp_path, structure, measured):
     ref, ref_metrics = in_process(tmp_path, structure, *extra)
     what = f'{structure}, {"measured" if measured else "unmeasured"} plug'
 
-    assert metrics['faults'] == [], f'{what}: {metrics["faults"]}'
+    assert not [f for f in metrics['faults'] if not heartbeat_seen_late(f)], \
+        f'{what}: {metrics["faults"]}'
     assert metrics['overflow_events'] == [] and metrics['dry_events'] == []
     assert_allclose(metrics['final_flows_kg_min'], [PLUG_KG_MIN] * 4, atol=FINAL_TOL_KG_MIN,
                     err_msg=f'{what}: the final flows are the plugged capacity')
