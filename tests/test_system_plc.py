@@ -49,6 +49,8 @@ DURATION_MIN = 75
 PLUG_KG_MIN = 3500.0
 LEVEL_TOL_M = 0.05
 TPM_TOL_SAMPLES = 2
+#: How long a node's heartbeat may be seen late before it counts as a fault [samples].
+LATE_HEARTBEAT_SAMPLES = 2
 FINAL_TOL_KG_MIN = 20.0
 CREDENTIALS = OPERATOR_ENV
 
@@ -78,7 +80,7 @@ def levels_by_time(record):
 
 def heartbeat_seen_late(fault) -> bool:
     """A fault of the line's health that was only a heartbeat seen late: the node never
-    exited nor was restarted, and was OK again within TPM_TOL_SAMPLES samples.
+    exited nor was restarted, and was OK again within LATE_HEARTBEAT_SAMPLES samples.
 
     STALE comes after 0.2 s without a beat at 60x (docs/deployment.md, "Faults"): on this
     2-core machine, beside the niced test batch, three nodes of one run were once STALE
@@ -87,7 +89,7 @@ def heartbeat_seen_late(fault) -> bool:
     """
     recovered = fault['recovered_t_min']
     return (not fault['exited'] and fault['restarted_t_min'] is None and recovered is not None
-            and recovered - fault['lost_t_min'] <= TPM_TOL_SAMPLES * DT_S / 60.0 + 1e-9)
+            and recovered - fault['lost_t_min'] <= LATE_HEARTBEAT_SAMPLES * DT_S / 60.0 + 1e-9)
 
 
 @pytest.mark.parametrize('structure', ['src_tracking', 'mpc'])

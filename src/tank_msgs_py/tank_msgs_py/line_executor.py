@@ -27,17 +27,13 @@ from rclpy.executors import (ConditionReachedException, ExternalShutdownExceptio
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.utilities import timeout_sec_to_nsec
 
-#: The order in which rclpy yields the ready entities of one node.
-_TIMER, _SUBSCRIPTION, _GUARD, _CLIENT, _SERVICE = range(5)
-_KINDS = ((_TIMER, 'timers', 'timer'), (_SUBSCRIPTION, 'subscriptions', 'subscription'),
-          (_GUARD, 'guards', 'guard_condition'), (_CLIENT, 'clients', 'client'),
-          (_SERVICE, 'services', 'service'))
-
-
-#: rclpy's Node keeps its entities in these lists (rclpy 7.1, node.py); the public properties
-#: of the same names iterate them.
-_NODE_LISTS = ('_timers', '_subscriptions', '_guards', '_clients', '_services',
-               '_Node__waitables')
+#: The order in which rclpy yields the ready entities of one node: (rank, the node's list of
+#: them (rclpy 7.1 node.py; its public properties of the same names without ``_`` iterate
+#: them), the wait set's name for their kind).
+_KINDS = ((0, '_timers', 'timer'), (1, '_subscriptions', 'subscription'),
+          (2, '_guards', 'guard_condition'), (3, '_clients', 'client'),
+          (4, '_services', 'service'))
+_WAITABLES = '_Node__waitables'
 
 
 def _signature(nodes) -> Tuple[int, ...]:
@@ -47,8 +43,8 @@ def _signature(nodes) -> Tuple[int, ...]:
     out: List[int] = []
     for node in nodes:
         out.append(id(node))
-        for attr in _NODE_LISTS:
-            entities = getattr(node, attr)
+        for entities in [getattr(node, attr) for _rank, attr, _kind in _KINDS] + \
+                [getattr(node, _WAITABLES)]:
             out.append(len(entities))
             out.append(id(entities[-1]) if entities else 0)
     return tuple(out)
