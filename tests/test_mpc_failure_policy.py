@@ -179,3 +179,56 @@ def test_qp_iteration_limit_falls_back_to_the_last_good_plan_after_a_plug():
         expected = np.minimum(good_plan[i], [9000.0, 9000.0, 9000.0, 3500.0])
         assert_allclose(r.flows_kg_min, expected, rtol=0, atol=0,
                         err_msg=f'failure {i}: not the next move of the last good plan')
+
+
+class LoadedMachineClock:
+    """A wall clock on a machine so loaded that every solve takes ``solve_s`` (each reading
+    is ``solve_s`` after the previous one: a solve spans two readings)."""
+
+    def __init__(self, solve_s):
+        self.solve_s = solve_s
+        self.now_s = 0.0
+
+    def __call__(self):
+        self.now_s += self.solve_s
+        return self.now_s
+
+
+def test_in_virtual_time_a_slow_solve_is_judged_by_its_status_alone():
+    clock = FakeClock()
+    script = ScriptedFormulation([True, True], clock=clock, duration_s=0.05)
+    mpc = LineMpc(LineParams(), MpcSettings(horizon_steps=6, time_budget_s=0.01),
+                  formulation=script, clock=clock, real_time=False)
+    r = mpc.step(*NOMINAL)
+    assert r.success and not r.fallback_used and r.status == 'ok', r.status
+    mpc.real_time = True
+    r = mpc.step(*NOMINAL)
+    assert not r.success and 'over time budget' in r.status, r.status
+
+
+def test_the_simulators_mpc_control_does_not_depend_on_the_machines_load():
+    # A clean-clone CI run failed test_mpc_steady_state on 'a solve failed': the simulator
+    # rejected solves over the 2 s budget on a loaded machine (solves take ~3 ms here). The
+    # same closed loop on a clock where every solve takes 5 s gives the same control.
+    changes = [(3, 3500.0, 10.0)]
+    loaded = LineMpc(LineParams(), MpcSettings(), clock=LoadedMachineClock(5.0))
+    assert loaded.real_time, 'a LineMpc of its own is in real time'
+    slow = run_mpc(loaded, 20.0, changes=changes)
+    fast = run_mpc(LineMpc(LineParams(), MpcSettings()), 20.0, changes=changes)
+    assert all(r.success for r in slow.results), 'the simulator rejected a slow solve'
+    assert_allclose(slow.flows_kg_min, fast.flows_kg_min, rtol=0, atol=1e-9,
+                    err_msg='the control depends on the wall time of the solves')
+    assert_allclose(slow.final_levels_m, fast.final_levels_m, rtol=0, atol=1e-12)
+
+
+def test_ipopt_has_a_wall_time_limit_in_real_time_only():
+    settings = MpcSettings(formulation='ipopt', time_budget_s=2.0)
+    mpc = LineMpc(LineParams(), settings, real_time=False)
+    assert mpc.formulation.settings.time_budget_s == math.inf
+    first = mpc.step(*PLUG_Q3)
+    warm = mpc.formulation.warm_start
+    mpc.real_time = True
+    assert mpc.formulation.settings.time_budget_s == 2.0, 'not rebuilt with the limit'
+    for kept, before in zip(mpc.formulation.warm_start, warm, strict=True):
+        assert_allclose(kept, before, rtol=0, atol=0, err_msg='the rebuild lost the warm start')
+    assert first.success and mpc.step(*PLUG_Q3).success

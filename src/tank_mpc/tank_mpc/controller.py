@@ -18,10 +18,18 @@ caller should switch to another control structure); a good solve resets the coun
 (tank_mpc.offset_free) gives it estimated levels, disturbances and flow bounds instead of
 the measured levels and the conditions' maxima.
 
+Time budget and virtual time: the budget is a real-time deadline. Where time is virtual, in
+lockstep and in the in-process simulator, the line waits for the answer however long the
+solve takes, as it waits for every node (tank_msgs_py.pace: every deadline is 0 in lockstep).
+There a solve is judged by its solver status alone, so a run's control does not depend on
+how loaded the machine is: :attr:`LineMpc.real_time` False (the simulator sets it, and the
+MPC node follows the line's pace). IPOPT's own wall-time limit follows it too.
+
 Retuning (:meth:`LineMpc.retune`): new cost weights, time budget or failure count take
 effect at the next solve. New weights rebuild the formulation (the weights are in its
-Hessian); it keeps the warm start, so the next solve starts from the shifted previous plan,
-and the last good plan and the failure count are kept as they are.
+Hessian), and so does IPOPT's new time budget in real time (its wall-time limit is an
+option of the solver). A rebuild keeps the warm start, so the next solve starts from the
+shifted previous plan, and the last good plan and the failure count are kept as they are.
 """
 from __future__ import annotations
 
@@ -48,9 +56,11 @@ class MpcResult:
     flows_kg_min: List[float]
     """Flow setpoints q_0..q_N to apply now."""
     success: bool
-    """This sample's solve succeeded within its time budget and its plan was used."""
+    """This sample's solve succeeded (in real time: within its time budget) and its plan was
+    used."""
     status: str
-    """Solver status, with '(over time budget ...)' appended when the budget was exceeded."""
+    """Solver status, with '(over time budget ...)' appended when the budget was exceeded in
+    real time."""
     iterations: int
     """Solver iterations of this sample's solve (-1 where the plugin does not report them:
     piqp, osqp)."""
@@ -81,25 +91,62 @@ class LineMpc:
     """MPC of ``params.n_tanks`` tanks in series (report section 3.5), one call per sample."""
 
     def __init__(self, params: LineParams, settings: Optional[MpcSettings] = None, *,
-                 formulation=None, clock: Callable[[], float] = time.perf_counter):
+                 formulation=None, clock: Callable[[], float] = time.perf_counter,
+                 real_time: bool = True):
         """Build the formulation chosen by ``settings`` once (build times: docs/mpc_benchmark.md).
 
         ``formulation`` replaces it with any object with ``solve(ProblemData) -> Plan`` and
         ``reset()`` (used by the tests of the failure policy). ``clock`` returns a time in
         seconds; the solve time checked against ``settings.time_budget_s`` is the difference
-        of two readings (tests pass a fake clock instead of waiting).
+        of two readings (tests pass a fake clock instead of waiting). ``real_time``: whether
+        the time budget applies (module docstring; :attr:`real_time`).
         """
         self.params = params
         self.clock = clock
         self.settings = settings if settings is not None else MpcSettings()
         self.settings.weights(params.n_tanks)   # validates the weight sizes
+        self._real_time = bool(real_time)
         self.formulation = formulation if formulation is not None else self._build(self.settings)
         self.reset()
 
+    def _built_with(self, settings: MpcSettings) -> MpcSettings:
+        """The settings the formulation is built with: no wall-time limit in virtual time."""
+        return settings if self._real_time else replace(settings, time_budget_s=math.inf)
+
     def _build(self, settings: MpcSettings):
-        if settings.formulation == 'ipopt':
-            return CollocationMpc(self.params, settings)
-        return StructuredQpMpc(self.params, settings)
+        built = self._built_with(settings)
+        if built.formulation == 'ipopt':
+            return CollocationMpc(self.params, built)
+        return StructuredQpMpc(self.params, built)
+
+    def _rebuild(self, settings: MpcSettings) -> None:
+        """Build the formulation for ``settings`` again, keeping the warm start."""
+        formulation = self._build(settings)
+        formulation.warm_start = self.formulation.warm_start
+        self.formulation = formulation
+
+    def _needs_rebuild(self, old: MpcSettings, new: MpcSettings) -> bool:
+        """The weights are in the Hessian; IPOPT's wall-time limit is one of its options."""
+        if any(getattr(old, w) != getattr(new, w) for w in self._WEIGHTS):
+            return True
+        return (new.formulation == 'ipopt' and self._built_with(old).time_budget_s
+                != self._built_with(new).time_budget_s)
+
+    @property
+    def real_time(self) -> bool:
+        """The time budget applies (True) or time is virtual (False: module docstring)."""
+        return self._real_time
+
+    @real_time.setter
+    def real_time(self, value: bool) -> None:
+        value = bool(value)
+        if value == self._real_time:
+            return
+        before = self._built_with(self.settings)
+        self._real_time = value
+        if (self.settings.formulation == 'ipopt' and isinstance(self.formulation, CollocationMpc)
+                and before.time_budget_s != self._built_with(self.settings).time_budget_s):
+            self._rebuild(self.settings)
 
     #: Settings :meth:`retune` may change while the controller runs.
     RETUNABLE = ('level_weight', 'flow_weight', 'move_weight', 'time_budget_s',
@@ -117,10 +164,8 @@ class LineMpc:
             raise ValueError(f'cannot retune {sorted(unknown)} (only {", ".join(self.RETUNABLE)})')
         settings = replace(self.settings, **changes)   # validates (MpcSettings.__post_init__)
         settings.weights(self.params.n_tanks)
-        if any(getattr(settings, w) != getattr(self.settings, w) for w in self._WEIGHTS):
-            formulation = self._build(settings)
-            formulation.warm_start = self.formulation.warm_start
-            self.formulation = formulation
+        if self._needs_rebuild(self.settings, settings):
+            self._rebuild(settings)
         self.settings = settings
 
     def reset(self) -> None:
@@ -224,7 +269,7 @@ class LineMpc:
         elapsed = self.clock() - start
         status = plan.status
         ok = plan.success
-        if ok and elapsed > budget:
+        if ok and self._real_time and elapsed > budget:
             ok = False
             status = f'{status} (over time budget {elapsed:.3f} s > {budget:.3f} s)'
         if ok:

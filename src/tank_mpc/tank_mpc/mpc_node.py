@@ -9,7 +9,10 @@ publishes the setpoints of all flows q_0..q_N, the solver's diagnostics and the 
 The failure policy is the pure one of ``LineMpc``: a failed or late solve applies the next
 move of the last good plan; after ``failures_until_failed`` in a row the node publishes
 ``failed: <reason>`` on the status topic and the supervisor switches to its fallback SRC
-structure (bumpless). While another structure is active the node only listens.
+structure (bumpless). While another structure is active the node only listens. A late solve
+is one over ``time_budget_s`` of wall time, in real time only: until the line's pace says
+real time, and in lockstep, time is virtual and a solve is judged by its status alone, as in
+the in-process simulator (tank_mpc.controller).
 
 Hot standby: ``-p role:=standby`` (node ``mpc_standby``) solves every sample from the same
 inputs, so its warm start equals the primary's, and publishes nothing while it stands by;
@@ -27,14 +30,14 @@ from std_msgs.msg import Float64MultiArray, String
 
 from tank_msgs_py import codec, contract
 from tank_msgs_py import checkpoint, redundancy
-from tank_msgs_py.pace import FROM_PACE
+from tank_msgs_py.pace import FROM_PACE, sample_wall_s
 from tank_msgs_py.param_table import LINE_PARAMETERS, Param, REDUNDANCY_PARAMETERS, STATE_FILE
 from tank_msgs_py.ros_diagnostics import Heartbeat
 from tank_msgs_py.ros_main import run_node
 from tank_msgs_py.ros_messages import array_msg, subscribe_validated
 from tank_msgs_py.ros_params import declare_parameters
 from tank_msgs_py.ros_qos import topic_qos
-from tank_msgs_py.ros_pace import PacedDeadline
+from tank_msgs_py.ros_pace import follow_pace, PacedDeadline
 from tank_msgs_py.ros_redundancy import PairShell
 from tank_msgs_py.sync import Idle
 from tank_plant.level_observer import fault_report
@@ -65,7 +68,8 @@ PARAMETERS = LINE_PARAMETERS + (
           (0.0, 1e12)),
     Param('max_iterations', 0, 'Solver iteration limit (0: the solver\'s default)', (0, 100000),
           read_only=True, why_fixed=_BUILT),
-    Param('time_budget_s', DEFAULTS.time_budget_s, 'Wall time a solve may take [s]' + _RETUNE,
+    Param('time_budget_s', DEFAULTS.time_budget_s, 'Wall time a solve may take in real time '
+          '(not in lockstep) [s]' + _RETUNE,
           (1e-4, 3600.0)),
     Param('failures_until_failed', DEFAULTS.failures_until_failed,
           'Failed solves in a row before the MPC reports itself failed' + _RETUNE, (1, 100000)),
@@ -108,7 +112,8 @@ class MpcNode(Node):
             solver=p['solver'] or None, max_iterations=p['max_iterations'] or None,
             time_budget_s=p['time_budget_s'], failures_until_failed=p['failures_until_failed'],
             offset_free=p['offset_free'], level_noise_m=p['level_noise_m'])
-        self.mpc = LineMpc(self.params, settings)
+        # Virtual time until the pace says real time (the time budget: module docstring).
+        self.mpc = LineMpc(self.params, settings, real_time=False)
         if p['takeover_s'] != 0.0:
             # A redundant pair measures each answer's lateness in real time (takeover_s given,
             # or from the pace): a cold first solve (plugin loading, allocation) would hand
@@ -128,6 +133,7 @@ class MpcNode(Node):
         # Nothing arrives from a lost supervisor: the deadline is looked at on the wall clock.
         self.deadline = PacedDeadline(self, 'conditions_timeout_s', p['conditions_timeout_s'],
                                       self.protocol.set_timeout, self.answer)
+        follow_pace(self, self.follow_time)
         self.samples = 0
         self.status = None
         self.rss_start_mb = rss_mb()
@@ -168,6 +174,15 @@ class MpcNode(Node):
         self.get_logger().info(
             f"mpc: {settings.formulation} ({settings.solver or 'default solver'}), horizon "
             f'{settings.horizon_steps} x {p["dt_s"]:g} s, RSS {self.rss_start_mb:.0f} MB')
+
+    def follow_time(self, pace) -> None:
+        """The line's pace: the time budget applies in real time, not in lockstep."""
+        real_time = sample_wall_s(pace) is not None
+        if real_time != self.mpc.real_time:
+            self.mpc.real_time = real_time
+            self.get_logger().info(
+                f'mpc: time budget {self.mpc.settings.time_budget_s:g} s per solve'
+                if real_time else 'mpc: lockstep, no time budget')
 
     def retune(self, name: str, value) -> None:
         """A changeable parameter changed: the next solve uses it (LineMpc.retune)."""

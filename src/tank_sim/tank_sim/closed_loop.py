@@ -48,7 +48,9 @@ class LineControl:
     Which one drives at a sample is the structure of that sample's conditions, as on the
     topics. Switching between SRC structures is bumpless (stations seed the new law from the
     applied flows); the MPC starts from a reset controller, and stations coming back from it
-    start from the applied flows.
+    start from the applied flows. Its time is virtual, as in lockstep: the MPC's solves are
+    judged by their status, never by their wall time (``LineMpc.real_time`` False, also on an
+    MPC given to it), so a run's control does not depend on the machine's load.
     """
 
     def __init__(self, params: LineParams, dt_min: float, mpc=None, mpc_settings=None):
@@ -65,7 +67,9 @@ class LineControl:
             from tank_mpc.controller import LineMpc  # casadi only when needed
             from tank_mpc.protocol import MpcProtocol
             from tank_mpc.settings import MpcSettings
-            mpc = self._mpc or LineMpc(self.params, self._mpc_settings or MpcSettings())
+            mpc = self._mpc or LineMpc(self.params, self._mpc_settings or MpcSettings(),
+                                       real_time=False)
+            mpc.real_time = False
             self._mpc_protocol = MpcProtocol(mpc, self.dt_s)
         return self._mpc_protocol
 
