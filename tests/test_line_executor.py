@@ -123,6 +123,38 @@ def test_entities_made_and_destroyed_while_spinning_are_waited_on_as_they_are(co
         graph.close()
 
 
+def test_entities_and_nodes_made_in_another_thread_while_spinning_are_waited_on(context):
+    # The line's executor looks for new entities only after a wake-up (rclpy's node wakes
+    # its executor when it makes one; add_node changes the nodes): made in another thread
+    # while the executor spins, they must still be found.
+    graph = Graph(context, LineExecutor)
+    extra = Node('three', context=context)
+    try:
+        graph.spin_until(graph.matched)
+        ticks = graph.ticks
+        graph.spin_until(lambda: graph.ticks > ticks)     # the wait set is made and kept
+        late = []
+        made = threading.Event()
+
+        def make():
+            graph.nodes[2].create_subscription(
+                Float64MultiArray, 'a', lambda msg: late.append(('two', msg.data[0])), QOS)
+            extra.create_subscription(
+                Float64MultiArray, 'b', lambda msg: late.append(('three', msg.data[0])), QOS)
+            graph.executor.add_node(extra)
+            made.set()
+
+        threading.Thread(target=make).start()
+        graph.spin_until(lambda: made.is_set() and graph.pubs['a'].get_subscription_count() == 3
+                         and graph.pubs['b'].get_subscription_count() == 3)
+        graph.pubs['a'].publish(Float64MultiArray(data=[1.0]))
+        graph.pubs['b'].publish(Float64MultiArray(data=[2.0]))
+        graph.spin_until(lambda: sorted(late) == [('three', 2.0), ('two', 1.0)])
+    finally:
+        graph.close()
+        extra.destroy_node()
+
+
 class Refused(RuntimeError):
     """A callback's error (as tank_msgs_py.ros_main.NodeExit is)."""
 

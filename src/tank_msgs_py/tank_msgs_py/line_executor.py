@@ -9,7 +9,9 @@ event handlers) and a timer each took 0.25 ms for one node, 0.63 ms for 6 and 9.
 as many as the nodes of a 50-tank line in one container (docs/deployment.md, "Composition").
 
 :class:`LineExecutor` gathers the entities, enters their handles and makes the wait set once,
-and again only when the entities change (checked at every wait). Each
+and again only when the entities change. It looks for a change only after rclpy said there
+may be one: a node calls its executor's ``wake()`` whenever it makes or destroys an entity or
+a waitable (rclpy 7.1 node.py), and ``add_node`` and ``remove_node`` change the nodes. Each
 wait refills the kept wait set and finds the ready entities by their pointers. Callbacks run
 as rclpy runs them: through rclpy's own handlers (``Executor._make_handler``), one at a time
 in the spinning thread, in rclpy's order (node by node: timers, subscriptions, guard
@@ -145,6 +147,21 @@ class LineExecutor(SingleThreadedExecutor):
         super().__init__(context=context)
         self._kept: Optional[_WaitSet] = None
         self._in_wait = False
+        #: Set before rclpy's wake-up (module docstring), cleared before the entities are
+        #: looked at: a change made while they are looked at is looked for again.
+        self._may_have_changed = True
+
+    def wake(self) -> None:
+        self._may_have_changed = True
+        super().wake()
+
+    def add_node(self, node) -> bool:
+        self._may_have_changed = True
+        return super().add_node(node)
+
+    def remove_node(self, node) -> None:
+        self._may_have_changed = True
+        super().remove_node(node)
 
     def shutdown(self, timeout_sec: Optional[float] = None) -> bool:
         done = super().shutdown(timeout_sec)
@@ -186,11 +203,13 @@ class LineExecutor(SingleThreadedExecutor):
 
     def _one_wait(self):
         """Wait once on every node's entities, yield the ready work; True if there was any."""
-        nodes = self.get_nodes()
-        signature = _signature(nodes)
-        if self._kept is None or self._kept.signature != signature:
-            self._release()
-            self._kept = _WaitSet(self, nodes, signature)
+        if self._kept is None or self._may_have_changed:
+            self._may_have_changed = False
+            nodes = self.get_nodes()
+            signature = _signature(nodes)
+            if self._kept is None or self._kept.signature != signature:
+                self._release()
+                self._kept = _WaitSet(self, nodes, signature)
         kept = self._kept
         for guard, _node in kept.guards:
             if guard._executor_triggered:     # triggered but not handled: again (as rclpy)
