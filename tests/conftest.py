@@ -7,8 +7,9 @@ The suite runs on pytest-xdist workers (scripts/test.sh: ``-n``, ``--dist loadgr
 worker is a process of its own, so it holds its own ROS_DOMAIN_ID
 (ros2_lite.api.domain.unique_domain_id). A module whose tests share a costly module-scoped
 fixture (a line, a PLC, a closed-loop run) marks itself ``xdist_group``, so that one worker
-builds it once. The long tests are handed out first (:func:`pytest_collection_modifyitems`),
-so that no worker starts one when the others are nearly done.
+builds it once (with the pytest requirements.txt pins: tests/test_suite_sharing.py). The
+long tests are handed out first (:func:`pytest_collection_modifyitems`), so that no worker
+starts one when the others are nearly done.
 """
 import pytest
 
