@@ -144,9 +144,11 @@ def test_entities_and_nodes_made_in_another_thread_while_spinning_are_waited_on(
             graph.executor.add_node(extra)
             made.set()
 
-        threading.Thread(target=make).start()
+        maker = threading.Thread(target=make)
+        maker.start()
         graph.spin_until(lambda: made.is_set() and graph.pubs['a'].get_subscription_count() == 3
                          and graph.pubs['b'].get_subscription_count() == 3)
+        maker.join()
         graph.pubs['a'].publish(Float64MultiArray(data=[1.0]))
         graph.pubs['b'].publish(Float64MultiArray(data=[2.0]))
         graph.spin_until(lambda: sorted(late) == [('three', 2.0), ('two', 1.0)])

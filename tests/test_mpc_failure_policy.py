@@ -181,16 +181,16 @@ def test_qp_iteration_limit_falls_back_to_the_last_good_plan_after_a_plug():
                         err_msg=f'failure {i}: not the next move of the last good plan')
 
 
-class LoadedMachineClock:
+class LoadedMachineClock(FakeClock):
     """A wall clock on a machine so loaded that every solve takes ``solve_s`` (each reading
     is ``solve_s`` after the previous one: a solve spans two readings)."""
 
     def __init__(self, solve_s):
+        super().__init__()
         self.solve_s = solve_s
-        self.now_s = 0.0
 
     def __call__(self):
-        self.now_s += self.solve_s
+        self.advance(self.solve_s)
         return self.now_s
 
 
@@ -232,3 +232,9 @@ def test_ipopt_has_a_wall_time_limit_in_real_time_only():
     for kept, before in zip(mpc.formulation.warm_start, warm, strict=True):
         assert_allclose(kept, before, rtol=0, atol=0, err_msg='the rebuild lost the warm start')
     assert first.success and mpc.step(*PLUG_Q3).success
+    mpc.retune(time_budget_s=3.0)
+    assert mpc.formulation.settings.time_budget_s == 3.0, 'a retuned budget is not its limit'
+    mpc.real_time = False
+    mpc.retune(time_budget_s=4.0)
+    assert mpc.formulation.settings.time_budget_s == math.inf, 'a limit in virtual time'
+    assert mpc.settings.time_budget_s == 4.0 and mpc.step(*PLUG_Q3).success

@@ -125,12 +125,13 @@ class LineMpc:
         formulation.warm_start = self.formulation.warm_start
         self.formulation = formulation
 
-    def _needs_rebuild(self, old: MpcSettings, new: MpcSettings) -> bool:
-        """The weights are in the Hessian; IPOPT's wall-time limit is one of its options."""
-        if any(getattr(old, w) != getattr(new, w) for w in self._WEIGHTS):
+    def _needs_rebuild(self, built: MpcSettings, wanted: MpcSettings) -> bool:
+        """Whether a formulation built with ``built`` cannot serve ``wanted`` (both as
+        :meth:`_built_with` gives them): the weights are in the Hessian, and IPOPT's
+        wall-time limit is one of its options."""
+        if any(getattr(built, w) != getattr(wanted, w) for w in self._WEIGHTS):
             return True
-        return (new.formulation == 'ipopt' and self._built_with(old).time_budget_s
-                != self._built_with(new).time_budget_s)
+        return wanted.formulation == 'ipopt' and built.time_budget_s != wanted.time_budget_s
 
     @property
     def real_time(self) -> bool:
@@ -139,13 +140,9 @@ class LineMpc:
 
     @real_time.setter
     def real_time(self, value: bool) -> None:
-        value = bool(value)
-        if value == self._real_time:
-            return
-        before = self._built_with(self.settings)
-        self._real_time = value
-        if (self.settings.formulation == 'ipopt' and isinstance(self.formulation, CollocationMpc)
-                and before.time_budget_s != self._built_with(self.settings).time_budget_s):
+        built = self._built_with(self.settings)
+        self._real_time = bool(value)
+        if self._needs_rebuild(built, self._built_with(self.settings)):
             self._rebuild(self.settings)
 
     #: Settings :meth:`retune` may change while the controller runs.
@@ -164,7 +161,7 @@ class LineMpc:
             raise ValueError(f'cannot retune {sorted(unknown)} (only {", ".join(self.RETUNABLE)})')
         settings = replace(self.settings, **changes)   # validates (MpcSettings.__post_init__)
         settings.weights(self.params.n_tanks)
-        if self._needs_rebuild(self.settings, settings):
+        if self._needs_rebuild(self._built_with(self.settings), self._built_with(settings)):
             self._rebuild(settings)
         self.settings = settings
 
