@@ -9,7 +9,7 @@ import time
 
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor, TimeoutException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros2_lite.api.domain import unique_domain_id
@@ -54,11 +54,13 @@ class Graph:
     def _tick(self):
         self.ticks += 1
 
-    def spin_until(self, predicate):
+    def spin_until(self, predicate, timeout_sec=None):
+        """Spin until ``predicate``; timeout_sec as spin_once takes it (None: the line's own,
+        the timer wakes it; the coordinator's: 0.02 s, and 0 to take what is ready)."""
         end = time.monotonic() + DEADLINE_S
         while not predicate():
             assert time.monotonic() < end, f'not within {DEADLINE_S} s: {self.got[-5:]}'
-            self.executor.spin_once()   # no timeout (the line's own): the timer wakes it
+            self.executor.spin_once(timeout_sec=timeout_sec)
 
     def matched(self):
         return all(p.get_subscription_count() == 2 for p in self.pubs.values())
@@ -76,21 +78,74 @@ def per_subscription(got):
     return out
 
 
+@pytest.mark.parametrize('timeout_sec', [None, 0.0, 0.02])
 @pytest.mark.parametrize('name', sorted(EXECUTORS))
-def test_every_message_reaches_every_subscription_in_order(context, name):
+def test_every_message_reaches_every_subscription_in_order(context, name, timeout_sec):
     graph = Graph(context, EXECUTORS[name])
     try:
-        graph.spin_until(graph.matched)
+        graph.spin_until(graph.matched, timeout_sec)
         for k in range(60):
             graph.pubs['ab'[k % 2]].publish(Float64MultiArray(data=[float(k)]))
-        graph.spin_until(lambda: len(graph.got) == 120)
+        graph.spin_until(lambda: len(graph.got) == 120, timeout_sec)
         expected = {(node, topic): [float(k) for k in range(60) if 'ab'[k % 2] == topic]
                     for node in ('one', 'two') for topic in 'ab'}
         assert per_subscription(graph.got) == expected
         ticks = graph.ticks
-        graph.spin_until(lambda: graph.ticks >= ticks + 3)     # the timer keeps running
+        graph.spin_until(lambda: graph.ticks >= ticks + 3, timeout_sec)   # the timer runs on
     finally:
         graph.close()
+
+
+@pytest.mark.parametrize('timeout_sec', [0.0, 0.02])
+def test_a_wait_with_a_timeout_keeps_the_wait_set_and_times_out_when_idle(context, timeout_sec):
+    """A timeout in seconds is the line executor's own loop (the coordinator spins so): the
+    wait set made once is the one every later wait uses, and a wait with nothing ready ends
+    in rclpy's TimeoutException, as rclpy's executor's does."""
+    node = Node('idle', context=context)
+    got = []
+    sub = node.create_subscription(Float64MultiArray, 'c', lambda msg: got.append(1), QOS)
+    node.create_subscription(Float64MultiArray, 'c', lambda msg: got.append(2), QOS)
+    pub = node.create_publisher(Float64MultiArray, 'c', QOS)
+    executors = {name: cls(context=context) for name, cls in EXECUTORS.items()}
+    try:
+        for name, executor in executors.items():
+            executor.add_node(node)
+            with pytest.raises(TimeoutException):
+                executor.wait_for_ready_callbacks(timeout_sec=timeout_sec)
+            executor.remove_node(node)
+        line = executors['line']
+        line.add_node(node)
+        with pytest.raises(TimeoutException):
+            line.wait_for_ready_callbacks(timeout_sec=timeout_sec)
+        kept = line._kept
+        assert kept is not None and sub.handle.pointer in kept.by_pointer['subscription']
+        for _ in range(5):
+            line.spin_once(timeout_sec=timeout_sec)
+            assert line._kept is kept, 'a wait with a timeout made a new wait set'
+        assert got == []
+        # A batch of two (both subscriptions ready) left after its first callback: the next
+        # call has other arguments, so rclpy drops the batch (the coordinator's spin_once
+        # then its drain with timeout 0). The rest comes at the next wait, on the same set.
+        end = time.monotonic() + DEADLINE_S
+        while pub.get_subscription_count() < 2:
+            assert time.monotonic() < end, 'the subscriptions never matched'
+            line.spin_once(timeout_sec=timeout_sec)
+        for k in range(3):
+            pub.publish(Float64MultiArray(data=[float(k)]))
+            while len(got) < 2 * (k + 1):
+                assert time.monotonic() < end, f'not within {DEADLINE_S} s: {got}'
+                line.spin_once(timeout_sec=0.02)
+                try:
+                    handler, _entity, _node = line.wait_for_ready_callbacks(timeout_sec=0.0)
+                    handler()
+                except TimeoutException:
+                    pass
+        assert sorted(got) == [1, 1, 1, 2, 2, 2]
+        assert line._kept is kept, 'a dropped batch made a new wait set'
+    finally:
+        for executor in executors.values():
+            executor.shutdown()
+        node.destroy_node()
 
 
 def test_a_guard_condition_triggered_from_another_thread_runs_its_callback(context):

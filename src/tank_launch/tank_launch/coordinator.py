@@ -69,9 +69,9 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     """
     from diagnostic_msgs.msg import DiagnosticArray
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from std_msgs.msg import Empty, Float64MultiArray, String
+    from tank_msgs_py.line_executor import LineExecutor
     from tank_msgs_py.ros_diagnostics import matched_endpoints, status_level
     from tank_msgs_py.ros_qos import topic_qos
 
@@ -158,7 +158,9 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     if opts.hold:
         node.create_subscription(Empty, contract.CMD_START, external_start.append,
                                  topic_qos(contract.CMD_START))
-    executor = SingleThreadedExecutor()
+    # The line's executor: its wait set is kept between waits (rclpy's would make a new one
+    # for each of the run's messages, which this process takes one by one beside the line).
+    executor = LineExecutor()
     executor.add_node(node)
 
     def watch():

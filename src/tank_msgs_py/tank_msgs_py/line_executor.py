@@ -16,16 +16,20 @@ wait refills the kept wait set and finds the ready entities by their pointers. C
 as rclpy runs them: through rclpy's own handlers (``Executor._make_handler``), one at a time
 in the spinning thread, in rclpy's order (node by node: timers, subscriptions, guard
 conditions, clients, services; waitables first). A batch that rclpy's loop handles in ways
-this one does not copy takes rclpy's own loop: a wait on some nodes only, a wait with a
-timeout, or a task still pending (a coroutine callback waiting for something).
+this one does not copy takes rclpy's own loop: a wait on some nodes only, a timeout given as
+rclpy's ``TimeoutObject`` (spin_until_future_complete), or a task still pending (a coroutine
+callback waiting for something). A timeout in seconds (``spin_once(timeout_sec=...)``, as the
+coordinator spins) is this loop's: it waits on the kept wait set until work is ready or the
+time is up (rclpy's ``TimeoutException`` then; 0: look once, do not wait).
 """
 from __future__ import annotations
 
 from contextlib import ExitStack
+import time
 from typing import List, Optional, Tuple
 
 from rclpy.executors import (ConditionReachedException, ExternalShutdownException,
-                             ShutdownException, SingleThreadedExecutor)
+                             ShutdownException, SingleThreadedExecutor, TimeoutException)
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.utilities import timeout_sec_to_nsec
 
@@ -176,10 +180,13 @@ class LineExecutor(SingleThreadedExecutor):
 
     def _wait_for_ready_callbacks(self, timeout_sec=None, nodes=None,
                                   condition=lambda: False):
-        if nodes is not None or timeout_sec is not None:
+        in_seconds = timeout_sec is None or isinstance(timeout_sec, (int, float))
+        if nodes is not None or not in_seconds:
             self._release()
             yield from super()._wait_for_ready_callbacks(timeout_sec, nodes, condition)
             return
+        timeout_nsec = timeout_sec_to_nsec(timeout_sec)      # -1: no timeout
+        end_ns = None if timeout_nsec < 0 else time.monotonic_ns() + timeout_nsec
         try:
             while not self._is_shutdown and not condition():
                 with self._tasks_lock:
@@ -191,18 +198,29 @@ class LineExecutor(SingleThreadedExecutor):
                     yield from super()._wait_for_ready_callbacks(timeout_sec, nodes,
                                                                  condition)
                     return
-                if (yield from self._one_wait()):
+                left_ns = -1 if end_ns is None else max(0, end_ns - time.monotonic_ns())
+                if (yield from self._one_wait(left_ns)):
                     return
+                if end_ns is not None and time.monotonic_ns() >= end_ns:
+                    break             # the time is up: the kept wait set stays kept
+            else:
+                self._release()
+                if self._is_shutdown:
+                    raise ShutdownException()
+                raise ConditionReachedException()
+        except GeneratorExit:
+            # The batch was dropped, not failed: rclpy's wait_for_ready_callbacks makes a new
+            # generator when its arguments change (the coordinator's spin_once(0.02), then
+            # timeout 0). The kept wait set still holds every entity.
+            raise
         except BaseException:
             self._release()
             raise
-        self._release()
-        if self._is_shutdown:
-            raise ShutdownException()
-        raise ConditionReachedException()
+        raise TimeoutException()
 
-    def _one_wait(self):
-        """Wait once on every node's entities, yield the ready work; True if there was any."""
+    def _one_wait(self, timeout_nsec: int = -1):
+        """Wait once on every node's entities (at most ``timeout_nsec``; -1: until something
+        is ready), yield the ready work; True if there was any."""
         if self._kept is None or self._may_have_changed:
             self._may_have_changed = False
             nodes = self.get_nodes()
@@ -216,7 +234,7 @@ class LineExecutor(SingleThreadedExecutor):
                 guard.trigger()
         self._in_wait = True
         try:
-            ready = kept.wait(timeout_sec_to_nsec(None))
+            ready = kept.wait(timeout_nsec)
         finally:
             self._in_wait = False
         if self._is_shutdown:

@@ -15,6 +15,11 @@ in-process simulator's, so records compare exactly.
 down (tank_plant.plc_io.PlcSampler): no message of theirs ever comes. With ``gaps`` a row
 that is not complete once the levels of a sample two later are in is left out of the record
 (its t_min say which are missing); without, every row up to the end is waited for.
+
+The coordinator asks whether the run is complete after every message it takes: rows settle
+in order and stay settled, so the assembler keeps how many are (``_settled``) and looks only
+at the rows after them. A part first seen late in the run (true levels, disturbances) makes
+every row need it: the count starts again from the first row then.
 """
 from __future__ import annotations
 
@@ -32,6 +37,8 @@ class RecordAssembler:
         self.gaps = gaps
         #: The newest sample whose levels are in (gaps: what came before it is settled).
         self._newest = -1
+        #: Rows 0.._settled-1 are settled (:meth:`_row_complete`); the rows after are not known.
+        self._settled = 0
         self.levels: Dict[int, List[float]] = {}
         self.applied: Dict[int, List[float]] = {}
         self.maxima: Dict[int, List[float]] = {}
@@ -56,9 +63,13 @@ class RecordAssembler:
         self.applied[self.index(t_s)] = list(flows)
 
     def add_true_levels(self, t_s: float, levels: Sequence[float]) -> None:
+        if not self.true_levels:
+            self._settled = 0       # every row needs them from now on
         self.true_levels[self.index(t_s)] = list(levels)
 
     def add_disturbances(self, t_s: float, leaks: Sequence[float]) -> None:
+        if not self.leaks:
+            self._settled = 0
         self.leaks[self.index(t_s)] = list(leaks)
 
     def add_maxima(self, t_s: float, maxima: Sequence[float]) -> None:
@@ -101,18 +112,24 @@ class RecordAssembler:
         """The samples below ``steps`` left out of the record (gaps only)."""
         return [k for k in range(steps) if not self._row_in(k)] if self.gaps else []
 
-    def last_complete_sample(self) -> int:
-        """Largest k such that rows 0..k-1 and the levels at k are all in (0 if none)."""
-        k = 0
+    def _settled_rows(self) -> int:
+        """The number of rows settled from the first (each row looked at once settled)."""
+        k = self._settled
         while self._row_complete(k):
             k += 1
+        self._settled = k
+        return k
+
+    def last_complete_sample(self) -> int:
+        """Largest k such that rows 0..k-1 and the levels at k are all in (0 if none)."""
+        k = self._settled_rows()
         return k if k in self.levels else max(k - 1, 0)
 
     def complete(self, steps: int) -> bool:
-        return all(self._row_complete(k) for k in range(steps)) and steps in self.levels
+        return self._settled_rows() >= steps and steps in self.levels
 
     def missing(self, steps: int) -> str:
-        for k in range(steps):
+        for k in range(self._settled_rows(), steps):
             if self._row_complete(k):
                 continue
             for name, table, key in self._row_parts(k):
