@@ -97,6 +97,8 @@ class Verdict(NamedTuple):
     trusted: bool      # use the reading to correct the estimate (and, if asked, as the PV)
 
 
+_tuple_new = tuple.__new__
+
 #: The verdicts (immutable: one of each, not one per sample).
 _TRUSTED = Verdict(SENSOR_OK, True)
 _REJECTED = {mode: Verdict(mode, False)
@@ -233,7 +235,12 @@ class TankObserver:
             return Observation(self.h, self.d, verdict.mode, start,
                                0.0 if start else math.nan)
         g, h, d, top = self.g, self.h, self.d, self.height_m
-        h_pred = min(max(h + (inflow_kg_min - outflow_kg_min - d) * g, 0.0), top)
+        # min(max(h^-, 0), top), written out (a builtin call costs several comparisons).
+        h_pred = h + (inflow_kg_min - outflow_kg_min - d) * g
+        if 0.0 > h_pred:
+            h_pred = 0.0
+        if top < h_pred:
+            h_pred = top
         p11, p12, p22 = self.p
         a = p11 - 2.0 * g * p12 + g * g * p22
         b = p12 - g * p22
@@ -243,13 +250,19 @@ class TankObserver:
         innovation = reading_m - h_pred
         if trusted:
             k_h, k_d = a / s, b / s
-            self.h = h = min(max(h_pred + k_h * innovation, 0.0), top)
+            h = h_pred + k_h * innovation   # min(max(h, 0), top)
+            if 0.0 > h:
+                h = 0.0
+            if top < h:
+                h = top
+            self.h = h
             self.d = d = d + k_d * innovation
             self.p = ((1.0 - k_h) * a, (1.0 - k_h) * b, c - k_d * b)
         else:
             self.h = h = h_pred
             self.p = (a, b, c)
-        return Observation(h, d, mode, trusted, innovation)
+        # In field order, without the generated __new__ (a Python frame, once per sample).
+        return _tuple_new(Observation, (h, d, mode, trusted, innovation))
 
     def state(self) -> dict:
         return {'h': self.h, 'd': self.d, 'p': list(self.p), 'monitor': self.monitor.state()}

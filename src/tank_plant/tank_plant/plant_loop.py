@@ -66,9 +66,12 @@ class PlantLoop:
 
     def reading(self) -> Reading:
         """Sample ``k`` as the plant publishes it."""
-        return Reading(self.t_s, tuple(self.line.measured_levels(self.noise, self.k)),
-                       tuple(self.line.levels_m), tuple(self.applied),
-                       tuple(self.applied_maxima))
+        line = self.line
+        # In field order, without the generated __new__ (a Python frame, once per sample).
+        return tuple.__new__(Reading, (self.k * self.dt_s,
+                                       tuple(line.measured_levels(self.noise, self.k)),
+                                       tuple(line.levels_m), tuple(self.applied),
+                                       tuple(self.applied_maxima), None))
 
     def step(self, setpoints_kg_min: Sequence[float],
              disturbances: Optional[Disturbances] = None) -> StepResult:

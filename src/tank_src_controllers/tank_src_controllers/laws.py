@@ -6,6 +6,11 @@ What a station knows at a sample (:class:`StationInputs`), what it answers
 ``src_tracking`` (this project's, docs/structures.md section 4.4). The station
 (tank_src_controllers.structures.TankStation) holds one of each and runs the active one;
 the design and the equations are in that module's docstring.
+
+The per-sample code writes the min and max of two or three floats as conditional
+expressions, in the builtins' order (``min(a, b)`` is ``b if b < a else a``: the first of
+equal values, as the builtin keeps it): the same result, bit for bit, without a builtin
+call, which costs several times the comparison.
 """
 from __future__ import annotations
 
@@ -26,6 +31,9 @@ FLOW_TOLERANCE_KG_MIN = 1e-6
 #: src_tracking at a revealed (unmeasured) outlet limit asks this much more than the limit
 #: [kg/min]: not delivered while the plug holds, the flow's step when it clears.
 REVEAL_PROBE_KG_MIN = 100.0
+#: Builds a named tuple from its fields in order without the class's generated ``__new__``
+#: (a Python frame, half the cost of a record made per tank and sample).
+_tuple_new = tuple.__new__
 
 
 class StationInputs(NamedTuple):
@@ -50,17 +58,19 @@ class StationInputs(NamedTuple):
 
     def with_level(self, level_m: float) -> 'StationInputs':
         """The same inputs with another level (the estimate in place of the reading)."""
-        return StationInputs(level_m, *self[1:])
+        return _tuple_new(StationInputs, (level_m, *self[1:]))
 
     @property
     def available_outlet(self) -> float:
         """U1: the most the outlet can get through the selectors."""
-        return min(self.outlet_max, self.downstream_inlet_demand)
+        cap, demand = self.outlet_max, self.downstream_inlet_demand
+        return demand if demand < cap else cap
 
     @property
     def available_inlet(self) -> float:
         """U2: the most the inlet can get through the selectors (bias of section 3.4)."""
-        return min(self.inlet_max, self.upstream_outlet_offer)
+        cap, offer = self.inlet_max, self.upstream_outlet_offer
+        return offer if offer < cap else cap
 
 
 class StationOutput(NamedTuple):
@@ -78,12 +88,18 @@ class StationOutput(NamedTuple):
 
 def select_outlet(inputs: StationInputs, outlet_demand: float) -> float:
     """Min selector on q_i (figure 9)."""
-    return min(inputs.outlet_max, outlet_demand, inputs.downstream_inlet_demand)
+    # min(q_max, MV1, MV2 downstream), written out (module docstring).
+    q = inputs.outlet_max
+    if outlet_demand < q:
+        q = outlet_demand
+    demand = inputs.downstream_inlet_demand
+    return demand if demand < q else q
 
 
 def select_inlet(inputs: StationInputs, inlet_demand: float) -> float:
     """Min selector on q_{i-1} as seen from tank i (the TPM selector for tank 1)."""
-    return min(inputs.available_inlet, inlet_demand)
+    available = inputs.available_inlet
+    return inlet_demand if inlet_demand < available else available
 
 
 class Law:
@@ -241,8 +257,11 @@ class SrcTrackingLaw(SplitRangeLaw):
         inlet was set there, not by this controller's v.
         """
         claimed = self._claimed_inlet
-        return claimed is not None and inputs.applied_inlet < (
-            min(claimed, inputs.upstream_outlet_offer) - FLOW_TOLERANCE_KG_MIN)
+        if claimed is None:
+            return False
+        offer = inputs.upstream_outlet_offer
+        return inputs.applied_inlet < ((offer if offer < claimed else claimed)
+                                       - FLOW_TOLERANCE_KG_MIN)
 
     def _outlet_cut_by_a_limit_told_late(self, inputs: StationInputs) -> bool:
         """Whether last sample's outlet was cut by a limit the station is told of only now.
@@ -269,10 +288,16 @@ class SrcTrackingLaw(SplitRangeLaw):
 
     def _limits(self, inputs):
         # (U1 with the revealed limit, U2): StationInputs.available_outlet and
-        # available_inlet written out, as this runs several times a sample.
-        available = (min(inputs.outlet_max, inputs.downstream_inlet_demand,
-                         self._revealed_outlet),
-                     min(inputs.inlet_max, inputs.upstream_outlet_offer))
+        # available_inlet written out, as this runs several times a sample, and their min
+        # too (module docstring).
+        outlet, demand, revealed = (inputs.outlet_max, inputs.downstream_inlet_demand,
+                                    self._revealed_outlet)
+        if demand < outlet:
+            outlet = demand
+        if revealed < outlet:
+            outlet = revealed
+        inlet, offer = inputs.inlet_max, inputs.upstream_outlet_offer
+        available = (outlet, offer if offer < inlet else inlet)
         return available, available
 
     def asked(self, outlet_setpoint: float) -> None:
@@ -327,9 +352,12 @@ class SrcTrackingLaw(SplitRangeLaw):
             # At the revealed limit: ask a probe above it, so that the feedback keeps showing
             # the plug while it lasts (delivered below the setpoint) and shows at once when
             # it clears (delivered as asked), with a flow step of the probe at most.
-            mv1 = min(inputs.outlet_max, mv_max[0] + REVEAL_PROBE_KG_MIN)
+            probe, q_max = mv_max[0] + REVEAL_PROBE_KG_MIN, inputs.outlet_max
+            mv1 = probe if probe < q_max else q_max
         mv2 = self._claim(v, mv2, starts)
-        self._claimed_inlet = min(inputs.inlet_max, mv2) if self._inlet_claimed else None
+        inlet_max = inputs.inlet_max
+        self._claimed_inlet = ((mv2 if mv2 < inlet_max else inlet_max) if self._inlet_claimed
+                               else None)
         return mv1, mv2, v
 
     def state(self) -> dict:
@@ -354,7 +382,11 @@ class SrcTrackingLaw(SplitRangeLaw):
         _, split_max = self._applied_limits
         if v >= self.block.segment_starts(split_max)[1]:
             # What it can pass on: its outlet's limit (known or revealed) and its inlet.
-            return min(inputs.outlet_max, self._revealed_outlet, inputs.available_inlet)
+            passed, revealed = inputs.outlet_max, self._revealed_outlet
+            if revealed < passed:
+                passed = revealed
+            available = inputs.available_inlet
+            return available if available < passed else passed
         return mv1
 
 
@@ -368,9 +400,14 @@ def station_inputs(tank: int, levels_m: Sequence[float], level_setpoints_m: Sequ
                    upstream_outlet_offer: float) -> StationInputs:
     """Assemble tank ``tank``'s inputs from line-wide values (q_0..q_N indexed 0..N)."""
     i = tank
-    inlet_max = flow_maxima[i - 1] if i > 1 else min(flow_maxima[0], tpm_setpoint)
-    # Positional (field order): a named tuple built by keyword is several times slower, and
-    # one is built per tank and sample.
-    return StationInputs(levels_m[i - 1], level_setpoints_m[i - 1], flow_maxima[i], inlet_max,
-                         downstream_inlet_demand, upstream_outlet_offer, applied_flows[i],
-                         applied_flows[i - 1])
+    if i > 1:
+        inlet_max = flow_maxima[i - 1]
+    else:
+        q0_max = flow_maxima[0]
+        inlet_max = tpm_setpoint if tpm_setpoint < q0_max else q0_max
+    # In field order (_tuple_new): a named tuple built by keyword is several times slower,
+    # and one is built per tank and sample.
+    return _tuple_new(StationInputs, (levels_m[i - 1], level_setpoints_m[i - 1],
+                                      flow_maxima[i], inlet_max, downstream_inlet_demand,
+                                      upstream_outlet_offer, applied_flows[i],
+                                      applied_flows[i - 1]))

@@ -33,6 +33,10 @@ Two generalisations keep the slopes and move only the limits:
 
 :meth:`SplitRangeBlock.inverse` is the back-calculation used for tracking: the ``v`` that
 produces the applied MVs under the same limits.
+
+The mapping runs several times per tank and sample: it writes the min and max of two floats
+as conditional expressions in the builtins' order (``max(a, b)`` is ``b if b > a else a``),
+the same result bit for bit without a builtin call.
 """
 from __future__ import annotations
 
@@ -123,7 +127,9 @@ class SplitRangeBlock:
         starts = self.segment_starts(split_max)
         out = []
         for j, (alpha, lo, design_max) in enumerate(self._mvs):
-            hi = max(design_max if mv_max is None else mv_max[j], lo)
+            hi = design_max if mv_max is None else mv_max[j]
+            if lo > hi:   # max(hi, lo)
+                hi = lo
             u = (lo if alpha > 0 else hi) + alpha * (v - starts[j])
             out.append(hi if u > hi else lo if u < lo else u)
         return tuple(out)
@@ -139,10 +145,19 @@ class SplitRangeBlock:
         mvs = self._mvs
         for j in range(len(mvs) - 1, -1, -1):
             alpha, lo, design_max = mvs[j]
-            hi = max(design_max if mv_max is None else mv_max[j], lo)
-            u = min(max(applied[j], lo), hi)
+            hi = design_max if mv_max is None else mv_max[j]
+            if lo > hi:   # max(hi, lo)
+                hi = lo
+            u = applied[j]   # min(max(u, lo), hi)
+            if lo > u:
+                u = lo
+            if hi < u:
+                u = hi
             rest = lo if alpha > 0 else hi
             if abs(u - rest) > tol:
-                v = starts[j] + (u - rest) / alpha
-                return min(max(v, starts[j]), starts[j + 1])
+                start, end = starts[j], starts[j + 1]
+                v = start + (u - rest) / alpha   # min(max(v, start), end)
+                if start > v:
+                    v = start
+                return end if end < v else v
         return starts[0]

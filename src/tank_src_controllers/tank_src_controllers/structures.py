@@ -99,6 +99,7 @@ from tank_src_controllers.laws import (FLOW_TOLERANCE_KG_MIN, INF, PI_OUTLET,  #
                                        SPLIT_RANGE_LAWS, SRC, SRC_BIAS, SRC_TRACKING,
                                        station_inputs, StationInputs, StationOutput,
                                        Law, PiOutletLaw, SplitRangeLaw)
+from tank_src_controllers.laws import _tuple_new
 from tank_src_controllers.pi import level_pi_tuning, PIController
 from tank_src_controllers.split_range import design_split_range, SplitRangeBlock
 
@@ -295,11 +296,13 @@ class TankStation:
         mv1, mv2, v = law.compute(inputs, dt_min, held)
         # "No claim" goes on the wire as the line's maximum flow: finite, and as a selector
         # input it changes nothing (every flow is at most q_max).
-        mv2 = min(mv2, self.q_max)
+        q_max = self.q_max   # min(mv2, q_max)
+        if q_max < mv2:
+            mv2 = q_max
         p_term, i_term = law.pi.components
         outlet, inlet = select_outlet(inputs, mv1), select_inlet(inputs, mv2)
-        out = StationOutput(mv1, mv2, outlet, inlet, law.offer(inputs, mv1, v), v, p_term,
-                            i_term)
+        out = _tuple_new(StationOutput, (mv1, mv2, outlet, inlet, law.offer(inputs, mv1, v), v,
+                                         p_term, i_term))
         law.asked(outlet)
         own = (outlet, inlet) if self.tank == 1 else (outlet,)
         self._answered.append(own)
