@@ -241,11 +241,6 @@ def _tank_segments(h0, cap, height, inflow_segments, q_out, leak=0.0):
     return h, out_segments, overflow, leaked, went_dry, overflowed
 
 
-def _inside(level_m: float, height_m: float) -> bool:
-    """Strictly between empty and full (the fast path of TankLine.step)."""
-    return 0.0 < level_m < height_m
-
-
 class TankLine:
     """The plant: levels as state, stepped with piecewise-constant flow setpoints.
 
@@ -339,8 +334,14 @@ class TankLine:
     def clip_flows(self, setpoints_kg_min: Sequence[float]) -> List[float]:
         """The flows the valves can deliver: each setpoint clipped to [q_min, its maximum]."""
         q_min = self.params.q_min_kg_min
-        return [min(max(q, q_min), q_max)
-                for q, q_max in zip(setpoints_kg_min, self.flow_maxima_kg_min)]
+        flows = []
+        for q, q_max in zip(setpoints_kg_min, self.flow_maxima_kg_min):
+            # min(max(q, q_min), q_max), written out: the builtins' comparisons in their
+            # order, without two builtin calls per flow and sample.
+            if q_min > q:
+                q = q_min
+            flows.append(q_max if q_max < q else q)
+        return flows
 
     def step(self, setpoints_kg_min: Sequence[float], dt_min: float) -> StepResult:
         """Advance ``dt_min`` minutes with constant flow setpoints q_0..q_N [kg/min]."""
@@ -361,7 +362,13 @@ class TankLine:
         overflow = [0.0] * n
         leaked = [leak * dt_min for leak in leaks]
         events = []
-        if all(map(_inside, new, heights)):
+        for h, top in zip(new, heights):
+            if not 0.0 < h < top:   # not strictly between empty and full
+                inside = False
+                break
+        else:
+            inside = True
+        if inside:
             applied = q
             self._dry = [False] * n
             self._full = [False] * n

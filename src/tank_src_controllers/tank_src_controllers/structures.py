@@ -245,11 +245,15 @@ class TankStation:
             return False
         outlet, tol = inputs.applied_outlet, FLOW_TOLERANCE_KG_MIN
         inlet = inputs.applied_inlet if self.tank == 1 else None
-        # Newest first: the last answer delivered is no hold; an earlier one is.
+        # Newest first: the last answer delivered is no hold (most samples: looked at
+        # before the loop, which then needs no iterators); an earlier one is.
+        answer = answered[-1]
+        if abs(outlet - answer[0]) <= tol and (inlet is None or abs(inlet - answer[1]) <= tol):
+            return False
         for age, answer in enumerate(reversed(answered)):
-            if abs(outlet - answer[0]) <= tol and (inlet is None
-                                                   or abs(inlet - answer[1]) <= tol):
-                return age > 0
+            if age and abs(outlet - answer[0]) <= tol and (inlet is None
+                                                           or abs(inlet - answer[1]) <= tol):
+                return True
         return False
 
     def state(self) -> dict:
