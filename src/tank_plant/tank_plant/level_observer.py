@@ -65,6 +65,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Optional, Sequence
 
+from tank_msgs_py import records
 from tank_msgs_py.contract import SENSOR_FROZEN, SENSOR_LOST, SENSOR_OK, SENSOR_SPIKE, \
     SENSOR_STUCK
 
@@ -96,8 +97,6 @@ class Verdict(NamedTuple):
     mode: str          # contract.SENSOR_MODES
     trusted: bool      # use the reading to correct the estimate (and, if asked, as the PV)
 
-
-_tuple_new = tuple.__new__
 
 #: The verdicts (immutable: one of each, not one per sample).
 _TRUSTED = Verdict(SENSOR_OK, True)
@@ -261,8 +260,8 @@ class TankObserver:
         else:
             self.h = h = h_pred
             self.p = (a, b, c)
-        # In field order, without the generated __new__ (a Python frame, once per sample).
-        return _tuple_new(Observation, (h, d, mode, trusted, innovation))
+        # Every field in order (tank_msgs_py.records: no generated __new__ per sample).
+        return records.from_fields(Observation, (h, d, mode, trusted, innovation))
 
     def state(self) -> dict:
         return {'h': self.h, 'd': self.d, 'p': list(self.p), 'monitor': self.monitor.state()}

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from typing import List, NamedTuple, Optional, Sequence, Tuple
 
+from tank_msgs_py import records
+
 from tank_plant.model import LevelNoise, LineParams, StepResult, TankLine
 from tank_plant.scenario import Disturbances
 
@@ -67,11 +69,11 @@ class PlantLoop:
     def reading(self) -> Reading:
         """Sample ``k`` as the plant publishes it."""
         line = self.line
-        # In field order, without the generated __new__ (a Python frame, once per sample).
-        return tuple.__new__(Reading, (self.k * self.dt_s,
-                                       tuple(line.measured_levels(self.noise, self.k)),
-                                       tuple(line.levels_m), tuple(self.applied),
-                                       tuple(self.applied_maxima), None))
+        # Every field in order (tank_msgs_py.records: no generated __new__ per sample).
+        return records.from_fields(Reading, (self.k * self.dt_s,
+                                             tuple(line.measured_levels(self.noise, self.k)),
+                                             tuple(line.levels_m), tuple(self.applied),
+                                             tuple(self.applied_maxima), None))
 
     def step(self, setpoints_kg_min: Sequence[float],
              disturbances: Optional[Disturbances] = None) -> StepResult:

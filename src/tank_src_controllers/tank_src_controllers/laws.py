@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Optional, Sequence, Tuple
 
+from tank_msgs_py import records
 from tank_msgs_py.contract import Structure
 from tank_plant.model import revealed_flow_maximum
 
@@ -31,9 +32,6 @@ FLOW_TOLERANCE_KG_MIN = 1e-6
 #: src_tracking at a revealed (unmeasured) outlet limit asks this much more than the limit
 #: [kg/min]: not delivered while the plug holds, the flow's step when it clears.
 REVEAL_PROBE_KG_MIN = 100.0
-#: Builds a named tuple from its fields in order without the class's generated ``__new__``
-#: (a Python frame, half the cost of a record made per tank and sample).
-_tuple_new = tuple.__new__
 
 
 class StationInputs(NamedTuple):
@@ -58,7 +56,7 @@ class StationInputs(NamedTuple):
 
     def with_level(self, level_m: float) -> 'StationInputs':
         """The same inputs with another level (the estimate in place of the reading)."""
-        return _tuple_new(StationInputs, (level_m, *self[1:]))
+        return records.from_fields(StationInputs, (level_m, *self[1:]))
 
     @property
     def available_outlet(self) -> float:
@@ -405,9 +403,8 @@ def station_inputs(tank: int, levels_m: Sequence[float], level_setpoints_m: Sequ
     else:
         q0_max = flow_maxima[0]
         inlet_max = tpm_setpoint if tpm_setpoint < q0_max else q0_max
-    # In field order (_tuple_new): a named tuple built by keyword is several times slower,
-    # and one is built per tank and sample.
-    return _tuple_new(StationInputs, (levels_m[i - 1], level_setpoints_m[i - 1],
-                                      flow_maxima[i], inlet_max, downstream_inlet_demand,
-                                      upstream_outlet_offer, applied_flows[i],
-                                      applied_flows[i - 1]))
+    # Every field in order (tank_msgs_py.records): one is built per tank and sample.
+    return records.from_fields(StationInputs, (levels_m[i - 1], level_setpoints_m[i - 1],
+                                               flow_maxima[i], inlet_max,
+                                               downstream_inlet_demand, upstream_outlet_offer,
+                                               applied_flows[i], applied_flows[i - 1]))

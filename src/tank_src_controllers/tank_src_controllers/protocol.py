@@ -37,13 +37,13 @@ from __future__ import annotations
 import math
 from typing import List, NamedTuple, Optional, Sequence, Tuple, Union
 
+from tank_msgs_py import records
 from tank_msgs_py.codec import DemandMsg, stamp_key
 from tank_msgs_py.contract import owned_flows, Structure
 from tank_msgs_py.sync import APPLIED, CONDITIONS, Idle, LEVELS, LineInputs
 
 from tank_plant.model import LineParams
 
-from tank_src_controllers.laws import _tuple_new
 from tank_src_controllers.structures import SRC_BIAS, station_inputs, TankStation
 
 DOWNSTREAM, UPSTREAM = 'downstream', 'upstream'
@@ -207,13 +207,14 @@ class StationProtocol(LineInputs):
                                 downstream_demand, offer)
         out = station.step(inputs, self._dt_min, self._observing(key, previous))
         self._last_computed = key
-        # Named tuples in field order (laws._tuple_new: no generated __new__ per sample).
-        demand = _tuple_new(DemandMsg, (t_s, out.outlet_demand, out.inlet_demand,
-                                        out.outlet_offer, out.v, out.p_term, out.i_term))
+        # Every field in order (tank_msgs_py.records: no generated __new__ per sample).
+        demand = records.from_fields(DemandMsg, (t_s, out.outlet_demand, out.inlet_demand,
+                                                 out.outlet_offer, out.v, out.p_term,
+                                                 out.i_term))
         setpoints = ((out.inlet_setpoint, out.outlet_setpoint) if tank == 1
                      else (out.outlet_setpoint,))
-        return _tuple_new(StationReply, (t_s, demand, self._first_flow, setpoints,
-                                         not continuing, substituted))
+        return records.from_fields(StationReply, (t_s, demand, self._first_flow, setpoints,
+                                                  not continuing, substituted))
 
     def _neighbour(self, part: str, t_s: float, overdue: bool, substituted: List[str]):
         """A neighbour's message of ``t_s``; None past the deadline (its substitute); _WAIT."""

@@ -87,6 +87,7 @@ from collections import deque
 import math
 from typing import Deque, Dict, Optional, Tuple
 
+from tank_msgs_py import records
 from tank_msgs_py.contract import Structure
 from tank_plant.level_observer import DISTURBANCE_NOISE_KG_MIN, NOISE_M, Observation, \
     TankObserver
@@ -99,7 +100,6 @@ from tank_src_controllers.laws import (FLOW_TOLERANCE_KG_MIN, INF, PI_OUTLET,  #
                                        SPLIT_RANGE_LAWS, SRC, SRC_BIAS, SRC_TRACKING,
                                        station_inputs, StationInputs, StationOutput,
                                        Law, PiOutletLaw, SplitRangeLaw)
-from tank_src_controllers.laws import _tuple_new
 from tank_src_controllers.pi import level_pi_tuning, PIController
 from tank_src_controllers.split_range import design_split_range, SplitRangeBlock
 
@@ -245,15 +245,11 @@ class TankStation:
             return False
         outlet, tol = inputs.applied_outlet, FLOW_TOLERANCE_KG_MIN
         inlet = inputs.applied_inlet if self.tank == 1 else None
-        # Newest first: the last answer delivered is no hold (most samples: looked at
-        # before the loop, which then needs no iterators); an earlier one is.
-        answer = answered[-1]
-        if abs(outlet - answer[0]) <= tol and (inlet is None or abs(inlet - answer[1]) <= tol):
-            return False
+        # Newest first: the last answer delivered is no hold; an earlier one is.
         for age, answer in enumerate(reversed(answered)):
-            if age and abs(outlet - answer[0]) <= tol and (inlet is None
-                                                           or abs(inlet - answer[1]) <= tol):
-                return True
+            if abs(outlet - answer[0]) <= tol and (inlet is None
+                                                   or abs(inlet - answer[1]) <= tol):
+                return age > 0
         return False
 
     def state(self) -> dict:
@@ -305,8 +301,9 @@ class TankStation:
             mv2 = q_max
         p_term, i_term = law.pi.components
         outlet, inlet = select_outlet(inputs, mv1), select_inlet(inputs, mv2)
-        out = _tuple_new(StationOutput, (mv1, mv2, outlet, inlet, law.offer(inputs, mv1, v), v,
-                                         p_term, i_term))
+        out = records.from_fields(StationOutput, (mv1, mv2, outlet, inlet,
+                                                  law.offer(inputs, mv1, v), v, p_term,
+                                                  i_term))
         law.asked(outlet)
         own = (outlet, inlet) if self.tank == 1 else (outlet,)
         self._answered.append(own)
