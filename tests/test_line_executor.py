@@ -233,3 +233,51 @@ def test_an_error_in_a_callback_comes_out_of_spin_once(context, name, where):
             graph.spin_until(lambda: False)
     finally:
         graph.close()
+
+
+@pytest.mark.parametrize('name', sorted(EXECUTORS))
+def test_an_async_callback_awaits_what_a_plain_one_completes(context, name):
+    """A plain callback runs at once (the line executor: without rclpy's Task); an async one
+    goes through rclpy's Task, which holds its callback group while it awaits a future: a
+    plain callback of that group waits, one of another group runs and completes the future,
+    and the async one then resumes."""
+    from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+    from rclpy.task import Future
+    graph = Graph(context, EXECUTORS[name])
+    try:
+        waiting, got = Future(), []
+
+        async def on_c(msg):
+            got.append(('c', msg.data[0], await waiting))
+
+        def on_d(msg):
+            got.append(('d', msg.data[0]))
+            waiting.set_result(msg.data[0] * 10.0)
+        held, free = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
+        node = graph.nodes[2]
+        node.create_subscription(Float64MultiArray, 'c', on_c, QOS, callback_group=held)
+        node.create_subscription(Float64MultiArray, 'e', lambda msg: got.append(('e',)), QOS,
+                                 callback_group=held)
+        node.create_subscription(Float64MultiArray, 'd', on_d, QOS, callback_group=free)
+        pubs = {t: graph.nodes[0].create_publisher(Float64MultiArray, t, QOS) for t in 'ced'}
+        graph.spin_until(lambda: all(p.get_subscription_count() == 1 for p in pubs.values()))
+        pubs['c'].publish(Float64MultiArray(data=[1.0]))
+        graph.spin_until(lambda: bool(graph.executor._tasks))   # its Task is pending
+        pubs['e'].publish(Float64MultiArray(data=[0.0]))
+        ticks = graph.ticks
+        graph.spin_until(lambda: graph.ticks >= ticks + 5)
+        assert got == [], 'a callback of a group held by a pending Task ran'
+        pubs['d'].publish(Float64MultiArray(data=[2.0]))
+        graph.spin_until(lambda: len(got) == 3)
+        assert got == [('d', 2.0), ('c', 1.0, 20.0), ('e',)]
+        if name == 'line':
+            # Plain callbacks (the timer's, the listeners') make no rclpy handler and Task.
+            made = []
+            make = graph.executor._make_handler
+            graph.executor._make_handler = lambda *a: made.append(a[0]) or make(*a)
+            ticks = graph.ticks
+            pubs['e'].publish(Float64MultiArray(data=[0.0]))
+            graph.spin_until(lambda: graph.ticks >= ticks + 3 and len(got) == 4)
+            assert made == []
+    finally:
+        graph.close()

@@ -13,24 +13,31 @@ and again only when the entities change. It looks for a change only after rclpy 
 may be one: a node calls its executor's ``wake()`` whenever it makes or destroys an entity or
 a waitable (rclpy 7.1 node.py), and ``add_node`` and ``remove_node`` change the nodes. Each
 wait refills the kept wait set and finds the ready entities by their pointers. Callbacks run
-as rclpy runs them: through rclpy's own handlers (``Executor._make_handler``), one at a time
-in the spinning thread, in rclpy's order (node by node: timers, subscriptions, guard
-conditions, clients, services; waitables first). A batch that rclpy's loop handles in ways
-this one does not copy takes rclpy's own loop: a wait on some nodes only, a timeout given as
-rclpy's ``TimeoutObject`` (spin_until_future_complete), or a task still pending (a coroutine
-callback waiting for something). A timeout in seconds (``spin_once(timeout_sec=...)``, as the
+one at a time in the spinning thread, in rclpy's order (node by node: timers, subscriptions,
+guard conditions, clients, services; waitables first). A timer's or a subscription's plain
+callback (not ``async``), nearly all of the line's, runs as rclpy's handler runs it, without
+rclpy's coroutine, Task and wake-ups of the executor (:class:`_Ran`); every other one, and
+an ``async`` callback, through rclpy's own handler (``Executor._make_handler``).
+
+A batch that rclpy's loop handles in ways this one does not copy takes rclpy's own loop: a
+wait on some nodes only, a timeout given as rclpy's ``TimeoutObject``
+(spin_until_future_complete), or a task still pending (a coroutine callback waiting for
+something). A timeout in seconds (``spin_once(timeout_sec=...)``, as the
 coordinator spins) is this loop's: it waits on the kept wait set until work is ready or the
 time is up (rclpy's ``TimeoutException`` then; 0: look once, do not wait).
 """
 from __future__ import annotations
 
 from contextlib import ExitStack
+import inspect
 import time
-from typing import List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import (ConditionReachedException, ExternalShutdownException,
                              ShutdownException, SingleThreadedExecutor, TimeoutException)
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.subscription import Subscription
 from rclpy.utilities import timeout_sec_to_nsec
 
 #: The order in which rclpy yields the ready entities of one node: (rank, the node's list of
@@ -144,6 +151,67 @@ class _WaitSet:
         self.stack.close()
 
 
+def _call_subscription(sub) -> None:
+    """Take one message and call the callback with it (rclpy 7.1's _take_subscription and
+    await_or_execute, for a plain callback)."""
+    try:
+        with sub.handle:
+            msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+    except InvalidHandle:         # destroyed meanwhile: no work, as rclpy
+        return
+    if msg_info is None:
+        return
+    if sub._callback_type is Subscription.CallbackType.MessageOnly:
+        sub.callback(msg_info[0])
+    else:
+        sub.callback(*msg_info)
+
+
+def _call_timer(tmr) -> None:
+    """Mark the timer called and call its callback (rclpy 7.1's _take_timer)."""
+    try:
+        with tmr.handle:
+            tmr.handle.call_timer()
+    except InvalidHandle:
+        return
+    tmr.callback()
+
+
+class _Ran:
+    """A timer's or a subscription's plain callback, run when called as rclpy's handler runs
+    it: unless the executor is shut down, inside the entity's callback group (entered, else
+    nothing runs, and left) and the executor's work tracker, the message taken first.
+    Without rclpy's coroutine, Task and two wake-ups of the executor's guard condition per
+    callback. It answers what ``spin_once`` asks of rclpy's Task: an error is kept for
+    ``exception()`` and ``result()`` (``Exception`` only, as a Task catches)."""
+
+    __slots__ = ('_executor', '_entity', '_call', '_exception')
+
+    def __init__(self, executor, entity, call):
+        self._executor, self._entity, self._call = executor, entity, call
+        self._exception = None
+
+    def __call__(self) -> None:
+        executor, entity = self._executor, self._entity
+        group = entity.callback_group
+        if executor._is_shutdown or not group.beginning_execution(entity):
+            return
+        try:
+            with executor._work_tracker:
+                self._call(entity)
+        except Exception as exc:
+            self._exception = exc
+        finally:
+            group.ending_execution(entity)
+
+    def exception(self):
+        return self._exception
+
+    def result(self):
+        if self._exception is not None:
+            raise self._exception
+
+
 class LineExecutor(SingleThreadedExecutor):
     """A single-threaded executor that keeps its wait set while its entities stay the same."""
 
@@ -154,6 +222,8 @@ class LineExecutor(SingleThreadedExecutor):
         #: Set before rclpy's wake-up (module docstring), cleared before the entities are
         #: looked at: a change made while they are looked at is looked for again.
         self._may_have_changed = True
+        #: Per timer and subscription: (its callback, whether that is plain, not async).
+        self._plain: Dict[object, Tuple[object, bool]] = {}
 
     def wake(self) -> None:
         self._may_have_changed = True
@@ -175,8 +245,23 @@ class LineExecutor(SingleThreadedExecutor):
 
     def _release(self):
         kept, self._kept = self._kept, None
+        self._plain = {}
         if kept is not None:
             kept.close()
+
+    def _handler(self, entity, node, take, call):
+        """What runs the entity's work: a :class:`_Ran` of ``call`` for a timer's or a
+        subscription's plain callback, else rclpy's own handler of ``take`` (its Task awaits
+        an async callback)."""
+        if call is not None:
+            callback = entity.callback
+            known = self._plain.get(entity)
+            if known is None or known[0] is not callback:
+                known = self._plain[entity] = (callback,
+                                               not inspect.iscoroutinefunction(callback))
+            if known[1]:
+                return _Ran(self, entity, call)
+        return self._make_handler(entity, node, take)
 
     def _wait_for_ready_callbacks(self, timeout_sec=None, nodes=None,
                                   condition=lambda: False):
@@ -248,24 +333,24 @@ class LineExecutor(SingleThreadedExecutor):
         for waitable, node, key in kept.waitables:
             if waitable.is_ready(kept.wait_set) and waitable.callback_group.can_execute(
                     waitable):
-                work.append((key, waitable, node, self._take_waitable))
-        for kind, take in (('timer', self._take_timer),
-                           ('subscription', self._take_subscription),
-                           ('client', self._take_client),
-                           ('service', self._take_service)):
+                work.append((key, waitable, node, self._take_waitable, None))
+        for kind, take, call in (('timer', self._take_timer, _call_timer),
+                                 ('subscription', self._take_subscription, _call_subscription),
+                                 ('client', self._take_client, None),
+                                 ('service', self._take_service, None)):
             for entity, node, key in ready.get(kind, ()):
                 if kind == 'timer' and not entity.handle.is_timer_ready():
                     continue      # rclpy's workaround for a cancelled timer
-                work.append((key, entity, node, take))
+                work.append((key, entity, node, take, call))
         for guard, node, key in guards:
             if key is not None:   # the executor's own guards have no callback
-                work.append((key, guard, node, self._take_guard_condition))
+                work.append((key, guard, node, self._take_guard_condition, None))
         # A callback yielded earlier may change what a later one can do; rclpy checks the
         # callback group at the yield, and so does this loop.
         work.sort(key=lambda w: w[0])
         yielded = False
-        for _key, entity, node, take in work:
+        for _key, entity, node, take, call in work:
             if entity.callback_group.can_execute(entity):
                 yielded = True
-                yield self._make_handler(entity, node, take), entity, node
+                yield self._handler(entity, node, take, call), entity, node
         return yielded
