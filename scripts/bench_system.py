@@ -27,8 +27,11 @@ against composed, its pacing in real time, and the cost of a DDS round trip.
 
        3 tanks: a composed sample costs Y round trips (T ms; round trip R ms)
 
-   with T the composed 3-tank run's wall ms per sample (a 3-tank composed run is made for it
-   when 3 is not among ``--lengths``).
+   with T the wall ms per sample of a composed 3-tank run of SAMPLE_COST_MIN simulated
+   minutes (1,800 samples) made for it. The 30-minute runs of item 2 are too short for a
+   per-sample cost: at 3 tanks composed their 180 samples take 0.5-1.5 s of wall time, in
+   which the first samples' start and the run's end weigh, and the machine's noise of a
+   moment.
 4. Real time at 60x over two simulated minutes: wall time of the run against the simulated
    time / 60, from the plant's own samples (aim: within 5 %). ``--skip-realtime`` leaves it
    out.
@@ -60,6 +63,8 @@ POLL_S = 0.2
 #: Wall seconds one run_system.py run may take before it is stopped.
 RUN_LIMIT_S = 1800.0
 #: Ping-pongs timed for the round trip (after the warm-up).
+#: Simulated minutes of the composed 3-tank run that gives the cost of a sample (item 3).
+SAMPLE_COST_MIN = 300
 RT_COUNT = 500
 RT_WARMUP = 20
 #: Wall seconds for the two round-trip processes to match, and for all the ping-pongs.
@@ -331,18 +336,14 @@ def main(argv=None):
                   flush=True)
         print('lockstep by line length, 30 simulated min each, separate vs composed:',
               flush=True)
-        composed_3 = None
         for tanks in args.lengths:
             separate, composed = line_runs(tanks, tmp)
             print(f'{tanks} tanks: separate {describe(separate)}, '
                   f'composed {describe(composed)}', flush=True)
             print(ratios(tanks, separate, composed), flush=True)
-            if tanks == 3:
-                composed_3 = composed
-        if composed_3 is None:
-            composed_3 = run('--structure', 'src_tracking', '--scenario', 'q3_plug',
-                             '--duration', '30', '--dt', f'{DT_S:g}', '--compose',
-                             '--out', f'{tmp}/composed_3', tmp=tmp)
+        composed_3 = run('--structure', 'src_tracking', '--scenario', 'q3_plug',
+                         '--duration', str(SAMPLE_COST_MIN), '--dt', f'{DT_S:g}', '--compose',
+                         '--out', f'{tmp}/composed_3', tmp=tmp)
         trip = round_trip_ms(unique_domain_id())
         sample_ms = 1000.0 * composed_3['wall'] / composed_3['samples']
         print(f'3 tanks: a composed sample costs {sample_ms / trip:.1f} round trips '

@@ -341,7 +341,7 @@ def run_once(deployment: Deployment, host_name: str, line: LineRun, opts: RunOpt
     record.stale_setpoint_samples = json.loads(plant_report['stale_setpoint_samples'])
     record.conflicting_setpoint_samples = json.loads(
         plant_report['conflicting_setpoint_samples'])
-    print(f'  {structure}: {steps} samples in {wall:.1f} s wall '
+    print(f'  {structure}: {steps} samples in {wall:.3f} s wall '
           f'({line.duration_min * 60.0 / wall:.0f}x real time)')
     return record
 
