@@ -22,9 +22,9 @@ an ``async`` callback, through rclpy's own handler (``Executor._make_handler``).
 A batch that rclpy's loop handles in ways this one does not copy takes rclpy's own loop: a
 wait on some nodes only, a timeout given as rclpy's ``TimeoutObject``
 (spin_until_future_complete), or a task still pending (a coroutine callback waiting for
-something). A timeout in seconds (``spin_once(timeout_sec=...)``, as the
-coordinator spins) is this loop's: it waits on the kept wait set until work is ready or the
-time is up (rclpy's ``TimeoutException`` then; 0: look once, do not wait).
+something). A timeout in seconds (``spin_once(timeout_sec=...)``, as the coordinator spins)
+is this loop's: it waits on the kept wait set until work is ready or the time is up (rclpy's
+``TimeoutException`` then; 0: look once, do not wait).
 """
 from __future__ import annotations
 
