@@ -156,13 +156,36 @@ def kill_and_watch(tmp_path, structure, primary, duration_min, hand_back_t_s=Non
 
 
 def takeover_figures(watcher, primary, first, kill_t_s, killed_at):
+    """(sample time, samples after the kill, wall ms after the kill, answer ms) of the
+    standby's first answer; the answer ms count from this process's receipt of that sample's
+    levels, so a stall of this process (it is one of the machine's loads) delays both ends.
+    """
     standby = redundancy.member_name(primary, redundancy.STANDBY)
     t_takeover, received = watcher.first_from(standby, first, kill_t_s - DT_S)
     assert t_takeover is not None, f'{standby} never drove'
     samples = round((t_takeover - kill_t_s) / DT_S)
     wall_ms = 1000.0 * (received - killed_at)
-    print(f'{standby}: took over at sample {samples} after the kill, {wall_ms:.0f} ms')
-    return t_takeover, samples, wall_ms
+    assert t_takeover in watcher.levels_at, f'no levels seen for sample {t_takeover}'
+    answer_ms = 1000.0 * (received - watcher.levels_at[t_takeover])
+    print(f'{standby}: took over at sample {samples} after the kill, {wall_ms:.0f} ms; '
+          f'its answer {answer_ms:.0f} ms after that sample\'s levels')
+    return t_takeover, samples, wall_ms, answer_ms
+
+
+def assert_took_over_in_time(samples, wall_ms, answer_ms):
+    """Within 2 samples of the kill, and the answer within the sample it answers (before
+    the next sample's levels, which the plant publishes after it has applied this one's).
+
+    Not a bar on the wall ms from the kill: they are the sample's rest, the takeover time
+    and the check's period, a sample more when the primary answered the sample it was
+    killed in, and another when the standby's window closes in a stall of the machine. One
+    run in six here beside the quick tier (niced) saw the last: nobody answered the kill's
+    sample, this process's receipts bunched, sample 1 taken over 933 ms from the kill, its
+    answer 275 ms after its levels (one sample is 333 ms at x30). A bunch can put the
+    answer first (a negative answer ms), which says nothing against the standby.
+    """
+    assert samples <= 2, (samples, wall_ms)
+    assert answer_ms <= 1000.0 * DT_S / PAIR_SPEED, (samples, wall_ms, answer_ms)
 
 
 def assert_no_jump(out, around_t_s, what):
@@ -181,9 +204,9 @@ def test_killed_primary_station_standby_takes_over_and_the_primary_returns_as_st
     hand_back_t_s = 6 * 60.0
     watcher, out, metrics, kill_t_s, killed_at = kill_and_watch(
         tmp_path, 'src_tracking', 'src_tank_2', 12, hand_back_t_s)
-    t_takeover, samples, wall_ms = takeover_figures(watcher, 'src_tank_2', 2, kill_t_s,
-                                                    killed_at)
-    assert samples <= 2 and wall_ms <= 500.0, (samples, wall_ms)
+    t_takeover, samples, wall_ms, answer_ms = takeover_figures(watcher, 'src_tank_2', 2,
+                                                               kill_t_s, killed_at)
+    assert_took_over_in_time(samples, wall_ms, answer_ms)
     assert metrics['conflicting_setpoint_samples'] == [0, 0, 0, 0], metrics
     q2 = watcher.publishers(2)
     print(f'two answers seen before the next sample: {sorted(watcher.two_drivers())}')
@@ -211,8 +234,9 @@ def test_killed_primary_station_standby_takes_over_and_the_primary_returns_as_st
 
 def test_killed_primary_mpc_standby_takes_over_without_falling_back(tmp_path):
     watcher, out, metrics, kill_t_s, killed_at = kill_and_watch(tmp_path, 'mpc', 'mpc', 5)
-    t_takeover, samples, wall_ms = takeover_figures(watcher, 'mpc', 0, kill_t_s, killed_at)
-    assert samples <= 2 and wall_ms <= 500.0, (samples, wall_ms)
+    t_takeover, samples, wall_ms, answer_ms = takeover_figures(watcher, 'mpc', 0, kill_t_s,
+                                                               killed_at)
+    assert_took_over_in_time(samples, wall_ms, answer_ms)
     assert metrics['conflicting_setpoint_samples'] == [0, 0, 0, 0], metrics
     # The standby drives: the supervisor never falls back from the MPC.
     assert watcher.codes and all(s == Structure.MPC for s in watcher.codes.values())
