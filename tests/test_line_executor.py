@@ -271,7 +271,11 @@ def test_an_async_callback_awaits_what_a_plain_one_completes(context, name):
         graph.spin_until(lambda: len(got) == 3)
         assert got == [('d', 2.0), ('c', 1.0, 20.0), ('e',)]
         if name == 'line':
-            # Plain callbacks (the timer's, the listeners') make no rclpy handler and Task.
+            # Plain callbacks (the timer's, the listeners') make no rclpy handler and Task,
+            # once the batch that rclpy's loop began while the Task was pending has run out
+            # (a tick a batch: two ticks end it).
+            ticks = graph.ticks
+            graph.spin_until(lambda: graph.ticks >= ticks + 2)
             made = []
             make = graph.executor._make_handler
             graph.executor._make_handler = lambda *a: made.append(a[0]) or make(*a)
@@ -281,3 +285,75 @@ def test_an_async_callback_awaits_what_a_plain_one_completes(context, name):
             assert made == []
     finally:
         graph.close()
+
+
+class Relay:
+    """``HOPS`` nodes in a chain, each republishing what it hears on the next topic (as a
+    lockstep sample passes from station to station), and a 1 ms timer that starts it."""
+
+    HOPS = 8
+
+    def __init__(self, ctx, executor_class):
+        self.nodes = [Node(f'hop_{k}', context=ctx) for k in range(self.HOPS + 1)]
+        self.pubs = [node.create_publisher(Float64MultiArray, f'hop_{k}', QOS)
+                     for k, node in enumerate(self.nodes[:-1])]
+        self.heard = []
+        for k, node in enumerate(self.nodes[1:], start=1):
+            node.create_subscription(Float64MultiArray, f'hop_{k - 1}', self._relay(k), QOS)
+        self.executor = executor_class(context=ctx)
+        for node in self.nodes:
+            self.executor.add_node(node)
+
+    def _relay(self, k):
+        def on_message(msg):
+            self.heard.append((k, msg.data[0]))
+            if k < self.HOPS:
+                self.pubs[k].publish(msg)
+        return on_message
+
+
+@pytest.mark.parametrize('name', sorted(EXECUTORS))
+def test_a_message_published_to_a_node_of_the_same_executor_is_taken_without_a_wait(
+        context, name):
+    """A chain of 8 hops through nodes of one executor: every hop heard, in order, as rclpy's
+    executor hears them. rclpy waits once per hop; the line executor takes each hop's message
+    from the next node's subscription at once (Fast DDS has handed it over within publish),
+    so the whole chain costs one wait. And it leaves the publishers as rclpy made them when
+    its wait set goes."""
+    relay = Relay(context, EXECUTORS[name])
+    executor = relay.executor
+    try:
+        end = time.monotonic() + DEADLINE_S
+        while not all(p.get_subscription_count() == 1 for p in relay.pubs):
+            assert time.monotonic() < end, 'the chain never matched'
+            executor.spin_once(timeout_sec=0.01)
+        waits = []
+        if name == 'line':
+            executor.spin_once(timeout_sec=0.0)         # the wait set is made
+            kept = executor._kept
+            wait = kept.wait
+            kept.wait = lambda timeout: waits.append(timeout) or wait(timeout)
+        else:
+            wait = executor._wait_for_ready_callbacks
+            executor._wait_for_ready_callbacks = \
+                lambda *a, **k: waits.append(1) or wait(*a, **k)
+        for value in (1.0, 2.0):
+            waits.clear()
+            relay.pubs[0].publish(Float64MultiArray(data=[value]))
+            start = len(relay.heard)
+            while len(relay.heard) < start + Relay.HOPS:
+                assert time.monotonic() < end, f'not within {DEADLINE_S} s: {relay.heard}'
+                executor.spin_once(timeout_sec=1.0)
+            assert relay.heard[start:] == [(k, value) for k in range(1, Relay.HOPS + 1)]
+            if name == 'line':
+                assert len(waits) <= 1, f"{len(waits)} waits for a chain of {Relay.HOPS} hops"
+            else:
+                assert len(waits) >= Relay.HOPS, waits
+        if name == 'line':
+            assert all(type(p.publish).__name__ == '_Noted' for p in relay.pubs)
+            executor.shutdown()
+            assert all('publish' not in vars(p) for p in relay.pubs), 'a publisher kept a hook'
+    finally:
+        executor.shutdown()
+        for node in relay.nodes:
+            node.destroy_node()

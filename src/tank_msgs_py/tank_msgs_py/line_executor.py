@@ -28,6 +28,7 @@ is this loop's: it waits on the kept wait set until work is ready or the time is
 """
 from __future__ import annotations
 
+from collections import deque
 from contextlib import ExitStack
 import inspect
 import time
@@ -47,6 +48,7 @@ _KINDS = ((0, '_timers', 'timer'), (1, '_subscriptions', 'subscription'),
           (2, '_guards', 'guard_condition'), (3, '_clients', 'client'),
           (4, '_services', 'service'))
 _WAITABLES = '_Node__waitables'
+_PUBLISHERS = '_publishers'
 
 
 def _signature(nodes) -> Tuple[int, ...]:
@@ -57,10 +59,24 @@ def _signature(nodes) -> Tuple[int, ...]:
     for node in nodes:
         out.append(id(node))
         for entities in [getattr(node, attr) for _rank, attr, _kind in _KINDS] + \
-                [getattr(node, _WAITABLES)]:
+                [getattr(node, _WAITABLES), getattr(node, _PUBLISHERS)]:
             out.append(len(entities))
             out.append(id(entities[-1]) if entities else 0)
     return tuple(out)
+
+
+class _Noted:
+    """A publisher's ``publish`` that also notes its topic for local delivery: the executor
+    then takes the message from its own subscriptions to the topic before it waits again."""
+
+    __slots__ = ('publish', 'topic', 'notes')
+
+    def __init__(self, publish, topic: str, notes):
+        self.publish, self.topic, self.notes = publish, topic, notes
+
+    def __call__(self, msg) -> None:
+        self.publish(msg)
+        self.notes.append(self.topic)
 
 
 class _WaitSet:
@@ -75,10 +91,15 @@ class _WaitSet:
         #: work as rclpy does: waitables first, then node by node, by kind and creation.
         self.entries = {kind: [] for _rank, _attr, kind in _KINDS}
         self.by_pointer = {kind: {} for _rank, _attr, kind in _KINDS}
+        #: Local delivery: per topic that a publisher of these nodes publishes on, its
+        #: subscriptions among them [(subscription, node, sort key)], in rclpy's order.
+        self.local: Dict[str, list] = {}
+        self.noted: List[_Noted] = []
         try:
             self._enter(executor, nodes)
+            self._note_local(executor, nodes)
         except BaseException:
-            self.stack.close()
+            self.close()
             raise
 
     def _enter(self, executor, nodes):
@@ -116,6 +137,18 @@ class _WaitSet:
             (ws.add_subscription, 'subscription'), (ws.add_guard_condition, 'guard_condition'),
             (ws.add_timer, 'timer'), (ws.add_client, 'client'), (ws.add_service, 'service')))
 
+    def _note_local(self, executor, nodes):
+        subscribed: Dict[str, list] = {}
+        for _handle, sub, node, key in self.entries['subscription']:
+            subscribed.setdefault(sub.topic_name, []).append((sub, node, key))
+        for node in nodes:
+            for publisher in getattr(node, _PUBLISHERS):
+                topic = publisher.topic_name
+                if topic in subscribed and not isinstance(publisher.publish, _Noted):
+                    self.local[topic] = subscribed[topic]
+                    publisher.publish = _Noted(publisher.publish, topic, executor._published)
+                    self.noted.append(publisher)
+
     def _entered(self, handle) -> bool:
         try:
             self.stack.enter_context(handle)
@@ -148,6 +181,9 @@ class _WaitSet:
         return ready
 
     def close(self):
+        for publisher in self.noted:
+            del publisher.publish            # rclpy's own again
+        self.noted = []
         self.stack.close()
 
 
@@ -224,6 +260,9 @@ class LineExecutor(SingleThreadedExecutor):
         self._may_have_changed = True
         #: Per timer and subscription: (its callback, whether that is plain, not async).
         self._plain: Dict[object, Tuple[object, bool]] = {}
+        #: The topics published on by the nodes' publishers that have local subscriptions,
+        #: once per message, in order (_Noted; appended from any thread).
+        self._published = deque()
 
     def wake(self) -> None:
         self._may_have_changed = True
@@ -248,20 +287,23 @@ class LineExecutor(SingleThreadedExecutor):
         self._plain = {}
         if kept is not None:
             kept.close()
+        self._published.clear()      # what was published is still waited on, as any message
 
     def _handler(self, entity, node, take, call):
         """What runs the entity's work: a :class:`_Ran` of ``call`` for a timer's or a
         subscription's plain callback, else rclpy's own handler of ``take`` (its Task awaits
         an async callback)."""
-        if call is not None:
-            callback = entity.callback
-            known = self._plain.get(entity)
-            if known is None or known[0] is not callback:
-                known = self._plain[entity] = (callback,
-                                               not inspect.iscoroutinefunction(callback))
-            if known[1]:
-                return _Ran(self, entity, call)
+        if call is not None and self._is_plain(entity):
+            return _Ran(self, entity, call)
         return self._make_handler(entity, node, take)
+
+    def _is_plain(self, entity) -> bool:
+        """Whether the entity's callback is plain (not ``async``), as last seen."""
+        callback = entity.callback
+        known = self._plain.get(entity)
+        if known is None or known[0] is not callback:
+            known = self._plain[entity] = (callback, not inspect.iscoroutinefunction(callback))
+        return known[1]
 
     def _wait_for_ready_callbacks(self, timeout_sec=None, nodes=None,
                                   condition=lambda: False):
@@ -353,4 +395,18 @@ class LineExecutor(SingleThreadedExecutor):
             if entity.callback_group.can_execute(entity):
                 yielded = True
                 yield self._handler(entity, node, take, call), entity, node
+            yielded = (yield from self._deliver_locally(kept)) or yielded
+        return (yield from self._deliver_locally(kept)) or yielded
+
+    def _deliver_locally(self, kept):
+        """Yield the callbacks of the local subscriptions to what was published since: each
+        takes its message now, where a wait would find it ready (Fast DDS hands a message to
+        a reader of the same process within ``publish``). What is not there yet, or not plain,
+        is left to the next wait. True if it yielded any."""
+        published, yielded = self._published, False
+        while published:
+            for sub, node, _key in kept.local.get(published.popleft(), ()):
+                if self._is_plain(sub) and sub.callback_group.can_execute(sub):
+                    yielded = True
+                    yield _Ran(self, sub, _call_subscription), sub, node
         return yielded
