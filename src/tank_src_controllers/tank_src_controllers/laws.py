@@ -341,7 +341,9 @@ class SrcTrackingLaw(SplitRangeLaw):
             self.pi.track(self.block.inverse((applied_outlet, applied_inlet),
                                              applied_max, applied_split))
         starts = self.block.segment_starts(split_max)
-        self.pi.output_limits = (starts[0], starts[-1])
+        limits = (starts[0], starts[-1])
+        if limits != self.pi.output_limits:   # most samples keep them: no setter's checks
+            self.pi.output_limits = limits
         self._applied_limits = (mv_max, split_max)
         v = self.pi.update(inputs.level_m, dt_min)
         mv1, mv2 = self.block.outputs(v, mv_max, split_max)
