@@ -15,7 +15,7 @@ from tank_alarms.commands import CommandRefused, MAX_SHELVE_MIN, parse_alarm_com
 from tank_alarms.doc import markdown
 from tank_alarms.kpi import alarm_kpis, alarms_report, within_guideline
 from tank_alarms.line_alarms import announced_fallback, bottleneck, LineAlarms, tank_of_node
-from tank_alarms.machine import Alarm
+from tank_alarms.machine import Alarm, REST_STATE
 from tank_alarms.samples import AlarmInbox, CONDITIONS_WAIT_SAMPLES, judge_ready
 from tank_alarms.table import (ACKNOWLEDGED, ALARM_TABLE, BY_KIND, DEVIATION, KINDS, LATCHED,
                                LEVEL_HH, NORMAL, OUT_OF_SERVICE, PRIORITIES,
@@ -223,6 +223,33 @@ def line_with_a_high_level():
     for k in range(6):
         alarms.sample(k * DT_S, [4.0, 4.0, 7.5], flows, conditions)
     return alarms
+
+
+def test_a_line_checkpoint_leaves_out_the_alarms_at_rest_and_restores_exactly():
+    """Saved every sample: only the alarms off rest (and the nodes' own) are in it, and a
+    line restored from it, fresh or used, has every alarm's state and goes on the same."""
+    assert Alarm(BY_KIND[DEVIATION], 1, 1).state_dict() == REST_STATE
+    alarms = line_with_a_high_level()
+    alarms.health({'src_tank_1': contract.OK, 'src_tank_2': contract.OK})
+    saved = json.loads(json.dumps(alarms.state()))
+    assert {'level_hh:3', 'level_h:3', 'deviation:3', 'node_lost:src_tank_1',
+            'node_lost:src_tank_2'} <= set(saved['alarms'])
+    assert len(saved['alarms']) < len(alarms.alarms) / 2, sorted(saved['alarms'])
+    fresh, used = LineAlarms(PARAMS, DT_S), line_with_a_high_level()
+    used.restore(json.loads(json.dumps(LineAlarms(PARAMS, DT_S).state())))   # back to rest
+    assert every_state(used) == every_state(LineAlarms(PARAMS, DT_S))
+    used.restore(saved)
+    fresh.restore(saved)
+    conditions = Conditions.nominal(PARAMS, contract.Structure.SRC_TRACKING)
+    assert every_state(fresh) == every_state(used) == every_state(alarms)
+    for line in (alarms, fresh, used):
+        line.sample(6 * DT_S, [4.0, 4.0, 4.0], PARAMS.nominal_flows(), conditions)
+    assert every_state(fresh) == every_state(used) == every_state(alarms)
+    assert fresh.state() == alarms.state()
+
+
+def every_state(line):
+    return {name: a.state_dict() for name, a in line.alarms.items()}
 
 
 def test_line_alarms_list_the_most_urgent_first():

@@ -36,7 +36,7 @@ from tank_plant.model import LineParams
 
 from tank_alarms.commands import (ACK, ALL, AlarmCommand, CommandRefused, IN_SERVICE,
                                   OUT_OF_SERVICE, parse_alarm_command, SHELVE, UNSHELVE)
-from tank_alarms.machine import Alarm
+from tank_alarms.machine import Alarm, REST_STATE
 from tank_alarms.table import (ACKNOWLEDGEABLE, ALARM_TABLE, alarm_id, BY_KIND,
                                COMMAND_REFUSED, DEVIATION, DRY_PREDICTED, HIGH, LEVEL_H,
                                LEVEL_HH, LEVEL_L, LEVEL_LL, LINE, LOW, MEDIUM, MPC_FALLBACK,
@@ -260,7 +260,12 @@ class LineAlarms:
     # --- checkpoint -------------------------------------------------------------------
 
     def state(self) -> dict:
-        return {'alarms': {name: a.state_dict() for name, a in self.alarms.items()},
+        """The checkpoint. It holds the alarms that are not at rest (of 455 at 50 tanks,
+        mostly none: saved every sample, all of them were 107 kB of JSON) and every node's
+        alarm (made when its node is first seen); restore() puts the others at rest."""
+        node_lost = alarm_id(NODE_LOST, '')
+        return {'alarms': {name: a.state_dict() for name, a in self.alarms.items()
+                           if not a.at_rest() or name.startswith(node_lost)},
                 'observers': [o.state() for o in self.observers],
                 'bottleneck': self.bottleneck, 'last_key': self._last_key,
                 'last_t_s': self.last_t_s, 'fired': list(self._fired),
@@ -273,6 +278,9 @@ class LineAlarms:
                 alarm = self._node_alarm(name.split(':', 1)[1])
             if alarm is not None:
                 alarm.restore(alarm_state)
+        for name, alarm in self.alarms.items():
+            if name not in saved['alarms']:
+                alarm.restore(REST_STATE)
         for observer, observer_state in zip(self.observers, saved['observers']):
             observer.restore(observer_state)
         self.bottleneck = saved['bottleneck']
