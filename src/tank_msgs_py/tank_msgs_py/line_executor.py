@@ -19,6 +19,14 @@ callback (not ``async``), nearly all of the line's, runs as rclpy's handler runs
 rclpy's coroutine, Task and wake-ups of the executor (:class:`_Ran`); every other one, and
 an ``async`` callback, through rclpy's own handler (``Executor._make_handler``).
 
+Local delivery: a message that one of its nodes publishes to a topic that one of its nodes
+subscribes is taken at once, before the next wait, by the subscription's plain callback
+(:meth:`LineExecutor._deliver_locally`). Fast DDS hands a message to a reader of the same
+process within ``publish``, so a lockstep chain through the nodes of one container costs
+one wait, not one per hop. Such publishers get a ``publish`` that notes the topic
+(:class:`_Noted`), rclpy's own again when the wait set goes. What is not there yet, or
+whose callback is ``async``, is left to the next wait, as any message.
+
 A batch that rclpy's loop handles in ways this one does not copy takes rclpy's own loop: a
 wait on some nodes only, a timeout given as rclpy's ``TimeoutObject``
 (spin_until_future_complete), or a task still pending (a coroutine callback waiting for
