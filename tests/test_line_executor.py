@@ -357,3 +357,40 @@ def test_a_message_published_to_a_node_of_the_same_executor_is_taken_without_a_w
         executor.shutdown()
         for node in relay.nodes:
             node.destroy_node()
+
+
+def test_nodes_that_answer_each_other_for_ever_do_not_starve_a_timer(context):
+    """Two nodes of one executor echo a message back and forth without end; a timer of a
+    third still ticks, and the echo goes on (local delivery hands back to a wait after a
+    bounded number of messages; without the bound: 251,901 echoes in 5 s, no tick)."""
+    nodes = [Node(name, context=context) for name in ('ping', 'pong', 'clock')]
+    pubs = {name: nodes[k].create_publisher(Float64MultiArray, name, QOS)
+            for k, name in enumerate(('ping', 'pong'))}
+    echoed = []
+
+    def echo(to):
+        def on_message(msg):
+            echoed.append(to)
+            pubs[to].publish(msg)
+        return on_message
+    nodes[0].create_subscription(Float64MultiArray, 'pong', echo('ping'), QOS)
+    nodes[1].create_subscription(Float64MultiArray, 'ping', echo('pong'), QOS)
+    ticks = []
+    nodes[2].create_timer(0.001, lambda: ticks.append(len(echoed)))
+    executor = LineExecutor(context=context)
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        end = time.monotonic() + DEADLINE_S
+        while not all(p.get_subscription_count() == 1 for p in pubs.values()):
+            assert time.monotonic() < end, 'never matched'
+            executor.spin_once(timeout_sec=0.01)
+        pubs['ping'].publish(Float64MultiArray(data=[1.0]))
+        while len(ticks) < 3 or ticks[-1] <= ticks[0]:
+            assert time.monotonic() < end, f'{len(echoed)} echoes, ticks {ticks[:5]}'
+            executor.spin_once(timeout_sec=1.0)
+        assert len(echoed) > 1000, len(echoed)
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()

@@ -57,6 +57,8 @@ _KINDS = ((0, '_timers', 'timer'), (1, '_subscriptions', 'subscription'),
           (4, '_services', 'service'))
 _WAITABLES = '_Node__waitables'
 _PUBLISHERS = '_publishers'
+#: Local deliveries between two waits, at most (a 50-tank lockstep sample makes about 300).
+LOCAL_DELIVERIES_PER_WAIT = 2000
 
 
 def _signature(nodes) -> Tuple[int, ...]:
@@ -271,6 +273,7 @@ class LineExecutor(SingleThreadedExecutor):
         #: The topics published on by the nodes' publishers that have local subscriptions,
         #: once per message, in order (_Noted; appended from any thread).
         self._published = deque()
+        self._local_budget = LOCAL_DELIVERIES_PER_WAIT
 
     def wake(self) -> None:
         self._may_have_changed = True
@@ -376,6 +379,7 @@ class LineExecutor(SingleThreadedExecutor):
             raise ShutdownException()
         if not self._context.ok():
             raise ExternalShutdownException()
+        self._local_budget = LOCAL_DELIVERIES_PER_WAIT
         guards = ready.get('guard_condition', ())
         for guard, _node, _key in guards:
             guard._executor_triggered = True
@@ -410,11 +414,14 @@ class LineExecutor(SingleThreadedExecutor):
         """Yield the callbacks of the local subscriptions to what was published since: each
         takes its message now, where a wait would find it ready (Fast DDS hands a message to
         a reader of the same process within ``publish``). What is not there yet, or not plain,
-        is left to the next wait. True if it yielded any."""
+        is left to the next wait. At most LOCAL_DELIVERIES_PER_WAIT between two waits: nodes
+        that answer each other for ever (a ping-pong) do not starve the rest, whose work
+        the next wait finds. True if it yielded any."""
         published, yielded = self._published, False
-        while published:
+        while published and self._local_budget > 0:
             for sub, node, _key in kept.local.get(published.popleft(), ()):
                 if self._is_plain(sub) and sub.callback_group.can_execute(sub):
                     yielded = True
+                    self._local_budget -= 1
                     yield _Ran(self, sub, _call_subscription), sub, node
         return yielded
