@@ -139,9 +139,12 @@ def test_a_setpoint_of_another_type_is_refused_by_type(plc, value):
 # --- clients the project did not write: asyncua's command-line tools -----------------------
 
 def tool(plc, name, *args, cli_cert):
+    """Run asyncua's tool ``name``; its stdout. With a request timeout of 30 s: the tools'
+    default is 1 s, and a browse of depth 3 (uals) took longer than that once in a clean-clone
+    run here, beside the real-time runs (it printed nothing and exited 1)."""
     cert, key = cli_cert
     cmd = [str(ROOT / '.venv' / 'bin' / name) if (ROOT / '.venv' / 'bin' / name).exists()
-           else name, '-u', plc.endpoint, '--security',
+           else name, '-u', plc.endpoint, '--timeout', '30', '--security',
            f'Basic256Sha256,SignAndEncrypt,{cert},{key}', '--user', VIEWER, '--password',
            VIEWER_PASSWORD, *args]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
@@ -215,8 +218,14 @@ def test_the_watchdog_safe_state_and_the_state_across_a_restart(tmp_path):
         assert mode2 == 'safe', 'a restored PLC waits in its safe state for a write'
         assert t2 >= t1 and rest2[N_FLOWS:] == pytest.approx(held, abs=1e-12), \
             'the tanks kept their levels through the restart'
-        session(sim.endpoint, cert, key, write([4500.0] * N_FLOWS))
-        assert session(sim.endpoint, cert, key, status)[0] == 'run'
+        # Written and read in one session: the watchdog (0.5 s) trips again when the read
+        # waits for a second session's handshake, which once took longer than that here
+        # beside the real-time runs (mode 'safe' read back).
+
+        async def write_then_status(client, ns):
+            await write([4500.0] * N_FLOWS)(client, ns)
+            return await status(client, ns)
+        assert session(sim.endpoint, cert, key, write_then_status)[0] == 'run'
 
 
 def test_hash_password_and_a_plaintext_users_file(tmp_path):
