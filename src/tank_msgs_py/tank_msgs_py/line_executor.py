@@ -105,7 +105,8 @@ class _WaitSet:
         #: Local delivery: per topic that a publisher of these nodes publishes on, its
         #: subscriptions among them [(subscription, node, sort key)], in rclpy's order.
         self.local: Dict[str, list] = {}
-        self.noted: List[_Noted] = []
+        #: The publishers whose ``publish`` is a :class:`_Noted` (rclpy's own at close).
+        self.noted: list = []
         try:
             self._enter(executor, nodes)
             self._note_local(executor, nodes)
@@ -154,7 +155,10 @@ class _WaitSet:
             subscribed.setdefault(sub.topic_name, []).append((sub, node, key))
         for node in nodes:
             for publisher in getattr(node, _PUBLISHERS):
-                topic = publisher.topic_name
+                try:
+                    topic = publisher.topic_name
+                except InvalidHandle:     # destroyed meanwhile (its node drops it)
+                    continue
                 if topic in subscribed and not isinstance(publisher.publish, _Noted):
                     self.local[topic] = subscribed[topic]
                     publisher.publish = _Noted(publisher.publish, topic, executor._published)
@@ -193,7 +197,8 @@ class _WaitSet:
 
     def close(self):
         for publisher in self.noted:
-            del publisher.publish            # rclpy's own again
+            if isinstance(vars(publisher).get('publish'), _Noted):
+                del publisher.publish        # rclpy's own again
         self.noted = []
         self.stack.close()
 
