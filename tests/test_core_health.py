@@ -119,6 +119,28 @@ def test_a_controller_that_stops_answering_is_an_error_two_samples_later():
         assert level == (ERROR if k >= 4 else OK), f'sample {k}: {level}'
 
 
+def test_a_controller_the_line_fell_back_from_is_not_missing_answers_it_is_not_asked_for():
+    """The MPC hung (SIGSTOP) misses samples, the line falls back to src_tracking, and the
+    MPC, continued, answers the sample it was stopped in, by then too old to clear a miss.
+    It answers nothing more (it no longer drives): its heartbeat decides. A clean-clone run of
+    the fault matrix (mpc:stop) saw it ERROR to the end and never healthy again."""
+    health = LineHealth(NODES, 3, DT_S)
+    health.new_sample(0.0, None)
+    for k in range(1, 10):               # answers 0..2, hung from sample 3
+        if k <= 3:
+            health.answered('mpc', (k - 1) * DT_S)
+        health.new_sample(k * DT_S, Structure.MPC if k < 6 else Structure.SRC_TRACKING)
+        health.heard('mpc', 0.0)
+    assert health.state('mpc', 0.0).level == OK, health.state('mpc', 0.0)
+    health.answered('mpc', 3 * DT_S)     # the late answer of the sample it hung in
+    health.new_sample(10 * DT_S, Structure.SRC_TRACKING)
+    assert health.state('mpc', 0.0).level == OK, health.state('mpc', 0.0)
+    # Asked again (the structure back to the MPC), it must answer again.
+    for k in range(11, 14):
+        health.new_sample(k * DT_S, Structure.MPC)
+    assert health.state('mpc', 0.0).level == ERROR, health.state('mpc', 0.0)
+
+
 def test_an_answer_still_in_flight_is_not_a_miss():
     health = LineHealth(NODES, 3, DT_S)
     health.heard('src_tank_2', 0.0)

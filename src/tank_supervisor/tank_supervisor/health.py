@@ -116,7 +116,13 @@ class LineHealth:
         self._current_t_s = t_s
         if structure_of_previous is None:
             return
-        for name in answering_nodes(structure_of_previous, self.n_tanks):
+        answering = answering_nodes(structure_of_previous, self.n_tanks)
+        for name in self._missed:
+            if name not in answering:
+                # Not asked to answer (the line fell back from it, say): not missing any.
+                # Its heartbeat decides; asked again, it counts from its answers again.
+                self._missed[name] = 0
+        for name in answering:
             # Before any answer, count from the first sample seen (as if answered just before).
             last = self._answers.get(name, self._first_t_s - self.dt_s)
             if last >= t_s - 2.0 * self.dt_s - 1e-6:
