@@ -260,12 +260,13 @@ class LineAlarms:
     # --- checkpoint -------------------------------------------------------------------
 
     def state(self) -> dict:
-        """The checkpoint. It holds the alarms that are not at rest (of 455 at 50 tanks,
-        mostly none: saved every sample, all of them were 107 kB of JSON) and every node's
-        alarm (made when its node is first seen); restore() puts the others at rest."""
+        """The checkpoint, saved after every sample. It holds every alarm not at rest
+        (REST_STATE; at 50 tanks all 455 were 107 kB of JSON) and every node's alarm (made
+        when its node is first seen); restore() puts the others at rest."""
         node_lost = alarm_id(NODE_LOST, '')
-        return {'alarms': {name: a.state_dict() for name, a in self.alarms.items()
-                           if not a.at_rest() or name.startswith(node_lost)},
+        return {'alarms': {name: saved for name, a in self.alarms.items()
+                           if (saved := a.state_dict()) != REST_STATE
+                           or name.startswith(node_lost)},
                 'observers': [o.state() for o in self.observers],
                 'bottleneck': self.bottleneck, 'last_key': self._last_key,
                 'last_t_s': self.last_t_s, 'fired': list(self._fired),

@@ -34,7 +34,8 @@ from tank_alarms.table import (ABOVE, ACKNOWLEDGEABLE, ACKNOWLEDGED, AlarmDef, a
                                SHELVED, SUPPRESSED, UNACKNOWLEDGED)
 
 
-#: The checkpoint of an alarm as made: normal, acknowledged, nothing counted or shelved.
+#: The checkpoint (state_dict) of an alarm as made: normal, acknowledged, nothing counted or
+#: shelved. A line's checkpoint leaves out the alarms in it (LineAlarms.state).
 REST_STATE = {'active': False, 'on': 0, 'off': 0, 'acked': True, 'latched': False,
               'shelved_until_t_s': None, 'out_of_service': False, 'suppressed': False,
               'state': NORMAL, 'since_t_s': None, 'text': ''}
@@ -203,14 +204,6 @@ class Alarm:
                 'shelved_until_t_s': self.shelved_until_t_s,
                 'out_of_service': self.out_of_service, 'suppressed': self.suppressed,
                 'state': self.state, 'since_t_s': self.since_t_s, 'text': self.text}
-
-    def at_rest(self) -> bool:
-        """Whether the alarm is as made (its state_dict is REST_STATE): a line's checkpoint
-        leaves it out."""
-        return (self.state == NORMAL and not (self.active or self._on_count or self._off_count
-                                              or self.latched or self.out_of_service
-                                              or self.suppressed or self.text)
-                and self.acked and self.shelved_until_t_s is None and self.since_t_s is None)
 
     def restore(self, saved: dict) -> None:
         self.active, self._on_count = bool(saved['active']), int(saved['on'])

@@ -122,21 +122,17 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
         from tank_alarms.line_alarms import LineAlarms   # the control loop needs none of it
         alarm_system = LineAlarms(params, dt_min * 60.0)
     record.alarms = [] if alarms else None
-    # Bound once: the loop runs every sample (none of these objects is replaced meanwhile).
-    sample, read, control_step, plant_step, append = (supervision.sample, plant.reading,
-                                                      control.step, plant.step, record.append)
-    append_setpoints, append_mpc_result = record.setpoints.append, record.mpc_results.append
     for k in range(int(round(duration_min / dt_min))):
         t = k * dt_min
-        sample(k, dt_min)
+        supervision.sample(k, dt_min)
         conditions, disturbances = supervision.conditions, supervision.disturbances
-        reading = read()
+        reading = plant.reading()
         if alarm_system is not None:
             record.alarms += alarm_system.sample(reading.t_s, reading.measured_m,
                                                  reading.applied_kg_min, conditions)
         if before_sample is not None:
             before_sample(k, control)
-        setpoints, mpc_result = control_step(reading.t_s, reading.measured_m, conditions,
+        setpoints, mpc_result = control.step(reading.t_s, reading.measured_m, conditions,
                                              reading.applied_kg_min)
         if mpc_result is not None and mpc_result.failed and supervision.fall_back():
             # From the next sample on, as the supervisor announces it.
@@ -144,11 +140,12 @@ def simulate(params: LineParams, structure: str, scenario: Scenario,
                 record.alarms += alarm_system.fallback(
                     command_codec.fallback_text('MPC failed', fallback_structure),
                     t_s=reading.t_s + dt_min * 60.0)
-        result = plant_step(setpoints, disturbances)
-        append(t, reading.true_m, plant.applied, plant.applied_maxima, conditions.tpm_setpoint,
-               conditions.level_setpoints, reading.measured_m, disturbances.leaks_kg_min)
-        append_setpoints(setpoints)   # a new list each sample (LineControl.step)
-        append_mpc_result(mpc_result)
+        result = plant.step(setpoints, disturbances)
+        record.append(t, reading.true_m, plant.applied, plant.applied_maxima,
+                      conditions.tpm_setpoint, conditions.level_setpoints,
+                      reading.measured_m, disturbances.leaks_kg_min)
+        record.setpoints.append(setpoints)   # a new list each sample (LineControl.step)
+        record.mpc_results.append(mpc_result)
         for event in result.events:
             record.events.append({'t_min': event.t_min, 'tank': event.tank, 'kind': event.kind})
         if mpc_result is not None:

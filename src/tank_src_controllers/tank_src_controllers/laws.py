@@ -221,8 +221,6 @@ class SrcTrackingLaw(SplitRangeLaw):
         super().__init__(pi, block)
         #: The (mv_max, split_max) the applied flows were produced under.
         self._applied_limits = (None, None)
-        #: The block's segment starts under the split_max of the last compute() (for offer).
-        self._starts: Optional[Tuple[float, ...]] = None
         #: The outlet setpoint asked last sample (None: none since seeding).
         self._asked_outlet: Optional[float] = None
         #: The outlet limit revealed so far (inf: none), see _reveal_outlet.
@@ -343,10 +341,8 @@ class SrcTrackingLaw(SplitRangeLaw):
             self.pi.track(self.block.inverse((applied_outlet, applied_inlet),
                                              applied_max, applied_split))
         starts = self.block.segment_starts(split_max)
-        limits = (starts[0], starts[-1])
-        if limits != self.pi.output_limits:   # most samples keep them: no setter's checks
-            self.pi.output_limits = limits
-        self._applied_limits, self._starts = (mv_max, split_max), starts
+        self.pi.output_limits = (starts[0], starts[-1])
+        self._applied_limits = (mv_max, split_max)
         v = self.pi.update(inputs.level_m, dt_min)
         mv1, mv2 = self.block.outputs(v, mv_max, split_max)
         if (mv_max[0] < inputs.available_outlet
@@ -379,9 +375,10 @@ class SrcTrackingLaw(SplitRangeLaw):
         self._claimed_inlet = state.get('claimed_inlet')
 
     def offer(self, inputs, mv1, v):
-        # After compute() of this sample (TankStation.step): the segment starts it computed
-        # the MVs under are _starts now, the same as _limits(inputs) would give again.
-        if v >= self._starts[1]:
+        # After compute() of this sample (TankStation.step): the limits it computed the MVs
+        # under are _applied_limits now, the same as _limits(inputs) would give again.
+        _, split_max = self._applied_limits
+        if v >= self.block.segment_starts(split_max)[1]:
             # What it can pass on: its outlet's limit (known or revealed) and its inlet.
             passed, revealed = inputs.outlet_max, self._revealed_outlet
             if revealed < passed:

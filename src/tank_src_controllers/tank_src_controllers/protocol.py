@@ -89,9 +89,6 @@ class StationProtocol(LineInputs):
         self._last_computed: Optional[int] = None
         #: Stamp key of the last sample the station observed (computed or listened to).
         self._last_observed: Optional[int] = None
-        #: The last stamp answered and its key: the next sample's previous stamp is mostly
-        #: that very float, whose key need not be computed again (a memo, not state).
-        self._answered_stamp: Tuple[float, Optional[int]] = (math.nan, None)
         #: The first of the flows it sets (contract.owned_flows: q_0 and q_1 for tank 1).
         self._first_flow = owned_flows(self.tank, n_tanks).start
 
@@ -191,10 +188,7 @@ class StationProtocol(LineInputs):
         else the law is seeded from the applied flows and the offer is the applied inlet.
         """
         tank = self.tank
-        key, previous_t = stamp_key(t_s), t_s - self.dt_s
-        last_t, last_key = self._answered_stamp
-        previous = last_key if previous_t == last_t else stamp_key(previous_t)
-        self._answered_stamp = (t_s, key)
+        key, previous = stamp_key(t_s), stamp_key(t_s - self.dt_s)
         continuing = self._last_computed == previous
         downstream_demand = math.inf if downstream is None else downstream.inlet_demand
         if tank == 1:

@@ -245,14 +245,11 @@ class TankStation:
             return False
         outlet, tol = inputs.applied_outlet, FLOW_TOLERANCE_KG_MIN
         inlet = inputs.applied_inlet if self.tank == 1 else None
-        # Newest first: the last answer delivered is no hold; an earlier one is. (A counter,
-        # not enumerate: this runs every sample and mostly stops at the newest answer.)
-        age = 0
-        for answer in reversed(answered):
+        # Newest first: the last answer delivered is no hold; an earlier one is.
+        for age, answer in enumerate(reversed(answered)):
             if abs(outlet - answer[0]) <= tol and (inlet is None
                                                    or abs(inlet - answer[1]) <= tol):
                 return age > 0
-            age += 1
         return False
 
     def state(self) -> dict:
