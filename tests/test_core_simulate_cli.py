@@ -86,6 +86,30 @@ def test_n_tanks_option_changes_the_columns(tmp_path):
     assert not (tmp_path / 'plot.png').exists(), '--no-plot wrote a plot'
 
 
+NO_PLOT_RUN = """
+import sys
+from tank_plant.model import LineParams
+from tank_plant.scenario import load_scenario
+from tank_sim.closed_loop import simulate
+from tank_sim.outputs import write_outputs
+import tank_launch.coordinator  # run_system.py's import of tank_sim.outputs
+params = LineParams()
+record = simulate(params, 'src', load_scenario('q3_plug', params), duration_min=2)
+write_outputs([record], sys.argv[1], plot=False)
+print('matplotlib' in sys.modules)
+"""
+
+
+def test_a_run_without_a_plot_never_imports_matplotlib(tmp_path):
+    """matplotlib is imported only to draw (1.5-2.5 s here): a --no-plot run of the
+    simulator or of run_system.py, as every test and benchmark makes, does not pay for it."""
+    proc = subprocess.run([sys.executable, '-c', NO_PLOT_RUN, str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ['False'], 'a run without a plot imported matplotlib'
+    assert (tmp_path / 'metrics.json').exists() and not (tmp_path / 'plot.png').exists()
+
+
 def test_unknown_scenario_name_fails_naming_it(tmp_path):
     proc = simulate('--structure', 'src', '--scenario', 'no_such_plug', '--out', str(tmp_path))
     assert proc.returncode != 0
