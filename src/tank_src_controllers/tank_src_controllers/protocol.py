@@ -187,8 +187,17 @@ class StationProtocol(LineInputs):
         upstream offer is taken only if this station computed the previous sample too,
         else the law is seeded from the applied flows and the offer is the applied inlet.
         """
+        return self._answer(t_s, stamp_key(t_s), stamp_key(t_s - self.dt_s), levels_m,
+                            conditions, applied_flows, downstream, upstream, substituted)
+
+    def _answer(self, t_s: float, key: int, previous: int, levels_m: Sequence[float],
+                conditions, applied_flows: Sequence[float], downstream: Optional[DemandMsg],
+                upstream: Optional[DemandMsg], substituted: Tuple[str, ...] = ()
+                ) -> StationReply:
+        """:meth:`answer` with the stamp keys of ``t_s`` and of the sample before it given
+        (``key``, ``previous``): the in-process line makes them once per sample for all its
+        stations, which share the sample time."""
         tank = self.tank
-        key, previous = stamp_key(t_s), stamp_key(t_s - self.dt_s)
         continuing = self._last_computed == previous
         downstream_demand = math.inf if downstream is None else downstream.inlet_demand
         if tank == 1:
@@ -257,6 +266,7 @@ class SrcLine:
     def __init__(self, params: LineParams, dt_s: float, structure: str = SRC_BIAS,
                  **station_kwargs):
         self.params = params
+        self.dt_s = dt_s
         station_kwargs.setdefault('dt_min', dt_s / 60.0)
         self.protocols = [StationProtocol(TankStation(i, params, structure, **station_kwargs),
                                           params.n_tanks, dt_s)
@@ -282,9 +292,12 @@ class SrcLine:
             return None
         setpoints = [0.0] * (n + 1)
         downstream = None
+        # The sample's stamp keys, the same for every station (one dt_s for the line).
+        key, previous = stamp_key(t_s), stamp_key(t_s - self.dt_s)
         for i in range(n, 0, -1):
-            reply = protocols[i - 1].answer(t_s, levels_m, conditions, applied_flows,
-                                            downstream, demands[i - 2] if i > 1 else None)
+            reply = protocols[i - 1]._answer(t_s, key, previous, levels_m, conditions,
+                                             applied_flows, downstream,
+                                             demands[i - 2] if i > 1 else None)
             downstream = demands[i - 1] = reply.demand
             first = reply.first_flow_index
             setpoints[first:first + len(reply.setpoints)] = reply.setpoints
