@@ -9,7 +9,8 @@ was a measurable part of the in-process simulator's sample (``scripts/bench_simu
 
 Nothing checks the length here: a field added to one of those classes must be added at
 every ``from_fields`` call that builds it. ``tests/test_core_records.py`` runs the
-simulator's structures through a checking ``from_fields`` and fails on a short or long one.
+simulator's structures and the stations' node calls through a checking ``from_fields`` and
+fails on a short or long one.
 Call it as ``records.from_fields`` (the module's attribute), so that the check sees every
 call. Pure: no rclpy.
 """

@@ -187,16 +187,23 @@ class StationProtocol(LineInputs):
         upstream offer is taken only if this station computed the previous sample too,
         else the law is seeded from the applied flows and the offer is the applied inlet.
         """
-        return self._answer(t_s, stamp_key(t_s), stamp_key(t_s - self.dt_s), levels_m,
-                            conditions, applied_flows, downstream, upstream, substituted)
+        demand, setpoints, seeded = self._answer(t_s, stamp_key(t_s), stamp_key(t_s - self.dt_s),
+                                                 levels_m, conditions, applied_flows,
+                                                 downstream, upstream)
+        # Every field in order (tank_msgs_py.records: no generated __new__ per sample).
+        return records.from_fields(StationReply, (t_s, demand, self._first_flow, setpoints,
+                                                  seeded, substituted))
 
     def _answer(self, t_s: float, key: int, previous: int, levels_m: Sequence[float],
                 conditions, applied_flows: Sequence[float], downstream: Optional[DemandMsg],
-                upstream: Optional[DemandMsg], substituted: Tuple[str, ...] = ()
-                ) -> StationReply:
-        """:meth:`answer` with the stamp keys of ``t_s`` and of the sample before it given
-        (``key``, ``previous``): the in-process line makes them once per sample for all its
-        stations, which share the sample time."""
+                upstream: Optional[DemandMsg]) -> Tuple[DemandMsg, Tuple[float, ...], bool]:
+        """:meth:`answer`'s work: (demand, setpoints, seeded) of its reply, with the stamp
+        keys of ``t_s`` and of the sample before it given (``key``, ``previous``).
+
+        The in-process line (:class:`SrcLine`) calls it directly: it makes the keys once per
+        sample for all its stations, which share the sample time, and needs only the demand
+        and the setpoints, not the reply around them.
+        """
         tank = self.tank
         continuing = self._last_computed == previous
         downstream_demand = math.inf if downstream is None else downstream.inlet_demand
@@ -214,16 +221,15 @@ class StationProtocol(LineInputs):
         inputs = station_inputs(tank, levels_m, conditions.level_setpoints,
                                 conditions.flow_maxima, conditions.tpm_setpoint, applied_flows,
                                 downstream_demand, offer)
-        out = station.step(inputs, self._dt_min, self._observing(key, previous))
+        # TankStation.step's StationOutput fields, as the plain tuple it is made of.
+        (outlet_demand, inlet_demand, outlet_setpoint, inlet_setpoint, outlet_offer, v, p_term,
+         i_term) = station.output(inputs, self._dt_min, self._observing(key, previous))
         self._last_computed = key
         # Every field in order (tank_msgs_py.records: no generated __new__ per sample).
-        demand = records.from_fields(DemandMsg, (t_s, out.outlet_demand, out.inlet_demand,
-                                                 out.outlet_offer, out.v, out.p_term,
-                                                 out.i_term))
-        setpoints = ((out.inlet_setpoint, out.outlet_setpoint) if tank == 1
-                     else (out.outlet_setpoint,))
-        return records.from_fields(StationReply, (t_s, demand, self._first_flow, setpoints,
-                                                  not continuing, substituted))
+        demand = records.from_fields(DemandMsg, (t_s, outlet_demand, inlet_demand, outlet_offer,
+                                                 v, p_term, i_term))
+        setpoints = (inlet_setpoint, outlet_setpoint) if tank == 1 else (outlet_setpoint,)
+        return demand, setpoints, not continuing
 
     def _neighbour(self, part: str, t_s: float, overdue: bool, substituted: List[str]):
         """A neighbour's message of ``t_s``; None past the deadline (its substitute); _WAIT."""
@@ -295,10 +301,11 @@ class SrcLine:
         # The sample's stamp keys, the same for every station (one dt_s for the line).
         key, previous = stamp_key(t_s), stamp_key(t_s - self.dt_s)
         for i in range(n, 0, -1):
-            reply = protocols[i - 1]._answer(t_s, key, previous, levels_m, conditions,
-                                             applied_flows, downstream,
-                                             demands[i - 2] if i > 1 else None)
-            downstream = demands[i - 1] = reply.demand
-            first = reply.first_flow_index
-            setpoints[first:first + len(reply.setpoints)] = reply.setpoints
+            protocol = protocols[i - 1]
+            demand, own, _ = protocol._answer(t_s, key, previous, levels_m, conditions,
+                                              applied_flows, downstream,
+                                              demands[i - 2] if i > 1 else None)
+            downstream = demands[i - 1] = demand
+            first = protocol._first_flow
+            setpoints[first:first + len(own)] = own
         return setpoints

@@ -278,6 +278,13 @@ class TankStation:
         observer's estimate (:meth:`uses_estimate`; the estimate whenever the reading is
         rejected); ``continuing`` as in :meth:`observe`.
         """
+        # Every field in order (tank_msgs_py.records: no generated __new__ per sample).
+        return records.from_fields(StationOutput, self.output(inputs, dt_min, continuing))
+
+    def output(self, inputs: StationInputs, dt_min: float, continuing: bool = True
+               ) -> Tuple[float, ...]:
+        """:meth:`step`'s sample, its StationOutput's fields as a plain tuple, in order: for
+        a caller that unpacks them at once (the station protocol), with no record around."""
         seen = self.observe(inputs, continuing)
         if not seen.trusted or self.uses_estimate():
             inputs = inputs.with_level(seen.level_m)
@@ -301,9 +308,7 @@ class TankStation:
             mv2 = q_max
         p_term, i_term = law.pi.components
         outlet, inlet = select_outlet(inputs, mv1), select_inlet(inputs, mv2)
-        out = records.from_fields(StationOutput, (mv1, mv2, outlet, inlet,
-                                                  law.offer(inputs, mv1, v), v, p_term,
-                                                  i_term))
+        out = (mv1, mv2, outlet, inlet, law.offer(inputs, mv1, v), v, p_term, i_term)
         law.asked(outlet)
         own = (outlet, inlet) if self.tank == 1 else (outlet,)
         self._answered.append(own)
