@@ -104,6 +104,9 @@ class Law:
     """One structure's level control law for one tank (state: a PI controller)."""
 
     name = ''
+    #: Whether :meth:`compute` reads ``held`` (the station judges it only then: src_tracking's
+    #: does; the other laws' outputs do not depend on it).
+    reads_held = False
 
     def __init__(self, pi: PIController):
         self.pi = pi
@@ -216,6 +219,7 @@ class SrcTrackingLaw(SplitRangeLaw):
     reveals the limits nobody announced (docs/structures.md §7)."""
 
     name = SRC_TRACKING
+    reads_held = True
 
     def __init__(self, pi: PIController, block: SplitRangeBlock):
         super().__init__(pi, block)

@@ -290,8 +290,9 @@ class TankStation:
             inputs = inputs.with_level(seen.level_m)
         if not continuing:
             self._answered.clear()
-        held = self.held(inputs)
         law = self.laws[self.active]
+        # Judged only for a law that reads it (Law.reads_held); the answers are kept anyway.
+        held = law.reads_held and self.held(inputs)
         law.pi.setpoint = inputs.level_setpoint_m
         if self._seed_samples:
             # Seeding with the current error as the last one: the first move of the new law
