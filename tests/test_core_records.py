@@ -60,11 +60,13 @@ def test_the_nodes_records_have_every_field_and_answer_as_the_line_does(built, s
     params = LineParams(n_tanks=3)
     dt_s = 10.0
     conditions = Conditions.nominal(params, structure)
-    levels, applied = params.nominal_levels(), params.nominal_flows()
+    applied = params.nominal_flows()
     line = SrcLine(params, dt_s, structure)
     protocols = [StationProtocol(TankStation(i, params, structure), 3, dt_s) for i in (1, 2, 3)]
     demands = [None] * 3
     for k in range(4):
+        # Off their setpoints, differently each sample: the laws act (not a steady state).
+        levels = [h + 0.1 * (k + 1) * (-1) ** i for i, h in enumerate(params.nominal_levels())]
         setpoints = [0.0] * 4
         downstream = None
         for i in (3, 2, 1):
