@@ -87,12 +87,14 @@ def test_n_tanks_option_changes_the_columns(tmp_path):
 
 
 NO_PLOT_RUN = """
-import sys
+import runpy, sys
 from tank_plant.model import LineParams
 from tank_plant.scenario import load_scenario
 from tank_sim.closed_loop import simulate
 from tank_sim.outputs import write_outputs
-import tank_launch.coordinator  # run_system.py's import of tank_sim.outputs
+# Everything the two scripts import, without running their main().
+for script in sys.argv[2:]:
+    runpy.run_path(script, run_name='imported_only')
 params = LineParams()
 record = simulate(params, 'src', load_scenario('q3_plug', params), duration_min=2)
 write_outputs([record], sys.argv[1], plot=False)
@@ -101,9 +103,10 @@ print('matplotlib' in sys.modules)
 
 
 def test_a_run_without_a_plot_never_imports_matplotlib(tmp_path):
-    """matplotlib is imported only to draw (1.5-2.5 s here): a --no-plot run of the
+    """matplotlib is imported only to draw (2.0-2.8 s here): a --no-plot run of the
     simulator or of run_system.py, as every test and benchmark makes, does not pay for it."""
-    proc = subprocess.run([sys.executable, '-c', NO_PLOT_RUN, str(tmp_path)],
+    scripts = [SCRIPT, SCRIPT.parent / 'run_system.py']
+    proc = subprocess.run([sys.executable, '-c', NO_PLOT_RUN, str(tmp_path), *map(str, scripts)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ['False'], 'a run without a plot imported matplotlib'

@@ -39,7 +39,7 @@ def write_outputs(records: Sequence[RunRecord], out_dir: Path, plot: bool = True
             (out_dir / name).write_text(json.dumps(report, indent=2) + '\n')
     (out_dir / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     if plot:
-        # Imported here: matplotlib takes 1.5-2.5 s to import on this project's machines,
+        # Imported here: matplotlib took 2.0-2.8 s to import on this project's machine,
         # which every run with --no-plot (the tests, the benchmarks) would pay for nothing.
         from tank_sim.plots import plot_runs
         plot_runs(records, out_dir / 'plot.png')

@@ -90,7 +90,7 @@ class StationProtocol(LineInputs):
         #: Stamp key of the last sample the station observed (computed or listened to).
         self._last_observed: Optional[int] = None
         #: The first of the flows it sets (contract.owned_flows: q_0 and q_1 for tank 1).
-        self._first_flow = owned_flows(self.tank, n_tanks).start
+        self.first_flow_index = owned_flows(self.tank, n_tanks).start
 
     def state(self, reply: Optional[StationReply] = None) -> dict:
         """A checkpoint: the law's state, the last sample computed and its reply."""
@@ -191,7 +191,7 @@ class StationProtocol(LineInputs):
                                                  levels_m, conditions, applied_flows,
                                                  downstream, upstream)
         # Every field in order (tank_msgs_py.records: no generated __new__ per sample).
-        return records.from_fields(StationReply, (t_s, demand, self._first_flow, setpoints,
+        return records.from_fields(StationReply, (t_s, demand, self.first_flow_index, setpoints,
                                                   seeded, substituted))
 
     def _answer(self, t_s: float, key: int, previous: int, levels_m: Sequence[float],
@@ -306,6 +306,6 @@ class SrcLine:
                                               applied_flows, downstream,
                                               demands[i - 2] if i > 1 else None)
             downstream = demands[i - 1] = demand
-            first = protocol._first_flow
+            first = protocol.first_flow_index
             setpoints[first:first + len(own)] = own
         return setpoints
